@@ -1,0 +1,164 @@
+"""The two callbacks of the feedback protocol (section 3.4): a teacher labels steps, the feedback network trains."""
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
+
+if TYPE_CHECKING:
+    from sb3_policy_shaping.common.feedback import FeedbackMixin
+
+
+def _check_non_negative_int(value: int, name: str) -> int:
+    if int(value) != value or value < 0:
+        raise ValueError(f"{name} must be an integer >= 0, got {value}")
+    return int(value)
+
+
+def _check_positive_int(value: int, name: str) -> int:
+    if int(value) != value or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value}")
+    return int(value)
+
+
+def _feedback_model(callback: BaseCallback) -> "FeedbackMixin":
+    from sb3_policy_shaping.common.feedback import FeedbackMixin
+
+    if not isinstance(callback.model, FeedbackMixin):
+        raise TypeError(
+            f"{type(callback).__name__} needs an algorithm that learns from feedback "
+            f"(PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN), got {type(callback.model).__name__}"
+        )
+    return callback.model
+
+
+class TeacherFeedbackCallback(BaseCallback):
+    """
+    Asks a teacher about the (observation, action) of every environment step from step 0 until ``feedback_stop``
+    and stores the labels in the model's feedback buffer.
+
+    The teacher sees the observation the action was taken in, as the environment gave it (before
+    ``VecNormalize``). With several environments every environment's step is labelled.
+    Logs ``feedback/labels`` (labels received so far), ``feedback/positive_rate`` (fraction of them that are
+    positive) and ``feedback/teacher_agreement`` (fraction of the actions taken since the last log that the
+    teacher called optimal, over the last ``agreement_window`` labels).
+
+    :param teacher: a ``Teacher`` (``label(observations, actions) -> labels``) or a callable with that signature
+    :param feedback_stop: number of time steps after which the teacher stops giving feedback (>= 0)
+    :param agreement_window: number of most recent labels ``feedback/teacher_agreement`` is computed over
+    :param verbose: verbosity level
+    """
+
+    def __init__(
+        self, teacher: Teacher | Any, feedback_stop: int = 10_000, agreement_window: int = 1000, verbose: int = 0
+    ) -> None:
+        super().__init__(verbose)
+        self.agreement_window = _check_positive_int(agreement_window, "agreement_window")
+        self.teacher = as_teacher(teacher)
+        self.feedback_stop = _check_non_negative_int(feedback_stop, "feedback_stop")
+
+    def _init_callback(self) -> None:
+        model = _feedback_model(self)
+        check_teacher_observation_space(self.teacher, model.observation_space)
+
+    def _on_step(self) -> bool:
+        n_envs = self.training_env.num_envs
+        first_step = self.num_timesteps - n_envs
+        if first_step >= self.feedback_stop:
+            return True
+        model = _feedback_model(self)
+        steps = first_step + np.arange(n_envs)
+        selected = steps < self.feedback_stop
+        observations = model._last_original_obs if model._vec_normalize_env is not None else model._last_obs
+        actions = np.asarray(self.locals["actions"]).reshape(n_envs)
+        if not selected.all():
+            observations = (
+                {key: value[selected] for key, value in observations.items()}  # type: ignore[union-attr]
+                if isinstance(observations, dict)
+                else observations[selected]  # type: ignore[index]
+            )
+            actions, steps = actions[selected], steps[selected]
+        labels = np.asarray(self.teacher.label(observations, actions), dtype=np.float32).reshape(-1)
+        model.feedback_buffer.add(observations, actions, labels, steps)
+        buffer = model.feedback_buffer
+        self.logger.record("feedback/labels", len(buffer))
+        self.logger.record("feedback/positive_rate", buffer.positive_rate)
+        self.logger.record("feedback/teacher_agreement", buffer.recent_positive_rate(self.agreement_window))
+        if self.verbose >= 1 and steps[-1] + 1 >= self.feedback_stop:
+            print(f"Feedback stopped at {self.feedback_stop} steps: {len(model.feedback_buffer)} labels received")
+        return True
+
+
+class FeedbackTrainingCallback(BaseCallback):
+    """
+    Trains the model's feedback network every ``train_freq`` time steps from step 0 while feedback comes, and every
+    ``train_freq_after_stop`` steps after ``feedback_stop`` (the paper: 10, then 50, after 10,000 steps).
+    It does nothing while the feedback buffer is empty.
+
+    :param train_freq: training period, in time steps, while feedback comes (>= 1)
+    :param train_freq_after_stop: training period after ``feedback_stop`` (>= 1)
+    :param feedback_stop: time step at which feedback stops; ``None`` takes the model's ``feedback_stop``
+    :param gradient_steps: gradient steps per training; ``None`` takes the model's ``feedback_gradient_steps``
+    :param batch_size: minibatch size; ``None`` takes the model's ``feedback_batch_size``
+    :param verbose: verbosity level
+    """
+
+    def __init__(
+        self,
+        train_freq: int = 10,
+        train_freq_after_stop: int = 50,
+        feedback_stop: int | None = None,
+        gradient_steps: int | None = None,
+        batch_size: int | None = None,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        self.train_freq = _check_positive_int(train_freq, "train_freq")
+        self.train_freq_after_stop = _check_positive_int(train_freq_after_stop, "train_freq_after_stop")
+        self.feedback_stop = None if feedback_stop is None else _check_non_negative_int(feedback_stop, "feedback_stop")
+        self.gradient_steps = None if gradient_steps is None else _check_positive_int(gradient_steps, "gradient_steps")
+        self.batch_size = None if batch_size is None else _check_positive_int(batch_size, "batch_size")
+        self.n_trainings = 0
+        self._next_training = 0
+
+    def _init_callback(self) -> None:
+        _feedback_model(self)
+
+    @property
+    def _stop(self) -> int:
+        return _feedback_model(self).feedback_stop if self.feedback_stop is None else self.feedback_stop
+
+    def period(self, timestep: int) -> int:
+        """The training period in force at ``timestep``."""
+        return self.train_freq if timestep <= self._stop else self.train_freq_after_stop
+
+    def _on_training_start(self) -> None:
+        # Continue the schedule where it was (learn(reset_num_timesteps=False) after a load)
+        period = self.period(self.num_timesteps)
+        self._next_training = (self.num_timesteps // period + 1) * period if self.num_timesteps else 0
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps < self._next_training:
+            return True
+        model = _feedback_model(self)
+        if model.train_feedback(self.gradient_steps, self.batch_size) is not None:
+            self.n_trainings += 1
+        period = self.period(self.num_timesteps)
+        self._next_training = (self.num_timesteps // period + 1) * period
+        return True
+
+
+def find_callback(callback: BaseCallback | None, callback_class: type[BaseCallback]) -> BaseCallback | None:
+    """The first callback of class ``callback_class`` in ``callback`` (looking into ``CallbackList``s)."""
+    if callback is None:
+        return None
+    if isinstance(callback, callback_class):
+        return callback
+    if isinstance(callback, CallbackList):
+        for child in callback.callbacks:
+            found = find_callback(child, callback_class)
+            if found is not None:
+                return found
+    return None

@@ -1,0 +1,216 @@
+"""Learning from teacher feedback, shared by every algorithm of the package that uses it."""
+
+import io
+import pathlib
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
+from stable_baselines3.common.type_aliases import MaybeCallback
+
+from sb3_policy_shaping.common.callbacks import (
+    FeedbackTrainingCallback,
+    TeacherFeedbackCallback,
+    _check_non_negative_int,
+    _check_positive_int,
+    find_callback,
+)
+from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
+from sb3_policy_shaping.common.feedback_ensemble import mean_log_sigmoid
+from sb3_policy_shaping.common.shaping import check_attenuation, check_consistency, consistency_loss, shaping_beta
+from sb3_policy_shaping.common.utils import atomic_write
+from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
+
+
+class FeedbackMixin:
+    """
+    What an off-policy algorithm needs to learn from a teacher: a teacher, a ``FeedbackBuffer``, the two callbacks
+    of the paper's protocol (attached by ``learn`` itself when a teacher is given), the training of the policy's
+    ``feedback_net`` on the buffer, atomic saves and the saving and loading of the feedback buffer.
+
+    A subclass defines ``_feedback_loss(samples) -> (loss, scalars to log)``.
+    """
+
+    teacher: Teacher | None
+    feedback_buffer: FeedbackBuffer
+
+    def _init_feedback(
+        self,
+        teacher: Teacher | Any | None,
+        feedback_stop: int,
+        feedback_batch_size: int,
+        feedback_gradient_steps: int,
+        feedback_train_freq: int,
+        feedback_train_freq_after_stop: int,
+    ) -> None:
+        self.teacher = None if teacher is None else as_teacher(teacher)
+        self.feedback_stop = _check_non_negative_int(feedback_stop, "feedback_stop")
+        self.feedback_batch_size = _check_positive_int(feedback_batch_size, "feedback_batch_size")
+        self.feedback_gradient_steps = _check_positive_int(feedback_gradient_steps, "feedback_gradient_steps")
+        self.feedback_train_freq = _check_positive_int(feedback_train_freq, "feedback_train_freq")
+        self.feedback_train_freq_after_stop = _check_positive_int(
+            feedback_train_freq_after_stop, "feedback_train_freq_after_stop"
+        )
+        self._logged_no_teacher = False
+
+    def _setup_model(self) -> None:
+        super()._setup_model()  # type: ignore[misc]
+        self.feedback_buffer = FeedbackBuffer(self.observation_space, self.action_space, self.device)  # type: ignore[attr-defined]
+        self._check_teacher()
+
+    def _check_teacher(self) -> None:
+        if self.teacher is not None and self.observation_space is not None:  # type: ignore[attr-defined]
+            check_teacher_observation_space(self.teacher, self.observation_space)  # type: ignore[attr-defined]
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        if self.teacher is not None:
+            self.teacher = as_teacher(self.teacher)  # a teacher given to load() as a plain callable
+            self._check_teacher()
+        callbacks = list(callback) if isinstance(callback, list) else ([] if callback is None else [callback])
+        given = CallbackList([item for item in callbacks if isinstance(item, BaseCallback)])
+        extra: list[BaseCallback] = []
+        has_teacher = find_callback(given, TeacherFeedbackCallback) is not None
+        if self.teacher is not None and not has_teacher:
+            extra.append(TeacherFeedbackCallback(self.teacher, self.feedback_stop, verbose=self.verbose))  # type: ignore[attr-defined]
+            has_teacher = True
+        if (has_teacher or len(self.feedback_buffer) > 0) and find_callback(given, FeedbackTrainingCallback) is None:
+            extra.append(FeedbackTrainingCallback(self.feedback_train_freq, self.feedback_train_freq_after_stop))
+        if not has_teacher and not self._logged_no_teacher:
+            self._logged_no_teacher = True
+            self.logger.log(  # type: ignore[attr-defined]
+                f"{type(self).__name__}: no teacher and no TeacherFeedbackCallback, so no feedback: "
+                "the feedback factor stays uniform"
+            )
+        return super()._init_callback([*callbacks, *extra], progress_bar)  # type: ignore[misc]
+
+    def _feedback_loss(self, samples: FeedbackSamples) -> tuple[th.Tensor, dict[str, float]]:
+        raise NotImplementedError
+
+    def train_feedback(self, gradient_steps: int | None = None, batch_size: int | None = None) -> float | None:
+        """
+        Train the policy's feedback network on the feedback buffer.
+
+        :param gradient_steps: number of gradient steps (default: ``feedback_gradient_steps``)
+        :param batch_size: minibatch size (default: ``feedback_batch_size``)
+        :return: the mean loss, or ``None`` if there is no feedback yet
+        """
+        if len(self.feedback_buffer) == 0:
+            return None
+        gradient_steps = self.feedback_gradient_steps if gradient_steps is None else gradient_steps
+        batch_size = self.feedback_batch_size if batch_size is None else batch_size
+        policy = self.policy  # type: ignore[attr-defined]
+        optimizer = policy.feedback_optimizer
+        policy.feedback_net.set_training_mode(True)
+        losses = []
+        scalars: dict[str, float] = {}
+        for _ in range(gradient_steps):
+            samples = self.feedback_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[attr-defined]
+            loss, scalars = self._feedback_loss(samples)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            losses.append(loss.item())
+        # Drop the gradients so that nothing else (e.g. a gradient clipping over all parameters) sees them
+        optimizer.zero_grad(set_to_none=True)
+        policy.feedback_net.set_training_mode(False)
+        policy.feedback_updates += gradient_steps
+        mean_loss = float(np.mean(losses))
+        self.logger.record("feedback/loss", mean_loss)  # type: ignore[attr-defined]
+        self.logger.record("feedback/n_updates", int(policy.feedback_updates.item()), exclude="tensorboard")  # type: ignore[attr-defined]
+        for key, value in scalars.items():
+            self.logger.record(f"feedback/{key}", value)  # type: ignore[attr-defined]
+        return mean_loss
+
+    def save_feedback_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """
+        Save the feedback buffer as a pickle file (written atomically: a crash leaves the old file intact).
+
+        :param path: where to save it (``.pkl`` is added when the path has no extension)
+        """
+        atomic_write(path, lambda file: save_to_pkl(file, self.feedback_buffer, self.verbose), suffix="pkl")  # type: ignore[attr-defined]
+
+    def load_feedback_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """
+        Load a feedback buffer saved by ``save_feedback_buffer``.
+
+        :param path: the file (``.pkl`` is tried when the path is not found)
+        """
+        buffer = load_from_pkl(path, self.verbose)  # type: ignore[attr-defined]
+        if not isinstance(buffer, FeedbackBuffer):
+            raise TypeError(f"path: expected a saved FeedbackBuffer, got a {type(buffer).__name__}")
+        buffer.device = self.device  # type: ignore[attr-defined]
+        self.feedback_buffer = buffer
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Any = None,
+        include: Any = None,
+    ) -> None:
+        """
+        Save the model (with its feedback network and optimizer) as SB3 does, but atomically: a crash or a Ctrl-C
+        during the save leaves any earlier file at ``path`` intact.
+
+        :param path: where to save (``.zip`` is added when the path has no extension)
+        :param exclude: names of parameters not to save, on top of the defaults
+        :param include: names of parameters to save that would otherwise be excluded
+        """
+        atomic_write(path, lambda file: super(FeedbackMixin, self).save(file, exclude, include), suffix="zip")  # type: ignore[misc]
+
+    def _excluded_save_params(self) -> list[str]:
+        # The teacher may be a person behind a GUI; the buffer is saved on its own, like the replay buffer
+        return [*super()._excluded_save_params(), "teacher", "feedback_buffer"]  # type: ignore[misc]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()  # type: ignore[misc]
+        return [*state_dicts, "policy.feedback_optimizer"], variables
+
+
+class PolicyShapingMixin(FeedbackMixin):
+    """
+    Deep Policy Shaping on top of a Boltzmann-exploring algorithm: the feedback ensemble is trained with the
+    consistency loss (eq. 2-3) and the policy samples from ``pi ∝ pi_R * clamp(pi_F, 0.5 - beta, 0.5 + beta)``,
+    ``beta(t) = 0.5 * attenuation ** t`` (eq. 5). Logs ``shaping/beta`` and ``feedback/ensemble_std``.
+    """
+
+    def _init_policy_shaping(self, consistency: float, attenuation: float) -> None:
+        self.consistency = check_consistency(consistency)
+        self.attenuation = check_attenuation(attenuation)
+
+    @property
+    def beta(self) -> float:
+        """The clamping half-width beta at the current time step."""
+        return shaping_beta(self.num_timesteps, self.attenuation)  # type: ignore[attr-defined]
+
+    def _update_schedules(self) -> None:
+        super()._update_schedules()  # type: ignore[misc]
+        self.policy.beta.fill_(self.beta)  # type: ignore[attr-defined]
+
+    def _log_schedules(self) -> None:
+        super()._log_schedules()  # type: ignore[misc]
+        self.logger.record("shaping/beta", self.policy.beta.item())  # type: ignore[attr-defined]
+
+    def _feedback_loss(self, samples: FeedbackSamples) -> tuple[th.Tensor, dict[str, float]]:
+        logits = self.policy.feedback_net(samples.observations)  # type: ignore[attr-defined]
+        n_heads = logits.shape[1]
+        index = samples.actions.long().view(-1, 1, 1).expand(-1, n_heads, 1)
+        labelled_logits = logits.gather(2, index).squeeze(2)
+        loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), self.consistency)
+        with th.no_grad():
+            probs = th.sigmoid(logits)
+            ensemble_std = probs.std(dim=1).mean().item() if n_heads > 1 else 0.0
+            mean_prob = mean_log_sigmoid(logits).exp()
+            accuracy = ((mean_prob.gather(1, samples.actions.long().view(-1, 1)).squeeze(1) > 0.5) == (samples.labels > 0.5))
+        return loss, {"ensemble_std": ensemble_std, "label_accuracy": accuracy.float().mean().item()}
+
+
+def check_feedback_net_settings(n_heads: int, learning_rate: float, l2: float) -> None:
+    """Raise a ``ValueError`` naming the parameter if a feedback network setting is out of range."""
+    if int(n_heads) != n_heads or n_heads < 1:
+        raise ValueError(f"n_feedback_heads (the ensemble size) must be an integer >= 1, got {n_heads}")
+    if not learning_rate > 0.0:
+        raise ValueError(f"feedback_learning_rate must be > 0, got {learning_rate}")
+    if not l2 >= 0.0:
+        raise ValueError(f"feedback_l2 must be >= 0, got {l2}")

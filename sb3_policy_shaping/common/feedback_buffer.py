@@ -1,0 +1,167 @@
+"""Storage for the binary feedback a teacher gave on (observation, action) pairs."""
+
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import get_obs_shape
+from stable_baselines3.common.type_aliases import TensorDict
+from stable_baselines3.common.utils import get_device
+from stable_baselines3.common.vec_env import VecNormalize
+
+
+class FeedbackSamples(NamedTuple):
+    observations: th.Tensor | TensorDict
+    actions: th.Tensor
+    labels: th.Tensor
+    timesteps: th.Tensor
+
+
+class FeedbackBuffer:
+    """
+    Every (observation, action, label, time step) a teacher labelled; what the feedback networks train on.
+
+    It grows as needed (feedback is small next to a replay buffer) and never drops a label. Observations are
+    stored as the environment gave them (before ``VecNormalize``) and normalised when sampled, as SB3's
+    replay buffer does.
+
+    :param observation_space: the observation space
+    :param action_space: the (``Discrete``) action space
+    :param device: where sampled tensors go
+    :param initial_capacity: how many labels to allocate room for at first
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        device: th.device | str = "auto",
+        initial_capacity: int = 1024,
+    ) -> None:
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"action_space must be Discrete, got {action_space}")
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.device = get_device(device)
+        self.size = 0
+        self._n_positive = 0
+        capacity = max(int(initial_capacity), 1)
+        obs_shape = get_obs_shape(observation_space)
+        if isinstance(observation_space, spaces.Dict):
+            assert isinstance(obs_shape, dict)
+            self.observations: np.ndarray | dict[str, np.ndarray] = {
+                key: np.zeros((capacity, *shape), dtype=observation_space[key].dtype) for key, shape in obs_shape.items()
+            }
+        else:
+            assert isinstance(obs_shape, tuple)
+            self.observations = np.zeros((capacity, *obs_shape), dtype=observation_space.dtype)
+        self.actions = np.zeros(capacity, dtype=np.int64)
+        self.labels = np.zeros(capacity, dtype=np.float32)
+        self.timesteps = np.zeros(capacity, dtype=np.int64)
+
+    @property
+    def capacity(self) -> int:
+        return len(self.actions)
+
+    def __len__(self) -> int:
+        return self.size
+
+    @property
+    def n_positive(self) -> int:
+        return self._n_positive
+
+    @property
+    def positive_rate(self) -> float:
+        """Fraction of the labels received that are positive (0.0 when there are none)."""
+        return self._n_positive / self.size if self.size else 0.0
+
+    def recent_positive_rate(self, window: int) -> float:
+        """Fraction of the last ``window`` labels that are positive (0.0 when there are none)."""
+        start = max(self.size - window, 0)
+        return float(self.labels[start : self.size].mean()) if self.size else 0.0
+
+    def _grow(self, needed: int) -> None:
+        capacity = self.capacity
+        while capacity < needed:
+            capacity *= 2
+
+        def grown(array: np.ndarray) -> np.ndarray:
+            new = np.zeros((capacity, *array.shape[1:]), dtype=array.dtype)
+            new[: self.size] = array[: self.size]
+            return new
+
+        if isinstance(self.observations, dict):
+            self.observations = {key: grown(value) for key, value in self.observations.items()}
+        else:
+            self.observations = grown(self.observations)
+        self.actions, self.labels, self.timesteps = grown(self.actions), grown(self.labels), grown(self.timesteps)
+
+    def add(
+        self,
+        observations: np.ndarray | dict[str, np.ndarray],
+        actions: np.ndarray,
+        labels: np.ndarray,
+        timesteps: np.ndarray | int,
+    ) -> None:
+        """
+        Store a batch of labelled pairs.
+
+        :param observations: batch of observations (as given to the teacher)
+        :param actions: the actions that were labelled, shape (n,)
+        :param labels: the labels in {0, 1}, shape (n,)
+        :param timesteps: the time step of each pair
+        """
+        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        labels = np.asarray(labels, dtype=np.float32).reshape(-1)
+        n = len(actions)
+        if len(labels) != n:
+            raise ValueError(f"got {len(labels)} labels for {n} actions")
+        if not np.isin(labels, (0.0, 1.0)).all():
+            raise ValueError(f"labels must be 0 or 1, got {np.unique(labels)}")
+        if n == 0:
+            return
+        if self.size + n > self.capacity:
+            self._grow(self.size + n)
+        end = self.size + n
+        if isinstance(self.observations, dict):
+            assert isinstance(observations, dict)
+            for key, value in self.observations.items():
+                value[self.size : end] = np.asarray(observations[key]).reshape((n, *value.shape[1:]))
+        else:
+            self.observations[self.size : end] = np.asarray(observations).reshape((n, *self.observations.shape[1:]))
+        self.actions[self.size : end] = actions
+        self.labels[self.size : end] = labels
+        self.timesteps[self.size : end] = np.broadcast_to(np.asarray(timesteps, dtype=np.int64), (n,))
+        self.size = end
+        self._n_positive += int(labels.sum())
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> FeedbackSamples:
+        """
+        Sample labelled pairs uniformly, with replacement.
+
+        :param batch_size: number of pairs
+        :param env: the ``VecNormalize`` wrapper whose statistics normalise the observations, if any
+        """
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty FeedbackBuffer")
+        indices = np.random.randint(0, self.size, size=batch_size)
+        return self._get_samples(indices, env)
+
+    def _get_samples(self, indices: np.ndarray, env: VecNormalize | None = None) -> FeedbackSamples:
+        if isinstance(self.observations, dict):
+            obs: np.ndarray | dict[str, np.ndarray] = {key: value[indices] for key, value in self.observations.items()}
+        else:
+            obs = self.observations[indices]
+        if env is not None:
+            obs = env.normalize_obs(obs)
+        if isinstance(obs, dict):
+            obs_tensor: th.Tensor | TensorDict = {key: th.as_tensor(value, device=self.device) for key, value in obs.items()}
+        else:
+            obs_tensor = th.as_tensor(obs, device=self.device)
+        return FeedbackSamples(
+            observations=obs_tensor,
+            actions=th.as_tensor(self.actions[indices], device=self.device),
+            labels=th.as_tensor(self.labels[indices], device=self.device),
+            timesteps=th.as_tensor(self.timesteps[indices], device=self.device),
+        )

@@ -1,0 +1,133 @@
+"""The feedback networks: a shared base with several sigmoid heads (a "TreeNet" ensemble, section 3.2)."""
+
+import math
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs
+from torch import nn
+
+
+class MultiHeadLinear(nn.Module):
+    """
+    ``n_heads`` independent linear layers applied at once.
+
+    Input of shape (batch, in_features) is shared by all heads; input of shape (batch, n_heads, in_features) gives
+    each head its own. Output: (batch, n_heads, out_features).
+
+    :param n_heads: number of heads
+    :param in_features: size of each input sample
+    :param out_features: size of each output sample
+    """
+
+    def __init__(self, n_heads: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        self.n_heads, self.in_features, self.out_features = n_heads, in_features, out_features
+        self.weight = nn.Parameter(th.empty(n_heads, in_features, out_features))
+        self.bias = nn.Parameter(th.empty(n_heads, out_features))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        # The same initialisation as nn.Linear, for each head independently
+        bound = 1.0 / math.sqrt(self.in_features) if self.in_features > 0 else 0.0
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        if x.dim() == 2:
+            return th.einsum("bi,hio->bho", x, self.weight) + self.bias
+        return th.einsum("bhi,hio->bho", x, self.weight) + self.bias
+
+    def extra_repr(self) -> str:
+        return f"n_heads={self.n_heads}, in_features={self.in_features}, out_features={self.out_features}"
+
+
+class FeedbackEnsemble(BaseModel):
+    """
+    The feedback network of Deep Policy Shaping: P(a is optimal | s) for every discrete action, from ``n_heads``
+    sigmoid heads on one shared base. The mean over the heads is what shapes the policy; their spread measures
+    how uncertain the network is.
+
+    :param observation_space: observation space
+    :param action_space: ``Discrete`` action space
+    :param features_extractor: the features extractor (of the same kind as the policy's, but its own instance)
+    :param features_dim: number of features it outputs
+    :param n_heads: number of heads of the ensemble (>= 1)
+    :param net_arch: layer sizes of the shared base (after the features extractor)
+    :param head_arch: hidden layer sizes of each head (before its output layer)
+    :param activation_fn: activation function
+    :param normalize_images: whether to divide images by 255
+    """
+
+    action_space: spaces.Discrete
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        n_heads: int = 5,
+        net_arch: list[int] | None = None,
+        head_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+    ) -> None:
+        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
+        if n_heads < 1:
+            raise ValueError(f"n_heads (the ensemble size) must be >= 1, got {n_heads}")
+        self.n_heads = n_heads
+        self.net_arch = [64, 64] if net_arch is None else list(net_arch)
+        self.head_arch = [32] if head_arch is None else list(head_arch)
+        self.activation_fn = activation_fn
+        self.features_dim = features_dim
+        self.n_actions = int(action_space.n)
+        self.base = nn.Sequential(*create_mlp(features_dim, -1, self.net_arch, activation_fn))
+        base_dim = self.net_arch[-1] if self.net_arch else features_dim
+        layers: list[nn.Module] = []
+        sizes = [base_dim, *self.head_arch]
+        for in_size, out_size in zip(sizes[:-1], sizes[1:]):
+            layers += [MultiHeadLinear(n_heads, in_size, out_size), activation_fn()]
+        layers.append(MultiHeadLinear(n_heads, sizes[-1], self.n_actions))
+        self.heads = nn.Sequential(*layers)
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: a batch of observations
+        :return: the logits of every head, shape (batch, n_heads, n_actions)
+        """
+        return self.heads(self.base(self.extract_features(obs, self.features_extractor)))
+
+    def log_probs(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: a batch of observations
+        :return: log of the ensemble's mean probability that each action is optimal, shape (batch, n_actions)
+        """
+        return mean_log_sigmoid(self(obs))
+
+    def _get_constructor_parameters(self) -> dict:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                features_extractor=self.features_extractor,
+                features_dim=self.features_dim,
+                n_heads=self.n_heads,
+                net_arch=self.net_arch,
+                head_arch=self.head_arch,
+                activation_fn=self.activation_fn,
+            )
+        )
+        return data
+
+
+def mean_log_sigmoid(logits: th.Tensor) -> th.Tensor:
+    """
+    Log of the mean over heads of ``sigmoid(logits)``, computed stably.
+
+    :param logits: shape (batch, n_heads, n_actions)
+    :return: shape (batch, n_actions)
+    """
+    n_heads = logits.shape[1]
+    return th.logsumexp(nn.functional.logsigmoid(logits), dim=1) - math.log(n_heads)

@@ -1,0 +1,159 @@
+"""Policy mixins: Boltzmann sampling over Q-values and the feedback ensemble that shapes it."""
+
+from typing import Any
+
+import torch as th
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+
+from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
+from sb3_policy_shaping.common.shaping import boltzmann_log_probs, shaped_log_probs
+
+
+def sample_from_log_probs(log_probs: th.Tensor) -> th.Tensor:
+    """One action per row of ``log_probs`` (batch, n_actions), drawn with torch's random generator."""
+    return th.multinomial(log_probs.exp(), num_samples=1).reshape(-1)
+
+
+class BoltzmannPolicyMixin:
+    """
+    Makes a Q-value policy (SB3's ``DQNPolicy``, sb3-contrib's ``QRDQNPolicy``) act by Boltzmann exploration:
+    ``predict(deterministic=False)`` samples from ``softmax(Q / T)``, ``deterministic=True`` takes the mode.
+
+    The temperature is a buffer of the policy, so that ``policy.save()`` keeps it; the algorithm sets it at every
+    step from its schedule. Subclasses define ``q_values(obs)``.
+    """
+
+    temperature: th.Tensor
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)  # type: ignore[misc]
+        self.register_buffer("temperature", th.tensor(1.0, device=self.device))  # type: ignore[attr-defined]
+
+    def q_values(self, obs: PyTorchObs) -> th.Tensor:
+        """Q-values of every action, shape (batch, n_actions)."""
+        raise NotImplementedError
+
+    def action_log_probs(self, obs: PyTorchObs) -> th.Tensor:
+        """Log-probabilities of the policy's action distribution, shape (batch, n_actions)."""
+        return boltzmann_log_probs(self.q_values(obs), self.temperature.item())
+
+    def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        log_probs = self.action_log_probs(obs)
+        if deterministic:
+            return log_probs.argmax(dim=1).reshape(-1)
+        return sample_from_log_probs(log_probs)
+
+
+class FeedbackNetPolicyMixin:
+    """
+    Gives a policy a network trained on teacher feedback (``feedback_net``) and its optimizer
+    (``feedback_optimizer``, Adam with L2 regularisation ``feedback_l2``). The network's features extractor is
+    of the same class as the policy's (a CNN for images, a combined extractor for ``Dict`` observations), but
+    its own instance. ``feedback_updates`` counts the gradient steps it has had.
+
+    :param feedback_learning_rate: learning rate of the feedback network
+    :param feedback_l2: L2 regularisation coefficient of its weights (the loss gets ``l2 * ||w||^2``)
+    """
+
+    feedback_net: th.nn.Module
+    feedback_updates: th.Tensor
+
+    def __init__(self, *args: Any, feedback_learning_rate: float = 1e-3, feedback_l2: float = 1e-4, **kwargs: Any) -> None:
+        self.feedback_learning_rate = feedback_learning_rate
+        self.feedback_l2 = feedback_l2
+        super().__init__(*args, **kwargs)
+
+    def make_feedback_net(self) -> th.nn.Module:
+        raise NotImplementedError
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)  # type: ignore[misc]
+        self.feedback_net = self.make_feedback_net()
+        # Adam's (coupled) weight decay adds wd * w to the gradient: the gradient of (wd / 2) ||w||^2
+        self.feedback_optimizer = th.optim.Adam(
+            self.feedback_net.parameters(), lr=self.feedback_learning_rate, weight_decay=2.0 * self.feedback_l2
+        )
+        self.register_buffer("feedback_updates", th.tensor(0, dtype=th.long, device=self.device))  # type: ignore[attr-defined]
+
+    @property
+    def has_feedback(self) -> bool:
+        """Whether the feedback network has been trained at all (before that it carries no information)."""
+        return bool(self.feedback_updates.item() > 0)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()  # type: ignore[misc]
+        data.update(feedback_learning_rate=self.feedback_learning_rate, feedback_l2=self.feedback_l2)
+        return data
+
+
+class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
+    """
+    Deep Policy Shaping on a Boltzmann policy (eq. 5): ``pi ∝ softmax(Q / T) * clamp(pi_F, 0.5 - beta, 0.5 + beta)``
+    with pi_F the mean of a ``FeedbackEnsemble``. Until the ensemble has been trained, pi_F is uniform and the
+    policy is the Boltzmann policy. ``beta`` is a buffer set by the algorithm from its schedule.
+
+    :param n_feedback_heads: size of the ensemble (number of heads)
+    :param feedback_net_arch: layer sizes of the ensemble's shared base
+    :param feedback_head_arch: hidden layer sizes of each head
+    """
+
+    beta: th.Tensor
+    feedback_net: FeedbackEnsemble
+
+    def __init__(
+        self,
+        *args: Any,
+        n_feedback_heads: int = 5,
+        feedback_net_arch: list[int] | None = None,
+        feedback_head_arch: list[int] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self.n_feedback_heads = n_feedback_heads
+        self.feedback_net_arch = [64, 64] if feedback_net_arch is None else list(feedback_net_arch)
+        self.feedback_head_arch = [32] if feedback_head_arch is None else list(feedback_head_arch)
+        super().__init__(*args, **kwargs)
+
+    def make_feedback_net(self) -> FeedbackEnsemble:
+        features_extractor = self.make_features_extractor()  # type: ignore[attr-defined]
+        return FeedbackEnsemble(
+            self.observation_space,  # type: ignore[attr-defined]
+            self.action_space,  # type: ignore[attr-defined]
+            features_extractor=features_extractor,
+            features_dim=features_extractor.features_dim,
+            n_heads=self.n_feedback_heads,
+            net_arch=self.feedback_net_arch,
+            head_arch=self.feedback_head_arch,
+            activation_fn=self.activation_fn,  # type: ignore[attr-defined]
+            normalize_images=self.normalize_images,  # type: ignore[attr-defined]
+        ).to(self.device)  # type: ignore[attr-defined]
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        self.register_buffer("beta", th.tensor(0.5, device=self.device))  # type: ignore[attr-defined]
+
+    def feedback_log_probs(self, obs: PyTorchObs) -> th.Tensor | None:
+        """Log of pi_F, the ensemble's probability that each action is optimal; ``None`` before any feedback."""
+        if not self.has_feedback:
+            return None
+        return self.feedback_net.log_probs(obs)
+
+    def action_log_probs(self, obs: PyTorchObs) -> th.Tensor:
+        return shaped_log_probs(
+            self.q_values(obs),  # type: ignore[attr-defined]
+            self.feedback_log_probs(obs),
+            self.temperature.item(),  # type: ignore[attr-defined]
+            self.beta.item(),
+        )
+
+    def set_training_mode(self, mode: bool) -> None:
+        super().set_training_mode(mode)  # type: ignore[misc]
+        self.feedback_net.set_training_mode(mode)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            n_feedback_heads=self.n_feedback_heads,
+            feedback_net_arch=self.feedback_net_arch,
+            feedback_head_arch=self.feedback_head_arch,
+        )
+        return data

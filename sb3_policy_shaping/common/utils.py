@@ -1,0 +1,53 @@
+"""Small helpers shared by the algorithms."""
+
+import io
+import os
+import pathlib
+import tempfile
+from collections.abc import Callable
+from typing import Any
+
+
+def atomic_write(path: str | pathlib.Path | io.BufferedIOBase, write: Callable[[Any], None], suffix: str | None = None) -> None:
+    """
+    Write a file so that a crash or a Ctrl-C never leaves it half written: ``write`` fills a temporary file in the
+    same folder, which then replaces ``path`` in one step. A file object is passed to ``write`` as it is.
+
+    :param path: where to write (SB3's convention: ``suffix`` is added when the path has none)
+    :param write: function that writes the content to the file object it is given (it may close it)
+    :param suffix: extension added to a path that has none
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        write(path)
+        return
+    path = pathlib.Path(path)
+    if path.suffix == "" and suffix:
+        path = pathlib.Path(f"{path}.{suffix}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as file:
+            write(file)
+        with open(tmp_name, "rb") as written:
+            os.fsync(written.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+        raise
+
+
+def merge_policy_kwargs(policy_kwargs: dict[str, Any] | None, owner: str, **values: Any) -> dict[str, Any]:
+    """
+    Add an algorithm's settings to the policy's keyword arguments, refusing a key given in both places.
+
+    :param policy_kwargs: the user's ``policy_kwargs``
+    :param owner: name of the algorithm (for the error message)
+    :param values: the settings the algorithm passes on to its policy
+    """
+    merged = dict(policy_kwargs or {})
+    for key, value in values.items():
+        if key in merged and merged[key] != value:
+            raise ValueError(f"{key}: give it as an argument of {owner}, not in policy_kwargs")
+        merged[key] = value
+    return merged

@@ -1,0 +1,71 @@
+"""What a teacher is: anything that labels (observation, action) pairs as optimal (1) or not (0)."""
+
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import get_obs_shape
+
+
+@runtime_checkable
+class Teacher(Protocol):
+    """
+    A source of binary feedback: ``label(observations, actions)`` returns, for a batch of observations and the
+    action taken in each, 1 where the teacher finds the action optimal and 0 where not.
+    A teacher may also have an ``observation_space``; it is then checked against the environment's.
+    """
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray: ...
+
+
+class CallableTeacher:
+    """
+    A teacher made of a plain function ``fn(observations, actions) -> labels``.
+
+    :param fn: the labelling function
+    :param observation_space: the observation space it expects, if known (checked against the environment's)
+    """
+
+    def __init__(
+        self,
+        fn: Callable[[np.ndarray | dict[str, np.ndarray], np.ndarray], Any],
+        observation_space: spaces.Space | None = None,
+    ) -> None:
+        self.fn = fn
+        self.observation_space = observation_space
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        return np.asarray(self.fn(observations, actions), dtype=np.float32).reshape(-1)
+
+    def __repr__(self) -> str:
+        return f"CallableTeacher({self.fn!r})"
+
+
+def as_teacher(teacher: Any) -> Teacher:
+    """Return ``teacher`` if it has a ``label`` method, wrap it if it is a plain callable, else raise a ``TypeError``."""
+    if isinstance(teacher, Teacher):
+        return teacher
+    if callable(teacher):
+        return CallableTeacher(teacher)
+    raise TypeError(
+        f"teacher must have a label(observations, actions) method or be such a callable, got {type(teacher).__name__}"
+    )
+
+
+def check_teacher_observation_space(teacher: Teacher, observation_space: spaces.Space) -> None:
+    """
+    Raise a ``ValueError`` if the teacher declares an observation space whose shape differs from the environment's.
+
+    :param teacher: the teacher
+    :param observation_space: the environment's observation space
+    """
+    teacher_space = getattr(teacher, "observation_space", None)
+    if teacher_space is None or observation_space is None:
+        return
+    teacher_shape, env_shape = get_obs_shape(teacher_space), get_obs_shape(observation_space)
+    if teacher_shape != env_shape:
+        raise ValueError(
+            f"teacher: its observation shape {teacher_shape} differs from the environment's {env_shape}; "
+            "give a teacher trained on the same observations"
+        )

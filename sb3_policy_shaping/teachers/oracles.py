@@ -1,0 +1,126 @@
+"""Simulated teachers: a Q-value oracle made from a trained agent, and label noise of a given correctness."""
+
+import json
+import pathlib
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_policy_shaping.common.shaping import check_consistency
+from sb3_policy_shaping.teachers.base import Teacher, as_teacher
+
+ORACLE_DIR = pathlib.Path(__file__).parent / "data"
+REACHER_ORACLE_PATH = ORACLE_DIR / "reacher_oracle.zip"
+REACHER_ORACLE_CARD = ORACLE_DIR / "reacher_oracle.json"
+
+
+def model_q_values(model: BaseAlgorithm, observations: np.ndarray | dict[str, np.ndarray]) -> th.Tensor:
+    """
+    Q-values of every action for a batch of observations, from an SB3 DQN-like model (DQN, QR-DQN, the
+    algorithms of this package).
+
+    :param model: the trained model
+    :param observations: a batch of observations
+    :return: Q-values, shape (batch, n_actions)
+    """
+    policy = model.policy
+    obs_tensor, _ = policy.obs_to_tensor(observations)
+    with th.no_grad():
+        if hasattr(policy, "q_values"):
+            return policy.q_values(obs_tensor)
+        if hasattr(policy, "q_net"):
+            return policy.q_net(obs_tensor)
+        if hasattr(policy, "quantile_net"):
+            return policy.quantile_net(obs_tensor).mean(dim=1)
+    raise TypeError(f"cannot read Q-values from a {type(model).__name__}: it has no q_net or quantile_net")
+
+
+class QValueOracle:
+    """
+    The paper's simulated teacher: labels an action optimal (1) when its Q-value is within ``tolerance`` of the best,
+    ``Q(s, a) >= max_a' Q(s, a') - tolerance * |max_a' Q(s, a')|``, else 0.
+
+    :param model: a trained SB3 model with Q-values (DQN, QR-DQN, ...)
+    :param tolerance: relative tolerance (>= 0); the paper uses 2.5%
+    """
+
+    def __init__(self, model: BaseAlgorithm, tolerance: float = 0.025) -> None:
+        if not isinstance(model.action_space, spaces.Discrete):
+            raise ValueError(f"model: QValueOracle needs a Discrete action space, got {model.action_space}")
+        if not tolerance >= 0.0:
+            raise ValueError(f"tolerance must be >= 0, got {tolerance}")
+        self.model = model
+        self.tolerance = float(tolerance)
+        self.observation_space = model.observation_space
+
+    def q_values(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
+        """Q-values of the oracle's model, shape (batch, n_actions)."""
+        return model_q_values(self.model, observations).cpu().numpy()
+
+    def optimal_actions(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
+        """Boolean mask (batch, n_actions) of the actions the oracle calls optimal."""
+        q = self.q_values(observations)
+        best = q.max(axis=1, keepdims=True)
+        return q >= best - self.tolerance * np.abs(best)
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        optimal = self.optimal_actions(observations)
+        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        if len(actions) != len(optimal):
+            raise ValueError(f"got {len(actions)} actions for {len(optimal)} observations")
+        return optimal[np.arange(len(actions)), actions].astype(np.float32)
+
+    def __repr__(self) -> str:
+        return f"QValueOracle({type(self.model).__name__}, tolerance={self.tolerance})"
+
+
+class NoisyTeacher:
+    """
+    Flips each label of ``teacher`` with probability ``1 - correctness``, independently and reproducibly
+    (its own random generator, seeded by ``seed``).
+
+    :param teacher: the teacher whose labels are corrupted
+    :param correctness: P, the probability that a label is kept, in [0, 1]
+    :param seed: seed of the flips
+    """
+
+    def __init__(self, teacher: Teacher | Any, correctness: float = 1.0, seed: int | None = None) -> None:
+        self.teacher = as_teacher(teacher)
+        self.correctness = check_consistency(correctness, "correctness")
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.observation_space = getattr(self.teacher, "observation_space", None)
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        labels = np.asarray(self.teacher.label(observations, actions), dtype=np.float32).reshape(-1)
+        flip = self.rng.random(len(labels)) >= self.correctness
+        return np.where(flip, 1.0 - labels, labels).astype(np.float32)
+
+    def __repr__(self) -> str:
+        return f"NoisyTeacher({self.teacher!r}, correctness={self.correctness}, seed={self.seed})"
+
+
+def reacher_oracle_card() -> dict[str, Any]:
+    """What the bundled oracle is: how it was trained (seed, steps, reward) and the figures it reaches."""
+    return json.loads(REACHER_ORACLE_CARD.read_text())
+
+
+def load_reacher_oracle(tolerance: float = 0.025, device: th.device | str = "cpu") -> QValueOracle:
+    """
+    The oracle that ships with the package: a DQN trained on ``DiscreteSparseReacher-v0``
+    (see ``python -m sb3_policy_shaping.teachers.train_oracle``), as a ``QValueOracle``.
+
+    :param tolerance: the oracle's relative Q-value tolerance
+    :param device: where the DQN runs
+    """
+    from stable_baselines3 import DQN
+
+    if not REACHER_ORACLE_PATH.exists():
+        raise FileNotFoundError(
+            f"the bundled oracle {REACHER_ORACLE_PATH} is missing; train it with "
+            "`python -m sb3_policy_shaping.teachers.train_oracle`"
+        )
+    return QValueOracle(DQN.load(REACHER_ORACLE_PATH, device=device), tolerance=tolerance)
