@@ -122,31 +122,42 @@ class FeedbackTrainingCallback(BaseCallback):
         self.batch_size = None if batch_size is None else _check_positive_int(batch_size, "batch_size")
         self.n_trainings = 0
         self._next_training = 0
+        # Set by the model when a TeacherFeedbackCallback runs beside this one
+        self.teacher_feedback_stop: int | None = None
 
     def _init_callback(self) -> None:
         _feedback_model(self)
 
     @property
-    def _stop(self) -> int:
-        return _feedback_model(self).feedback_stop if self.feedback_stop is None else self.feedback_stop
+    def stop(self) -> int:
+        """
+        The time step at which feedback stops: this callback's ``feedback_stop`` if given, else that of the
+        ``TeacherFeedbackCallback`` that runs beside it, else the model's.
+        """
+        if self.feedback_stop is not None:
+            return self.feedback_stop
+        if self.teacher_feedback_stop is not None:
+            return self.teacher_feedback_stop
+        return _feedback_model(self).feedback_stop
 
-    def period(self, timestep: int) -> int:
-        """The training period in force at ``timestep``."""
-        return self.train_freq if timestep <= self._stop else self.train_freq_after_stop
+    def next_training(self, timestep: int) -> int:
+        """The first time step after ``timestep`` at which the feedback network is trained."""
+        stop = self.stop
+        candidate = (timestep // self.train_freq + 1) * self.train_freq
+        if candidate <= stop:
+            return candidate
+        return (max(timestep, stop) // self.train_freq_after_stop + 1) * self.train_freq_after_stop
 
     def _on_training_start(self) -> None:
-        # Continue the schedule where it was (learn(reset_num_timesteps=False) after a load)
-        period = self.period(self.num_timesteps)
-        self._next_training = (self.num_timesteps // period + 1) * period if self.num_timesteps else 0
+        # From step 0, or where the schedule was (learn(reset_num_timesteps=False) after a load)
+        self._next_training = self.next_training(self.num_timesteps) if self.num_timesteps else 0
 
     def _on_step(self) -> bool:
         if self.num_timesteps < self._next_training:
             return True
-        model = _feedback_model(self)
-        if model.train_feedback(self.gradient_steps, self.batch_size) is not None:
+        if _feedback_model(self).train_feedback(self.gradient_steps, self.batch_size) is not None:
             self.n_trainings += 1
-        period = self.period(self.num_timesteps)
-        self._next_training = (self.num_timesteps // period + 1) * period
+        self._next_training = self.next_training(self.num_timesteps)
         return True
 
 

@@ -71,12 +71,17 @@ class FeedbackMixin:
         callbacks = list(callback) if isinstance(callback, list) else ([] if callback is None else [callback])
         given = CallbackList([item for item in callbacks if isinstance(item, BaseCallback)])
         extra: list[BaseCallback] = []
-        has_teacher = find_callback(given, TeacherFeedbackCallback) is not None
-        if self.teacher is not None and not has_teacher:
-            extra.append(TeacherFeedbackCallback(self.teacher, self.feedback_stop, verbose=self.verbose))  # type: ignore[attr-defined]
-            has_teacher = True
-        if (has_teacher or len(self.feedback_buffer) > 0) and find_callback(given, FeedbackTrainingCallback) is None:
-            extra.append(FeedbackTrainingCallback(self.feedback_train_freq, self.feedback_train_freq_after_stop))
+        teacher_callback = find_callback(given, TeacherFeedbackCallback)
+        if self.teacher is not None and teacher_callback is None:
+            teacher_callback = TeacherFeedbackCallback(self.teacher, self.feedback_stop, verbose=self.verbose)  # type: ignore[attr-defined]
+            extra.append(teacher_callback)
+        has_teacher = teacher_callback is not None
+        training_callback = find_callback(given, FeedbackTrainingCallback)
+        if training_callback is None and (has_teacher or len(self.feedback_buffer) > 0):
+            training_callback = FeedbackTrainingCallback(self.feedback_train_freq, self.feedback_train_freq_after_stop)
+            extra.append(training_callback)
+        if isinstance(training_callback, FeedbackTrainingCallback) and isinstance(teacher_callback, TeacherFeedbackCallback):
+            training_callback.teacher_feedback_stop = teacher_callback.feedback_stop
         if not has_teacher and not self._logged_no_teacher:
             self._logged_no_teacher = True
             self.logger.log(  # type: ignore[attr-defined]

@@ -37,8 +37,9 @@ class MultiHeadLinear(nn.Module):
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         if x.dim() == 2:
-            return th.einsum("bi,hio->bho", x, self.weight) + self.bias
-        return th.einsum("bhi,hio->bho", x, self.weight) + self.bias
+            x = x.unsqueeze(1).expand(-1, self.n_heads, -1)
+        # (heads, batch, in) @ (heads, in, out) -> (batch, heads, out)
+        return th.baddbmm(self.bias.unsqueeze(1), x.transpose(0, 1), self.weight).transpose(0, 1)
 
     def extra_repr(self) -> str:
         return f"n_heads={self.n_heads}, in_features={self.in_features}, out_features={self.out_features}"
@@ -56,7 +57,7 @@ class FeedbackEnsemble(BaseModel):
     :param features_dim: number of features it outputs
     :param n_heads: number of heads of the ensemble (>= 1)
     :param net_arch: layer sizes of the shared base (after the features extractor)
-    :param head_arch: hidden layer sizes of each head (before its output layer)
+    :param head_arch: hidden layer sizes of each head before its output layer (default none: linear heads)
     :param activation_fn: activation function
     :param normalize_images: whether to divide images by 255
     """
@@ -80,25 +81,30 @@ class FeedbackEnsemble(BaseModel):
             raise ValueError(f"n_heads (the ensemble size) must be >= 1, got {n_heads}")
         self.n_heads = n_heads
         self.net_arch = [64, 64] if net_arch is None else list(net_arch)
-        self.head_arch = [32] if head_arch is None else list(head_arch)
+        self.head_arch = [] if head_arch is None else list(head_arch)
         self.activation_fn = activation_fn
         self.features_dim = features_dim
         self.n_actions = int(action_space.n)
         self.base = nn.Sequential(*create_mlp(features_dim, -1, self.net_arch, activation_fn))
         base_dim = self.net_arch[-1] if self.net_arch else features_dim
-        layers: list[nn.Module] = []
-        sizes = [base_dim, *self.head_arch]
+        # The first layer of the heads reads the shared base: one wide linear layer serves all heads at once
+        sizes = [*self.head_arch, self.n_actions]
+        layers: list[nn.Module] = [nn.Linear(base_dim, n_heads * sizes[0]), nn.Unflatten(1, (n_heads, sizes[0]))]
         for in_size, out_size in zip(sizes[:-1], sizes[1:]):
-            layers += [MultiHeadLinear(n_heads, in_size, out_size), activation_fn()]
-        layers.append(MultiHeadLinear(n_heads, sizes[-1], self.n_actions))
+            layers += [activation_fn(), MultiHeadLinear(n_heads, in_size, out_size)]
         self.heads = nn.Sequential(*layers)
+        # Called through .forward(): the module-call machinery costs more than these small layers on a CPU
+        self._layers = [*self.base, *self.heads]
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
         :param obs: a batch of observations
         :return: the logits of every head, shape (batch, n_heads, n_actions)
         """
-        return self.heads(self.base(self.extract_features(obs, self.features_extractor)))
+        x = self.extract_features(obs, self.features_extractor)
+        for layer in self._layers:
+            x = layer.forward(x)
+        return x
 
     def log_probs(self, obs: PyTorchObs) -> th.Tensor:
         """

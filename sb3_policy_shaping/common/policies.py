@@ -2,16 +2,18 @@
 
 from typing import Any
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
-from sb3_policy_shaping.common.shaping import boltzmann_log_probs, shaped_log_probs
-
-
-def sample_from_log_probs(log_probs: th.Tensor) -> th.Tensor:
-    """One action per row of ``log_probs`` (batch, n_actions), drawn with torch's random generator."""
-    return th.multinomial(log_probs.exp(), num_samples=1).reshape(-1)
+from sb3_policy_shaping.common.shaping import (
+    _log_softmax,
+    boltzmann_logits_np,
+    mean_log_sigmoid_np,
+    sample_from_logits,
+    shaped_logits_np,
+)
 
 
 class BoltzmannPolicyMixin:
@@ -33,15 +35,21 @@ class BoltzmannPolicyMixin:
         """Q-values of every action, shape (batch, n_actions)."""
         raise NotImplementedError
 
-    def action_log_probs(self, obs: PyTorchObs) -> th.Tensor:
-        """Log-probabilities of the policy's action distribution, shape (batch, n_actions)."""
-        return boltzmann_log_probs(self.q_values(obs), self.temperature.item())
+    def action_logits(self, obs: PyTorchObs) -> np.ndarray:
+        """
+        Unnormalised log-probabilities of the policy's action distribution, a float64 NumPy array (batch, n_actions).
+        (Action selection runs in NumPy: on a CPU, a few small NumPy operations cost less than their torch twins.)
+        """
+        return boltzmann_logits_np(self.q_values(obs).cpu().numpy().astype(np.float64), self.temperature.item())
+
+    def action_log_probs(self, obs: PyTorchObs) -> np.ndarray:
+        """Log-probabilities of the policy's action distribution, a float64 NumPy array (batch, n_actions)."""
+        return _log_softmax(self.action_logits(obs))
 
     def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        log_probs = self.action_log_probs(obs)
-        if deterministic:
-            return log_probs.argmax(dim=1).reshape(-1)
-        return sample_from_log_probs(log_probs)
+        logits = self.action_logits(obs)
+        # A CPU tensor: BasePolicy.predict moves it to NumPy at once
+        return th.from_numpy(logits.argmax(axis=1) if deterministic else sample_from_logits(logits))
 
 
 class FeedbackNetPolicyMixin:
@@ -110,7 +118,7 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
     ) -> None:
         self.n_feedback_heads = n_feedback_heads
         self.feedback_net_arch = [64, 64] if feedback_net_arch is None else list(feedback_net_arch)
-        self.feedback_head_arch = [32] if feedback_head_arch is None else list(feedback_head_arch)
+        self.feedback_head_arch = [] if feedback_head_arch is None else list(feedback_head_arch)
         super().__init__(*args, **kwargs)
 
     def make_feedback_net(self) -> FeedbackEnsemble:
@@ -131,23 +139,22 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
         super()._build(lr_schedule)
         self.register_buffer("beta", th.tensor(0.5, device=self.device))  # type: ignore[attr-defined]
 
-    def feedback_log_probs(self, obs: PyTorchObs) -> th.Tensor | None:
-        """Log of pi_F, the ensemble's probability that each action is optimal; ``None`` before any feedback."""
+    def feedback_log_probs(self, obs: PyTorchObs) -> np.ndarray | None:
+        """
+        Log of pi_F, the ensemble's mean probability that each action is optimal (float64 NumPy array, batch x
+        n_actions); ``None`` before any feedback.
+        """
         if not self.has_feedback:
             return None
-        return self.feedback_net.log_probs(obs)
+        return mean_log_sigmoid_np(self.feedback_net(obs).cpu().numpy().astype(np.float64))
 
-    def action_log_probs(self, obs: PyTorchObs) -> th.Tensor:
-        return shaped_log_probs(
-            self.q_values(obs),  # type: ignore[attr-defined]
+    def action_logits(self, obs: PyTorchObs) -> np.ndarray:
+        return shaped_logits_np(
+            self.q_values(obs).cpu().numpy().astype(np.float64),  # type: ignore[attr-defined]
             self.feedback_log_probs(obs),
             self.temperature.item(),  # type: ignore[attr-defined]
             self.beta.item(),
         )
-
-    def set_training_mode(self, mode: bool) -> None:
-        super().set_training_mode(mode)  # type: ignore[misc]
-        self.feedback_net.set_training_mode(mode)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

@@ -1,7 +1,9 @@
 """The equations of Deep Policy Shaping (section 3 of the paper), as plain functions on tensors."""
 
 import math
+from typing import TypeVar
 
+import numpy as np
 import torch as th
 from torch.nn import functional as F
 
@@ -51,59 +53,120 @@ def shaping_beta(t: float, attenuation: float) -> float:
     return 0.5 * math.exp(t * math.log(attenuation))
 
 
-def boltzmann_log_probs(q_values: th.Tensor, temperature: float) -> th.Tensor:
+ArrayOrTensor = TypeVar("ArrayOrTensor", np.ndarray, th.Tensor)
+
+
+def _to_numpy(values: np.ndarray | th.Tensor) -> np.ndarray:
+    if isinstance(values, th.Tensor):
+        return values.detach().cpu().numpy().astype(np.float64, copy=False)
+    return np.asarray(values, dtype=np.float64)
+
+
+def _like(result: np.ndarray, reference: ArrayOrTensor) -> ArrayOrTensor:
+    if isinstance(reference, th.Tensor):
+        return th.as_tensor(result, dtype=reference.dtype, device=reference.device)
+    return result
+
+
+def _log_softmax(logits: np.ndarray) -> np.ndarray:
+    # Rows hold at least one finite value; -inf entries (probability 0) stay -inf
+    shifted = logits - logits.max(axis=-1, keepdims=True)
+    return shifted - np.log(np.exp(shifted).sum(axis=-1, keepdims=True))
+
+
+def boltzmann_logits_np(q_values: np.ndarray, temperature: float) -> np.ndarray:
+    """
+    Unnormalised log-probabilities of ``softmax(Q / T)``: ``(Q - max Q) / T``, at most 0, finite or -inf for any
+    finite Q and T >= 1e-3 (float64 NumPy; the hot path of action selection).
+    """
+    return (q_values - q_values.max(axis=-1, keepdims=True)) / temperature
+
+
+def shaped_logits_np(q_values: np.ndarray, feedback_log_probs: np.ndarray | None, temperature: float, beta: float) -> np.ndarray:
+    """
+    Unnormalised log-probabilities of the shaped policy of eq. 5 (float64 NumPy; the hot path of action
+    selection): ``(Q - max Q) / T + log clamp(pi_F, 0.5 - beta, 0.5 + beta)``. Every row has an entry >= log(1e-30).
+    """
+    logits = boltzmann_logits_np(q_values, temperature)
+    if feedback_log_probs is None or beta <= 0.0:
+        return logits
+    low = math.log(max(0.5 - beta, _PROBABILITY_FLOOR))
+    return logits + np.clip(feedback_log_probs, low, math.log(0.5 + beta))
+
+
+def boltzmann_log_probs(q_values: ArrayOrTensor, temperature: float) -> ArrayOrTensor:
     """
     Log of the Boltzmann distribution ``softmax(Q / T)`` over the last dimension, without overflow for any finite Q.
 
-    :param q_values: Q-values, shape (..., n_actions)
+    :param q_values: Q-values, shape (..., n_actions), a NumPy array or a tensor
     :param temperature: T > 0
-    :return: log-probabilities, same shape
+    :return: log-probabilities, same shape and type
     """
-    # Subtracting the max first keeps Q / T finite or -inf (never +inf, never NaN) for T as small as 1e-3
-    shifted = q_values - q_values.max(dim=-1, keepdim=True).values
-    return F.log_softmax(shifted / temperature, dim=-1)
+    if not temperature > 0.0:
+        raise ValueError(f"temperature must be > 0, got {temperature}")
+    return _like(_log_softmax(boltzmann_logits_np(_to_numpy(q_values), temperature)), q_values)
 
 
 def shaped_log_probs(
-    q_values: th.Tensor, feedback_log_probs: th.Tensor | None, temperature: float, beta: float
-) -> th.Tensor:
+    q_values: ArrayOrTensor, feedback_log_probs: ArrayOrTensor | None, temperature: float, beta: float
+) -> ArrayOrTensor:
     """
     Log of the shaped policy of eq. 5, ``pi ∝ pi_R * clamp(pi_F, 0.5 - beta, 0.5 + beta)``, computed in log space.
 
-    :param q_values: Q-values, shape (..., n_actions)
+    :param q_values: Q-values, shape (..., n_actions), a NumPy array or a tensor
     :param feedback_log_probs: log of the probability that each action is optimal, same shape;
         ``None`` stands for no feedback (a uniform factor, so the result is the Boltzmann distribution)
     :param temperature: Boltzmann temperature T > 0
     :param beta: clamping half-width in [0, 0.5]
-    :return: normalised log-probabilities, same shape as ``q_values``
-    """
-    log_pi_r = boltzmann_log_probs(q_values, temperature)
-    if feedback_log_probs is None or beta <= 0.0:
-        return log_pi_r
-    low = math.log(max(0.5 - beta, _PROBABILITY_FLOOR))
-    high = math.log(0.5 + beta)
-    log_pi_f = feedback_log_probs.clamp(min=low, max=high)
-    return F.log_softmax(log_pi_r + log_pi_f, dim=-1)
-
-
-def shaped_action_probs(q_values: th.Tensor, feedback_probs: th.Tensor, temperature: float, beta: float) -> th.Tensor:
-    """
-    The shaped action distribution of eq. 5: ``pi ∝ softmax(Q / T) * clamp(pi_F, 0.5 - beta, 0.5 + beta)``.
-
-    Computed in log space: no NaN or overflow for any finite Q and any T >= 1e-3.
-
-    :param q_values: Q-values, shape (..., n_actions)
-    :param feedback_probs: probability that each action is optimal (pi_F), same shape, in [0, 1]
-    :param temperature: Boltzmann temperature T > 0
-    :param beta: clamping half-width in [0, 0.5]
-    :return: the action probabilities, same shape, summing to 1 over the last dimension
+    :return: normalised log-probabilities, same shape and type as ``q_values``
     """
     if not temperature > 0.0:
         raise ValueError(f"temperature must be > 0, got {temperature}")
     if not 0.0 <= beta <= 0.5:
         raise ValueError(f"beta must be in [0, 0.5], got {beta}")
-    feedback_log_probs = th.log(feedback_probs.clamp(min=_PROBABILITY_FLOOR, max=1.0))
-    return shaped_log_probs(q_values, feedback_log_probs, temperature, beta).exp()
+    feedback = None if feedback_log_probs is None else _to_numpy(feedback_log_probs)
+    return _like(_log_softmax(shaped_logits_np(_to_numpy(q_values), feedback, temperature, beta)), q_values)
+
+
+def shaped_action_probs(q_values: ArrayOrTensor, feedback_probs: ArrayOrTensor, temperature: float, beta: float) -> ArrayOrTensor:
+    """
+    The shaped action distribution of eq. 5: ``pi ∝ softmax(Q / T) * clamp(pi_F, 0.5 - beta, 0.5 + beta)``.
+
+    Computed in log space in float64: no NaN or overflow for any finite Q and any T >= 1e-3.
+
+    :param q_values: Q-values, shape (..., n_actions), a NumPy array or a tensor
+    :param feedback_probs: probability that each action is optimal (pi_F), same shape, in [0, 1]
+    :param temperature: Boltzmann temperature T > 0
+    :param beta: clamping half-width in [0, 0.5]
+    :return: the action probabilities, same shape and type as ``q_values``, summing to 1 over the last dimension
+    """
+    feedback = _to_numpy(feedback_probs)
+    if np.any((feedback < 0.0) | (feedback > 1.0)) or np.isnan(feedback).any():
+        raise ValueError("feedback_probs must be probabilities, in [0, 1]")
+    with np.errstate(divide="ignore"):
+        feedback_log_probs = np.log(np.maximum(feedback, _PROBABILITY_FLOOR))
+    return _like(np.exp(shaped_log_probs(_to_numpy(q_values), feedback_log_probs, temperature, beta)), q_values)
+
+
+def sample_from_logits(logits: np.ndarray) -> np.ndarray:
+    """
+    One action per row of ``logits`` (batch, n_actions), drawn with probabilities ``softmax(logits)`` by inverse
+    transform sampling with NumPy's global generator (which SB3 seeds with the model's ``seed``).
+
+    :param logits: unnormalised log-probabilities, at most 0 with some entry not far below (as those of
+        ``shaped_logits_np``), so that ``exp`` neither overflows nor underflows a whole row
+    :return: the actions, shape (batch,)
+    """
+    cumulative = np.cumsum(np.exp(logits), axis=-1)
+    uniform = np.random.random(cumulative.shape[:-1])[..., None] * cumulative[..., -1:]
+    return (cumulative > uniform).argmax(axis=-1)
+
+
+def mean_log_sigmoid_np(logits: np.ndarray) -> np.ndarray:
+    """Log of the mean over heads (axis 1) of ``sigmoid(logits)``, from logits of shape (batch, n_heads, n_actions)."""
+    log_sigmoid = -np.logaddexp(0.0, -logits)
+    top = log_sigmoid.max(axis=1, keepdims=True)
+    return (top + np.log(np.exp(log_sigmoid - top).mean(axis=1, keepdims=True))).squeeze(1)
 
 
 def consistency_loss(logits: th.Tensor, labels: th.Tensor, consistency: float) -> th.Tensor:

@@ -39,7 +39,7 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
     :param feedback_batch_size: minibatch size of the ensemble's training
     :param feedback_gradient_steps: gradient steps each time the ensemble is trained
     :param feedback_net_arch: layer sizes of the ensemble's shared base (default [64, 64])
-    :param feedback_head_arch: hidden layer sizes of each head (default [32])
+    :param feedback_head_arch: hidden layer sizes of each head (default none: linear heads)
     :param feedback_train_freq: train the ensemble every this many steps while feedback comes
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop``
     :param kwargs: the parameters of ``BoltzmannDQN`` (``learning_rate``, ``buffer_size``, ``temperature_initial``,

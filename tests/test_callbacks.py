@@ -1,0 +1,133 @@
+"""The feedback protocol of section 3.4: who is labelled when, and when the feedback network trains."""
+
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_policy_shaping import BoltzmannDQN, FeedbackTrainingCallback, PolicyShapingDQN, TeacherFeedbackCallback
+from sb3_policy_shaping.teachers import CallableTeacher
+
+from .conftest import first_action_teacher
+
+
+class RecordingTeacher(CallableTeacher):
+    def __init__(self) -> None:
+        super().__init__(first_action_teacher)
+        self.calls: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def label(self, observations, actions):
+        self.calls.append((np.array(observations), np.array(actions)))
+        return super().label(observations, actions)
+
+
+def record_trainings(model: PolicyShapingDQN) -> list[int]:
+    """Make ``model`` note the time step of every training of its feedback network (that had feedback)."""
+    trained_at: list[int] = []
+    train_feedback = model.train_feedback
+
+    def recording_train_feedback(*args, **kwargs):
+        loss = train_feedback(*args, **kwargs)
+        if loss is not None:
+            trained_at.append(model.num_timesteps)
+        return loss
+
+    model.train_feedback = recording_train_feedback
+    return trained_at
+
+
+def small_model(n_envs: int = 1, **kwargs) -> PolicyShapingDQN:
+    env = make_vec_env("CartPole-v1", n_envs=n_envs, seed=0)
+    return PolicyShapingDQN("MlpPolicy", env, learning_starts=50, buffer_size=2000, seed=0, **kwargs)
+
+
+def test_teacher_labels_every_step_until_feedback_stop():
+    teacher = RecordingTeacher()
+    model = small_model(teacher=teacher, feedback_stop=120)
+    observations = []
+
+    class ObsRecorder(BaseCallback):
+        def _on_step(self) -> bool:
+            observations.append(self.locals["actions"].copy())
+            return True
+
+    model.learn(300, callback=ObsRecorder())
+    assert len(model.feedback_buffer) == 120
+    assert sum(len(actions) for _, actions in teacher.calls) == 120
+    assert model.feedback_buffer.timesteps[:120].tolist() == list(range(120))
+    # The labelled actions are the actions taken at those steps
+    assert model.feedback_buffer.actions[:120].tolist() == np.concatenate(observations[:120]).tolist()
+    expected_labels = (model.feedback_buffer.actions[:120] == 0).astype(np.float32)
+    assert (model.feedback_buffer.labels[:120] == expected_labels).all()
+
+
+def test_teacher_sees_the_observation_the_action_was_taken_in():
+    teacher = RecordingTeacher()
+    model = small_model(teacher=teacher, feedback_stop=30)
+    seen = []
+
+    class LastObs(BaseCallback):
+        def _on_step(self) -> bool:
+            seen.append(self.model._last_obs.copy())
+            return True
+
+    # LastObs runs before the teacher's callback, both before the transition is stored
+    model.learn(30, callback=LastObs())
+    assert np.allclose(np.concatenate(seen)[:30], np.concatenate([obs for obs, _ in teacher.calls]))
+
+
+def test_training_schedule_every_10_then_every_50():
+    model = small_model(teacher=first_action_teacher, feedback_stop=200)
+    trained_at = record_trainings(model)
+    model.learn(500)
+    # From step 0 (the first step already has a label) every 10 steps while feedback comes, every 50 after
+    expected = [1, *range(10, 201, 10), *range(250, 501, 50)]
+    assert trained_at == expected
+    assert int(model.policy.feedback_updates.item()) == len(expected) * model.feedback_gradient_steps
+
+
+def test_schedules_with_several_envs():
+    model = small_model(n_envs=4, teacher=first_action_teacher, feedback_stop=100)
+    trained_at = record_trainings(model)
+    model.learn(400)
+    # Every env's step is labelled, up to the 100th time step
+    assert len(model.feedback_buffer) == 100
+    assert sorted(model.feedback_buffer.timesteps[:100].tolist()) == list(range(100))
+    # Time steps advance by 4: the first step that reaches each multiple of the period trains
+    assert trained_at == [4, 12, 20, 32, 40, 52, 60, 72, 80, 92, 100, 152, 200, 252, 300, 352, 400]
+
+
+def test_callbacks_passed_by_hand():
+    model = small_model()  # no teacher
+    teacher = TeacherFeedbackCallback(first_action_teacher, feedback_stop=60)
+    training = FeedbackTrainingCallback(train_freq=20, train_freq_after_stop=100, gradient_steps=2)
+    model.learn(260, callback=[teacher, training])
+    assert len(model.feedback_buffer) == 60
+    # The training callback follows the teacher callback's stop: 1, 20, 40, 60, then 100, 200
+    assert training.n_trainings == 6
+    assert int(model.policy.feedback_updates.item()) == 12
+
+
+def test_no_teacher_is_a_boltzmann_dqn():
+    model = small_model()
+    model.learn(200)
+    assert len(model.feedback_buffer) == 0
+    assert int(model.policy.feedback_updates.item()) == 0
+    assert not model.policy.has_feedback
+
+
+def test_callbacks_need_a_feedback_algorithm():
+    model = BoltzmannDQN("MlpPolicy", "CartPole-v1", learning_starts=10)
+    with pytest.raises(TypeError, match="feedback"):
+        model.learn(20, callback=TeacherFeedbackCallback(first_action_teacher))
+
+
+def test_callback_bad_input():
+    with pytest.raises(ValueError, match="feedback_stop"):
+        TeacherFeedbackCallback(first_action_teacher, feedback_stop=-1)
+    with pytest.raises(ValueError, match="train_freq"):
+        FeedbackTrainingCallback(train_freq=0)
+    with pytest.raises(ValueError, match="train_freq_after_stop"):
+        FeedbackTrainingCallback(train_freq_after_stop=-5)
+    with pytest.raises(TypeError, match="teacher"):
+        TeacherFeedbackCallback("not a teacher")
