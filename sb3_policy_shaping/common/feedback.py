@@ -57,7 +57,9 @@ class FeedbackMixin:
 
     def _setup_model(self) -> None:
         super()._setup_model()  # type: ignore[misc]
-        self.feedback_buffer = FeedbackBuffer(self.observation_space, self.action_space, self.device)  # type: ignore[attr-defined]
+        # A buffer may already be there: loaded with save(include=["feedback_buffer"])
+        if not isinstance(getattr(self, "feedback_buffer", None), FeedbackBuffer):
+            self.feedback_buffer = FeedbackBuffer(self.observation_space, self.action_space, self.device)  # type: ignore[attr-defined]
         self._check_teacher()
 
     def _check_teacher(self) -> None:

@@ -1,0 +1,69 @@
+"""Bad input gets a ValueError that names the parameter and its range, before any training."""
+
+import gymnasium as gym
+import pytest
+from stable_baselines3 import DQN
+
+from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
+from sb3_policy_shaping.teachers import QValueOracle
+
+from .conftest import first_action_teacher
+
+
+@pytest.mark.parametrize(
+    "kwargs,message",
+    [
+        (dict(consistency=1.5), r"consistency must be in \[0, 1\]"),
+        (dict(consistency=-0.1), r"consistency must be in \[0, 1\]"),
+        (dict(attenuation=1.0), r"attenuation must be in the open interval \(0, 1\)"),
+        (dict(attenuation=0.0), r"attenuation must be in the open interval \(0, 1\)"),
+        (dict(attenuation=-3.0), r"attenuation"),
+        (dict(temperature_initial=0.0), "temperature_initial must be > 0"),
+        (dict(temperature_final=-1.0), "temperature_final must be > 0"),
+        (dict(temperature_decay=0.0), "temperature_decay must be > 0"),
+        (dict(n_feedback_heads=0), "n_feedback_heads .* >= 1"),
+        (dict(feedback_stop=-1), "feedback_stop must be an integer >= 0"),
+        (dict(feedback_learning_rate=0.0), "feedback_learning_rate must be > 0"),
+        (dict(feedback_l2=-1e-3), "feedback_l2 must be >= 0"),
+        (dict(feedback_batch_size=0), "feedback_batch_size must be an integer >= 1"),
+        (dict(feedback_train_freq=0), "feedback_train_freq must be an integer >= 1"),
+        (dict(policy_kwargs=dict(n_feedback_heads=3)), "n_feedback_heads: give it as an argument"),
+    ],
+)
+def test_policy_shaping_dqn_bad_parameters(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        PolicyShapingDQN("MlpPolicy", "CartPole-v1", **kwargs)
+
+
+@pytest.mark.parametrize("algo", [BoltzmannDQN, PolicyShapingDQN])
+def test_temperatures_and_action_space(algo):
+    with pytest.raises(ValueError, match="temperature_initial must be > 0"):
+        algo("MlpPolicy", "CartPole-v1", temperature_initial=-5)
+    with pytest.raises(ValueError, match="action space must be Discrete"):
+        algo("MlpPolicy", "Pendulum-v1")
+
+
+def test_teacher_with_other_observations():
+    cartpole_oracle = QValueOracle(DQN("MlpPolicy", "CartPole-v1"))
+    with pytest.raises(ValueError, match=r"teacher: its observation shape \(4,\) differs from the environment's \(10,\)"):
+        PolicyShapingDQN("MlpPolicy", SPARSE_REACHER_ID, teacher=cartpole_oracle)
+
+
+def test_teacher_given_at_load_is_checked_before_training(tmp_path):
+    model = PolicyShapingDQN("MlpPolicy", SPARSE_REACHER_ID, teacher=first_action_teacher, learning_starts=10)
+    model.learn(20)
+    model.save(tmp_path / "dps")
+    cartpole_oracle = QValueOracle(DQN("MlpPolicy", "CartPole-v1"))
+    with pytest.raises(ValueError, match="teacher: its observation shape"):
+        PolicyShapingDQN.load(tmp_path / "dps", env=gym.make(SPARSE_REACHER_ID), teacher=cartpole_oracle)
+    # A teacher set by hand is checked when learn starts
+    loaded = PolicyShapingDQN.load(tmp_path / "dps", env=gym.make(SPARSE_REACHER_ID))
+    loaded.teacher = cartpole_oracle
+    with pytest.raises(ValueError, match="teacher: its observation shape"):
+        loaded.learn(20, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 20  # nothing ran
+
+
+def test_not_a_teacher():
+    with pytest.raises(TypeError, match="teacher must have a label"):
+        PolicyShapingDQN("MlpPolicy", "CartPole-v1", teacher="oracle")
