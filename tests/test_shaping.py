@@ -25,9 +25,7 @@ def likelihood(y: float, h: int, c: float) -> float:
 def test_consistency_loss_is_eq_3(consistency):
     logits = th.tensor([-3.0, -0.5, 0.0, 0.7, 4.0, 2.0])
     labels = th.tensor([1.0, 0.0, 1.0, 1.0, 0.0, 0.0])
-    expected = np.mean(
-        [-math.log(likelihood(float(th.sigmoid(z)), int(h), consistency)) for z, h in zip(logits, labels)]
-    )
+    expected = np.mean([-math.log(likelihood(float(th.sigmoid(z)), int(h), consistency)) for z, h in zip(logits, labels)])
     assert consistency_loss(logits, labels, consistency).item() == pytest.approx(expected, rel=1e-5)
 
 

@@ -92,7 +92,14 @@ class FeedbackMixin:
             )
         return super()._init_callback([*callbacks, *extra], progress_bar)  # type: ignore[misc]
 
-    def _feedback_loss(self, samples: FeedbackSamples) -> tuple[th.Tensor, dict[str, float]]:
+    def _feedback_loss(self, samples: FeedbackSamples, with_scalars: bool = False) -> tuple[th.Tensor, dict[str, float]]:
+        """
+        The loss of the feedback network on a batch of feedback.
+
+        :param samples: the batch
+        :param with_scalars: whether to also compute the diagnostics to log (``feedback/<name>``)
+        :return: the loss and the diagnostics (empty without ``with_scalars``)
+        """
         raise NotImplementedError
 
     def train_feedback(self, gradient_steps: int | None = None, batch_size: int | None = None) -> float | None:
@@ -112,9 +119,10 @@ class FeedbackMixin:
         policy.feedback_net.set_training_mode(True)
         losses = []
         scalars: dict[str, float] = {}
-        for _ in range(gradient_steps):
+        for step in range(gradient_steps):
             samples = self.feedback_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[attr-defined]
-            loss, scalars = self._feedback_loss(samples)
+            # The diagnostics to log cost as much as a gradient step: only on the last one
+            loss, scalars = self._feedback_loss(samples, with_scalars=step == gradient_steps - 1)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -199,17 +207,20 @@ class PolicyShapingMixin(FeedbackMixin):
         super()._log_schedules()  # type: ignore[misc]
         self.logger.record("shaping/beta", self.policy.beta.item())  # type: ignore[attr-defined]
 
-    def _feedback_loss(self, samples: FeedbackSamples) -> tuple[th.Tensor, dict[str, float]]:
+    def _feedback_loss(self, samples: FeedbackSamples, with_scalars: bool = False) -> tuple[th.Tensor, dict[str, float]]:
         logits = self.policy.feedback_net(samples.observations)  # type: ignore[attr-defined]
         n_heads = logits.shape[1]
         index = samples.actions.long().view(-1, 1, 1).expand(-1, n_heads, 1)
         labelled_logits = logits.gather(2, index).squeeze(2)
+        # Every head learns from every label (the heads differ by their initialisation)
         loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), self.consistency)
+        if not with_scalars:
+            return loss, {}
         with th.no_grad():
             probs = th.sigmoid(logits)
             ensemble_std = probs.std(dim=1).mean().item() if n_heads > 1 else 0.0
             mean_prob = mean_log_sigmoid(logits).exp()
-            accuracy = ((mean_prob.gather(1, samples.actions.long().view(-1, 1)).squeeze(1) > 0.5) == (samples.labels > 0.5))
+            accuracy = (mean_prob.gather(1, samples.actions.long().view(-1, 1)).squeeze(1) > 0.5) == (samples.labels > 0.5)
         return loss, {"ensemble_std": ensemble_std, "label_accuracy": accuracy.float().mean().item()}
 
 

@@ -1,11 +1,13 @@
 """The feedback networks: a shared base with several sigmoid heads (a "TreeNet" ensemble, section 3.2)."""
 
 import math
+from collections.abc import Callable
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_mlp
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
@@ -76,7 +78,9 @@ class FeedbackEnsemble(BaseModel):
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
     ) -> None:
-        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
         if n_heads < 1:
             raise ValueError(f"n_heads (the ensemble size) must be >= 1, got {n_heads}")
         self.n_heads = n_heads
@@ -95,6 +99,7 @@ class FeedbackEnsemble(BaseModel):
         self.heads = nn.Sequential(*layers)
         # Called through .forward(): the module-call machinery costs more than these small layers on a CPU
         self._layers = [*self.base, *self.heads]
+        self._numpy_layers: list[Callable[[np.ndarray], np.ndarray]] | None = None
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -104,6 +109,36 @@ class FeedbackEnsemble(BaseModel):
         x = self.extract_features(obs, self.features_extractor)
         for layer in self._layers:
             x = layer.forward(x)
+        return x
+
+    def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        # Moving or casting the parameters invalidates the NumPy views of them
+        self._numpy_layers = None
+        return super()._apply(*args, **kwargs)
+
+    @property
+    def has_numpy_forward(self) -> bool:
+        """Whether ``numpy_forward`` can be used: a flat Box observation, an MLP with ReLU or Tanh, on the CPU."""
+        return (
+            isinstance(self.features_extractor, FlattenExtractor)
+            and isinstance(self.observation_space, spaces.Box)
+            and self.activation_fn in _NUMPY_ACTIVATIONS
+            and all(parameter.device.type == "cpu" for parameter in self.parameters())
+        )
+
+    def numpy_forward(self, obs: np.ndarray) -> np.ndarray:
+        """
+        ``forward`` computed with NumPy on views of the (CPU) parameters, for acting: a few small matrix products
+        in NumPy cost far less than torch's per-operation overhead. Only when ``has_numpy_forward``.
+
+        :param obs: a batch of observations, shape (batch, *observation_shape)
+        :return: the logits of every head, shape (batch, n_heads, n_actions), float32
+        """
+        if self._numpy_layers is None:
+            self._numpy_layers = [_numpy_layer(layer) for layer in self._layers]
+        x = np.asarray(obs, dtype=np.float32).reshape(len(obs), -1)
+        for layer in self._numpy_layers:
+            x = layer(x)
         return x
 
     def log_probs(self, obs: PyTorchObs) -> th.Tensor:
@@ -137,3 +172,26 @@ def mean_log_sigmoid(logits: th.Tensor) -> th.Tensor:
     """
     n_heads = logits.shape[1]
     return th.logsumexp(nn.functional.logsigmoid(logits), dim=1) - math.log(n_heads)
+
+
+_NUMPY_ACTIVATIONS: dict[type[nn.Module], Callable[[np.ndarray], np.ndarray]] = {
+    nn.ReLU: lambda x: np.maximum(x, 0.0),
+    nn.Tanh: np.tanh,
+}
+
+
+def _numpy_layer(layer: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
+    """The NumPy twin of one layer of the ensemble, reading its parameters through views (no copies)."""
+    if isinstance(layer, nn.Linear):
+        weight_t, bias = layer.weight.detach().numpy().T, layer.bias.detach().numpy()
+        return lambda x: x @ weight_t + bias
+    if isinstance(layer, MultiHeadLinear):
+        weight, head_bias = layer.weight.detach().numpy(), layer.bias.detach().numpy()
+        # (heads, batch, in) @ (heads, in, out) -> (batch, heads, out)
+        return lambda x: np.matmul(x.transpose(1, 0, 2), weight).transpose(1, 0, 2) + head_bias
+    if isinstance(layer, nn.Unflatten):
+        sizes = tuple(layer.unflattened_size)
+        return lambda x: x.reshape(len(x), *sizes)
+    if type(layer) in _NUMPY_ACTIVATIONS:
+        return _NUMPY_ACTIVATIONS[type(layer)]
+    raise TypeError(f"no NumPy twin for {type(layer).__name__}")

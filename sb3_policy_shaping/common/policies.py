@@ -16,6 +16,14 @@ from sb3_policy_shaping.common.shaping import (
 )
 
 
+def make_adam(module: th.nn.Module, learning_rate: float, weight_decay: float) -> th.optim.Adam:
+    """Adam over ``module``'s parameters, fused where torch can (much cheaper for small networks on a CPU)."""
+    try:
+        return th.optim.Adam(module.parameters(), lr=learning_rate, weight_decay=weight_decay, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return th.optim.Adam(module.parameters(), lr=learning_rate, weight_decay=weight_decay)
+
+
 class BoltzmannPolicyMixin:
     """
     Makes a Q-value policy (SB3's ``DQNPolicy``, sb3-contrib's ``QRDQNPolicy``) act by Boltzmann exploration:
@@ -66,7 +74,7 @@ class FeedbackNetPolicyMixin:
     feedback_net: th.nn.Module
     feedback_updates: th.Tensor
 
-    def __init__(self, *args: Any, feedback_learning_rate: float = 1e-3, feedback_l2: float = 1e-4, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, feedback_learning_rate: float = 5e-3, feedback_l2: float = 1e-4, **kwargs: Any) -> None:
         self.feedback_learning_rate = feedback_learning_rate
         self.feedback_l2 = feedback_l2
         super().__init__(*args, **kwargs)
@@ -78,9 +86,7 @@ class FeedbackNetPolicyMixin:
         super()._build(lr_schedule)  # type: ignore[misc]
         self.feedback_net = self.make_feedback_net()
         # Adam's (coupled) weight decay adds wd * w to the gradient: the gradient of (wd / 2) ||w||^2
-        self.feedback_optimizer = th.optim.Adam(
-            self.feedback_net.parameters(), lr=self.feedback_learning_rate, weight_decay=2.0 * self.feedback_l2
-        )
+        self.feedback_optimizer = make_adam(self.feedback_net, self.feedback_learning_rate, 2.0 * self.feedback_l2)
         self.register_buffer("feedback_updates", th.tensor(0, dtype=th.long, device=self.device))  # type: ignore[attr-defined]
 
     @property
@@ -138,6 +144,13 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         self.register_buffer("beta", th.tensor(0.5, device=self.device))  # type: ignore[attr-defined]
+        self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
+
+    def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        result = super()._apply(*args, **kwargs)  # type: ignore[misc]
+        if hasattr(self, "feedback_net"):
+            self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
+        return result
 
     def feedback_log_probs(self, obs: PyTorchObs) -> np.ndarray | None:
         """
@@ -146,7 +159,11 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
         """
         if not self.has_feedback:
             return None
-        return mean_log_sigmoid_np(self.feedback_net(obs).cpu().numpy().astype(np.float64))
+        if isinstance(obs, th.Tensor) and self._feedback_numpy_forward:
+            logits = self.feedback_net.numpy_forward(obs.numpy())
+        else:
+            logits = self.feedback_net(obs).cpu().numpy()
+        return mean_log_sigmoid_np(logits.astype(np.float64))
 
     def action_logits(self, obs: PyTorchObs) -> np.ndarray:
         return shaped_logits_np(

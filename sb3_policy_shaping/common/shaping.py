@@ -82,7 +82,9 @@ def boltzmann_logits_np(q_values: np.ndarray, temperature: float) -> np.ndarray:
     return (q_values - q_values.max(axis=-1, keepdims=True)) / temperature
 
 
-def shaped_logits_np(q_values: np.ndarray, feedback_log_probs: np.ndarray | None, temperature: float, beta: float) -> np.ndarray:
+def shaped_logits_np(
+    q_values: np.ndarray, feedback_log_probs: np.ndarray | None, temperature: float, beta: float
+) -> np.ndarray:
     """
     Unnormalised log-probabilities of the shaped policy of eq. 5 (float64 NumPy; the hot path of action
     selection): ``(Q - max Q) / T + log clamp(pi_F, 0.5 - beta, 0.5 + beta)``. Every row has an entry >= log(1e-30).
@@ -128,7 +130,9 @@ def shaped_log_probs(
     return _like(_log_softmax(shaped_logits_np(_to_numpy(q_values), feedback, temperature, beta)), q_values)
 
 
-def shaped_action_probs(q_values: ArrayOrTensor, feedback_probs: ArrayOrTensor, temperature: float, beta: float) -> ArrayOrTensor:
+def shaped_action_probs(
+    q_values: ArrayOrTensor, feedback_probs: ArrayOrTensor, temperature: float, beta: float
+) -> ArrayOrTensor:
     """
     The shaped action distribution of eq. 5: ``pi ∝ softmax(Q / T) * clamp(pi_F, 0.5 - beta, 0.5 + beta)``.
 
@@ -163,10 +167,13 @@ def sample_from_logits(logits: np.ndarray) -> np.ndarray:
 
 
 def mean_log_sigmoid_np(logits: np.ndarray) -> np.ndarray:
-    """Log of the mean over heads (axis 1) of ``sigmoid(logits)``, from logits of shape (batch, n_heads, n_actions)."""
-    log_sigmoid = -np.logaddexp(0.0, -logits)
-    top = log_sigmoid.max(axis=1, keepdims=True)
-    return (top + np.log(np.exp(log_sigmoid - top).mean(axis=1, keepdims=True))).squeeze(1)
+    """
+    Log of the mean over heads (axis 1) of ``sigmoid(logits)``, from logits of shape (batch, n_heads, n_actions).
+    Exact down to probabilities of about 1e-35 (logits clipped to [-80, 80]), far below the clamping floor of
+    ``shaped_logits_np``.
+    """
+    probs = 1.0 / (1.0 + np.exp(-np.clip(logits, -80.0, 80.0)))
+    return np.log(probs.mean(axis=1))
 
 
 def consistency_loss(logits: th.Tensor, labels: th.Tensor, consistency: float) -> th.Tensor:

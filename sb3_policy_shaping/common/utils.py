@@ -8,7 +8,9 @@ from collections.abc import Callable
 from typing import Any
 
 
-def atomic_write(path: str | pathlib.Path | io.BufferedIOBase, write: Callable[[Any], None], suffix: str | None = None) -> None:
+def atomic_write(
+    path: str | pathlib.Path | io.BufferedIOBase, write: Callable[[Any], None], suffix: str | None = None
+) -> None:
     """
     Write a file so that a crash or a Ctrl-C never leaves it half written: ``write`` fills a temporary file in the
     same folder, which then replaces ``path`` in one step. A file object is passed to ``write`` as it is.

@@ -62,10 +62,10 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
         attenuation: float = 0.99999,
         feedback_stop: int = 10_000,
         n_feedback_heads: int = 5,
-        feedback_learning_rate: float = 1e-3,
+        feedback_learning_rate: float = 5e-3,
         feedback_l2: float = 1e-4,
-        feedback_batch_size: int = 64,
-        feedback_gradient_steps: int = 1,
+        feedback_batch_size: int = 256,
+        feedback_gradient_steps: int = 4,
         feedback_net_arch: list[int] | None = None,
         feedback_head_arch: list[int] | None = None,
         feedback_train_freq: int = 10,
@@ -76,7 +76,12 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
     ) -> None:
         self._init_policy_shaping(consistency, attenuation)
         self._init_feedback(
-            teacher, feedback_stop, feedback_batch_size, feedback_gradient_steps, feedback_train_freq, feedback_train_freq_after_stop
+            teacher,
+            feedback_stop,
+            feedback_batch_size,
+            feedback_gradient_steps,
+            feedback_train_freq,
+            feedback_train_freq_after_stop,
         )
         check_feedback_net_settings(n_feedback_heads, feedback_learning_rate, feedback_l2)
         policy_kwargs = merge_policy_kwargs(

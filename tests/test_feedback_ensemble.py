@@ -1,0 +1,103 @@
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from torch import nn
+
+from sb3_policy_shaping.common import FeedbackBuffer, FeedbackEnsemble
+from sb3_policy_shaping.common.feedback_ensemble import mean_log_sigmoid
+from sb3_policy_shaping.common.shaping import mean_log_sigmoid_np
+
+OBS_SPACE = spaces.Box(-1, 1, shape=(3, 2), dtype=np.float32)
+ACTION_SPACE = spaces.Discrete(4)
+
+
+def make_ensemble(**kwargs) -> FeedbackEnsemble:
+    extractor = FlattenExtractor(OBS_SPACE)
+    return FeedbackEnsemble(OBS_SPACE, ACTION_SPACE, extractor, extractor.features_dim, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(),
+        dict(n_heads=1, net_arch=[]),
+        dict(n_heads=3, net_arch=[16], head_arch=[8, 4]),
+        dict(n_heads=2, net_arch=[8, 8], head_arch=[6], activation_fn=nn.Tanh),
+    ],
+)
+def test_numpy_forward_is_forward(kwargs):
+    th.manual_seed(0)
+    ensemble = make_ensemble(**kwargs)
+    obs = np.random.default_rng(0).uniform(-1, 1, size=(7, 3, 2)).astype(np.float32)
+    assert ensemble.has_numpy_forward
+    with th.no_grad():
+        expected = ensemble(th.as_tensor(obs)).numpy()
+    assert expected.shape == (7, ensemble.n_heads, 4)
+    assert np.allclose(ensemble.numpy_forward(obs), expected, atol=1e-5)
+    # The NumPy views follow the parameters through training steps and load_state_dict
+    optimizer = th.optim.Adam(ensemble.parameters(), lr=0.1)
+    ensemble(th.as_tensor(obs)).sum().backward()
+    optimizer.step()
+    other = make_ensemble(**kwargs)
+    ensemble.load_state_dict(other.state_dict())
+    with th.no_grad():
+        assert np.allclose(ensemble.numpy_forward(obs), other(th.as_tensor(obs)).numpy(), atol=1e-5)
+
+
+def test_heads_differ_and_mean_log_sigmoid():
+    ensemble = make_ensemble(n_heads=5)
+    obs = th.rand(4, 3, 2)
+    with th.no_grad():
+        logits = ensemble(obs)
+    assert not th.allclose(logits[:, 0], logits[:, 1])
+    expected = th.sigmoid(logits).mean(dim=1).log()
+    assert th.allclose(mean_log_sigmoid(logits), expected, atol=1e-6)
+    assert np.allclose(mean_log_sigmoid_np(logits.double().numpy()), expected.double().numpy(), atol=1e-6)
+    extreme = np.array([[[-1e4, 1e4, 0.0]], [[-60.0, 60.0, 3.0]]]).transpose(1, 0, 2)
+    assert np.isfinite(mean_log_sigmoid_np(extreme)).all()
+
+
+def test_ensemble_size_must_be_positive():
+    with pytest.raises(ValueError, match="n_heads"):
+        make_ensemble(n_heads=0)
+
+
+def test_feedback_buffer_grows_and_samples():
+    buffer = FeedbackBuffer(OBS_SPACE, ACTION_SPACE, initial_capacity=2)
+    rng = np.random.default_rng(0)
+    observations = rng.uniform(size=(9, 3, 2)).astype(np.float32)
+    buffer.add(observations[:4], [0, 1, 2, 3], [1, 0, 0, 1], [0, 1, 2, 3])
+    buffer.add(observations[4:], [3, 3, 3, 3, 3], [1, 1, 1, 1, 0], 4)
+    assert len(buffer) == 9 and buffer.capacity >= 9
+    assert buffer.positive_rate == pytest.approx(6 / 9)
+    assert buffer.recent_positive_rate(5) == pytest.approx(4 / 5)
+    assert np.array_equal(buffer.observations[:9], observations)
+    samples = buffer.sample(64)
+    assert samples.observations.shape == (64, 3, 2)
+    # Each sampled observation goes with its own action and label
+    for obs, action, label in zip(samples.observations.numpy(), samples.actions.numpy(), samples.labels.numpy()):
+        index = int(np.argmax((observations == obs).all(axis=(1, 2))))
+        assert buffer.actions[index] == action and buffer.labels[index] == label
+
+
+def test_feedback_buffer_bad_input():
+    buffer = FeedbackBuffer(OBS_SPACE, ACTION_SPACE)
+    with pytest.raises(ValueError, match="empty"):
+        buffer.sample(4)
+    with pytest.raises(ValueError, match="labels must be 0 or 1"):
+        buffer.add(np.zeros((1, 3, 2)), [0], [0.5], 0)
+    with pytest.raises(ValueError, match="labels for"):
+        buffer.add(np.zeros((2, 3, 2)), [0, 1], [1], 0)
+    with pytest.raises(ValueError, match="Discrete"):
+        FeedbackBuffer(OBS_SPACE, spaces.Box(-1, 1, (2,)))
+
+
+def test_dict_feedback_buffer():
+    space = spaces.Dict({"a": spaces.Box(0, 1, (2,)), "b": spaces.Discrete(3)})
+    buffer = FeedbackBuffer(space, ACTION_SPACE)
+    buffer.add({"a": np.ones((2, 2)), "b": np.array([1, 2])}, [0, 1], [1, 0], 0)
+    samples = buffer.sample(5)
+    assert set(samples.observations) == {"a", "b"}
+    assert samples.observations["a"].shape == (5, 2)
