@@ -101,3 +101,17 @@ def test_dict_feedback_buffer():
     samples = buffer.sample(5)
     assert set(samples.observations) == {"a", "b"}
     assert samples.observations["a"].shape == (5, 2)
+
+
+@pytest.mark.parametrize("net_arch", [[64, 64], [], [5]])
+def test_numpy_q_values_are_the_q_network(net_arch):
+    from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN
+
+    for algo in (BoltzmannDQN, PolicyShapingDQN):
+        model = algo("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=net_arch), learning_starts=10, seed=0)
+        model.learn(50)
+        obs = th.as_tensor(np.random.default_rng(0).normal(size=(6, 4)).astype(np.float32))
+        with th.no_grad():
+            expected = model.policy.q_values(obs).numpy()
+        assert np.allclose(model.policy.q_values_numpy(obs), expected, atol=1e-5)
+        assert model.policy._q_numpy_forward is not None

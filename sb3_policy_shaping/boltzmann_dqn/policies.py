@@ -1,7 +1,8 @@
 import torch as th
-from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.dqn.policies import DQNPolicy
+from torch import nn
 
 from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin
 
@@ -14,6 +15,9 @@ class BoltzmannDQNPolicy(BoltzmannPolicyMixin, DQNPolicy):
 
     def q_values(self, obs: PyTorchObs) -> th.Tensor:
         return self.q_net(obs)
+
+    def _q_value_layers(self) -> tuple[BaseFeaturesExtractor, list[nn.Module]]:
+        return self.q_net.features_extractor, list(self.q_net.q_net)
 
 
 MlpPolicy = BoltzmannDQNPolicy

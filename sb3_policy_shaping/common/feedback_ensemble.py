@@ -7,44 +7,11 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
-
-class MultiHeadLinear(nn.Module):
-    """
-    ``n_heads`` independent linear layers applied at once.
-
-    Input of shape (batch, in_features) is shared by all heads; input of shape (batch, n_heads, in_features) gives
-    each head its own. Output: (batch, n_heads, out_features).
-
-    :param n_heads: number of heads
-    :param in_features: size of each input sample
-    :param out_features: size of each output sample
-    """
-
-    def __init__(self, n_heads: int, in_features: int, out_features: int) -> None:
-        super().__init__()
-        self.n_heads, self.in_features, self.out_features = n_heads, in_features, out_features
-        self.weight = nn.Parameter(th.empty(n_heads, in_features, out_features))
-        self.bias = nn.Parameter(th.empty(n_heads, out_features))
-        self.reset_parameters()
-
-    def reset_parameters(self) -> None:
-        # The same initialisation as nn.Linear, for each head independently
-        bound = 1.0 / math.sqrt(self.in_features) if self.in_features > 0 else 0.0
-        nn.init.uniform_(self.weight, -bound, bound)
-        nn.init.uniform_(self.bias, -bound, bound)
-
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        if x.dim() == 2:
-            x = x.unsqueeze(1).expand(-1, self.n_heads, -1)
-        # (heads, batch, in) @ (heads, in, out) -> (batch, heads, out)
-        return th.baddbmm(self.bias.unsqueeze(1), x.transpose(0, 1), self.weight).transpose(0, 1)
-
-    def extra_repr(self) -> str:
-        return f"n_heads={self.n_heads}, in_features={self.in_features}, out_features={self.out_features}"
+from sb3_policy_shaping.common.numpy_forward import MultiHeadLinear, has_numpy_twin, numpy_mlp
 
 
 class FeedbackEnsemble(BaseModel):
@@ -99,7 +66,7 @@ class FeedbackEnsemble(BaseModel):
         self.heads = nn.Sequential(*layers)
         # Called through .forward(): the module-call machinery costs more than these small layers on a CPU
         self._layers = [*self.base, *self.heads]
-        self._numpy_layers: list[Callable[[np.ndarray], np.ndarray]] | None = None
+        self._numpy_forward: Callable[[np.ndarray], np.ndarray] | None = None
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -113,33 +80,25 @@ class FeedbackEnsemble(BaseModel):
 
     def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
         # Moving or casting the parameters invalidates the NumPy views of them
-        self._numpy_layers = None
+        self._numpy_forward = None
         return super()._apply(*args, **kwargs)
 
     @property
     def has_numpy_forward(self) -> bool:
         """Whether ``numpy_forward`` can be used: a flat Box observation, an MLP with ReLU or Tanh, on the CPU."""
-        return (
-            isinstance(self.features_extractor, FlattenExtractor)
-            and isinstance(self.observation_space, spaces.Box)
-            and self.activation_fn in _NUMPY_ACTIVATIONS
-            and all(parameter.device.type == "cpu" for parameter in self.parameters())
-        )
+        return has_numpy_twin(self.features_extractor, self.observation_space, self._layers)
 
     def numpy_forward(self, obs: np.ndarray) -> np.ndarray:
         """
-        ``forward`` computed with NumPy on views of the (CPU) parameters, for acting: a few small matrix products
-        in NumPy cost far less than torch's per-operation overhead. Only when ``has_numpy_forward``.
+        ``forward`` computed with NumPy (see ``sb3_policy_shaping.common.numpy_forward``), for acting.
+        Only when ``has_numpy_forward``.
 
         :param obs: a batch of observations, shape (batch, *observation_shape)
         :return: the logits of every head, shape (batch, n_heads, n_actions), float32
         """
-        if self._numpy_layers is None:
-            self._numpy_layers = [_numpy_layer(layer) for layer in self._layers]
-        x = np.asarray(obs, dtype=np.float32).reshape(len(obs), -1)
-        for layer in self._numpy_layers:
-            x = layer(x)
-        return x
+        if self._numpy_forward is None:
+            self._numpy_forward = numpy_mlp(self._layers)
+        return self._numpy_forward(obs)
 
     def log_probs(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -172,26 +131,3 @@ def mean_log_sigmoid(logits: th.Tensor) -> th.Tensor:
     """
     n_heads = logits.shape[1]
     return th.logsumexp(nn.functional.logsigmoid(logits), dim=1) - math.log(n_heads)
-
-
-_NUMPY_ACTIVATIONS: dict[type[nn.Module], Callable[[np.ndarray], np.ndarray]] = {
-    nn.ReLU: lambda x: np.maximum(x, 0.0),
-    nn.Tanh: np.tanh,
-}
-
-
-def _numpy_layer(layer: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
-    """The NumPy twin of one layer of the ensemble, reading its parameters through views (no copies)."""
-    if isinstance(layer, nn.Linear):
-        weight_t, bias = layer.weight.detach().numpy().T, layer.bias.detach().numpy()
-        return lambda x: x @ weight_t + bias
-    if isinstance(layer, MultiHeadLinear):
-        weight, head_bias = layer.weight.detach().numpy(), layer.bias.detach().numpy()
-        # (heads, batch, in) @ (heads, in, out) -> (batch, heads, out)
-        return lambda x: np.matmul(x.transpose(1, 0, 2), weight).transpose(1, 0, 2) + head_bias
-    if isinstance(layer, nn.Unflatten):
-        sizes = tuple(layer.unflattened_size)
-        return lambda x: x.reshape(len(x), *sizes)
-    if type(layer) in _NUMPY_ACTIVATIONS:
-        return _NUMPY_ACTIVATIONS[type(layer)]
-    raise TypeError(f"no NumPy twin for {type(layer).__name__}")

@@ -1,12 +1,15 @@
 """Policy mixins: Boltzmann sampling over Q-values and the feedback ensemble that shapes it."""
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
+from sb3_policy_shaping.common.numpy_forward import has_numpy_twin, numpy_mlp
 from sb3_policy_shaping.common.shaping import (
     _log_softmax,
     boltzmann_logits_np,
@@ -34,6 +37,7 @@ class BoltzmannPolicyMixin:
     """
 
     temperature: th.Tensor
+    _q_numpy_forward: Callable[[np.ndarray], np.ndarray] | None = None
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)  # type: ignore[misc]
@@ -43,12 +47,33 @@ class BoltzmannPolicyMixin:
         """Q-values of every action, shape (batch, n_actions)."""
         raise NotImplementedError
 
+    def _q_value_layers(self) -> tuple[BaseFeaturesExtractor, list[th.nn.Module]] | None:
+        """The features extractor and the layers after it that give the Q-values, for a NumPy twin (None: none)."""
+        return None
+
+    def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        # Moving or casting the parameters invalidates the NumPy views of them
+        self._q_numpy_forward = None
+        self._q_numpy_checked = False
+        return super()._apply(*args, **kwargs)  # type: ignore[misc]
+
+    def q_values_numpy(self, obs: PyTorchObs) -> np.ndarray:
+        """``q_values`` as a float64 NumPy array, computed with NumPy when the Q-network is a CPU MLP."""
+        if not getattr(self, "_q_numpy_checked", False):
+            self._q_numpy_checked = True
+            network = self._q_value_layers()
+            if network is not None and has_numpy_twin(network[0], self.observation_space, network[1]):  # type: ignore[attr-defined]
+                self._q_numpy_forward = numpy_mlp(network[1])
+        if self._q_numpy_forward is not None and isinstance(obs, th.Tensor):
+            return self._q_numpy_forward(obs.numpy()).astype(np.float64)
+        return self.q_values(obs).cpu().numpy().astype(np.float64)
+
     def action_logits(self, obs: PyTorchObs) -> np.ndarray:
         """
         Unnormalised log-probabilities of the policy's action distribution, a float64 NumPy array (batch, n_actions).
         (Action selection runs in NumPy: on a CPU, a few small NumPy operations cost less than their torch twins.)
         """
-        return boltzmann_logits_np(self.q_values(obs).cpu().numpy().astype(np.float64), self.temperature.item())
+        return boltzmann_logits_np(self.q_values_numpy(obs), self.temperature.item())
 
     def action_log_probs(self, obs: PyTorchObs) -> np.ndarray:
         """Log-probabilities of the policy's action distribution, a float64 NumPy array (batch, n_actions)."""
@@ -167,7 +192,7 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
 
     def action_logits(self, obs: PyTorchObs) -> np.ndarray:
         return shaped_logits_np(
-            self.q_values(obs).cpu().numpy().astype(np.float64),  # type: ignore[attr-defined]
+            self.q_values_numpy(obs),  # type: ignore[attr-defined]
             self.feedback_log_probs(obs),
             self.temperature.item(),  # type: ignore[attr-defined]
             self.beta.item(),
