@@ -20,7 +20,7 @@ from sb3_policy_shaping.common.callbacks import (
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
 from sb3_policy_shaping.common.feedback_ensemble import mean_log_sigmoid
 from sb3_policy_shaping.common.shaping import check_attenuation, check_consistency, consistency_loss, shaping_beta
-from sb3_policy_shaping.common.utils import atomic_write
+from sb3_policy_shaping.common.utils import atomic_write, merge_policy_kwargs
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
 
 
@@ -44,7 +44,14 @@ class FeedbackMixin:
         feedback_gradient_steps: int,
         feedback_train_freq: int,
         feedback_train_freq_after_stop: int,
-    ) -> None:
+        policy_kwargs: dict[str, Any] | None,
+        **feedback_net_settings: Any,
+    ) -> dict[str, Any]:
+        """
+        Check and store the feedback settings; return the policy's keyword arguments with the feedback network's
+        settings (``feedback_learning_rate``, ``feedback_l2``, sizes) added.
+        """
+        check_feedback_net_settings(**feedback_net_settings)
         self.teacher = None if teacher is None else as_teacher(teacher)
         self.feedback_stop = _check_non_negative_int(feedback_stop, "feedback_stop")
         self.feedback_batch_size = _check_positive_int(feedback_batch_size, "feedback_batch_size")
@@ -54,6 +61,7 @@ class FeedbackMixin:
             feedback_train_freq_after_stop, "feedback_train_freq_after_stop"
         )
         self._logged_no_teacher = False
+        return merge_policy_kwargs(policy_kwargs, type(self).__name__, **feedback_net_settings)
 
     def _setup_model(self) -> None:
         super()._setup_model()  # type: ignore[misc]
@@ -224,11 +232,16 @@ class PolicyShapingMixin(FeedbackMixin):
         return loss, {"ensemble_std": ensemble_std, "label_accuracy": accuracy.float().mean().item()}
 
 
-def check_feedback_net_settings(n_heads: int, learning_rate: float, l2: float) -> None:
+def check_feedback_net_settings(
+    feedback_learning_rate: float, feedback_l2: float, n_feedback_heads: int = 1, **sizes: list[int] | None
+) -> None:
     """Raise a ``ValueError`` naming the parameter if a feedback network setting is out of range."""
-    if int(n_heads) != n_heads or n_heads < 1:
-        raise ValueError(f"n_feedback_heads (the ensemble size) must be an integer >= 1, got {n_heads}")
-    if not learning_rate > 0.0:
-        raise ValueError(f"feedback_learning_rate must be > 0, got {learning_rate}")
-    if not l2 >= 0.0:
-        raise ValueError(f"feedback_l2 must be >= 0, got {l2}")
+    if int(n_feedback_heads) != n_feedback_heads or n_feedback_heads < 1:
+        raise ValueError(f"n_feedback_heads (the ensemble size) must be an integer >= 1, got {n_feedback_heads}")
+    if not feedback_learning_rate > 0.0:
+        raise ValueError(f"feedback_learning_rate must be > 0, got {feedback_learning_rate}")
+    if not feedback_l2 >= 0.0:
+        raise ValueError(f"feedback_l2 must be >= 0, got {feedback_l2}")
+    for name, layer_sizes in sizes.items():
+        if layer_sizes is not None and any(int(size) != size or size < 1 for size in layer_sizes):
+            raise ValueError(f"{name} must be a list of layer sizes >= 1, got {layer_sizes}")

@@ -113,6 +113,19 @@ class FeedbackNetPolicyMixin:
         # Adam's (coupled) weight decay adds wd * w to the gradient: the gradient of (wd / 2) ||w||^2
         self.feedback_optimizer = make_adam(self.feedback_net, self.feedback_learning_rate, 2.0 * self.feedback_l2)
         self.register_buffer("feedback_updates", th.tensor(0, dtype=th.long, device=self.device))  # type: ignore[attr-defined]
+        self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
+
+    def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        result = super()._apply(*args, **kwargs)  # type: ignore[misc]
+        if hasattr(self, "feedback_net"):
+            self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
+        return result
+
+    def feedback_outputs_numpy(self, obs: PyTorchObs) -> np.ndarray:
+        """The feedback network's outputs, shape (batch, n_heads, n_actions), float64; with NumPy when it can."""
+        if isinstance(obs, th.Tensor) and self._feedback_numpy_forward:
+            return self.feedback_net.numpy_forward(obs.numpy()).astype(np.float64)
+        return self.feedback_net(obs).cpu().numpy().astype(np.float64)
 
     @property
     def has_feedback(self) -> bool:
@@ -169,13 +182,6 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         self.register_buffer("beta", th.tensor(0.5, device=self.device))  # type: ignore[attr-defined]
-        self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
-
-    def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        result = super()._apply(*args, **kwargs)  # type: ignore[misc]
-        if hasattr(self, "feedback_net"):
-            self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
-        return result
 
     def feedback_log_probs(self, obs: PyTorchObs) -> np.ndarray | None:
         """
@@ -184,11 +190,7 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
         """
         if not self.has_feedback:
             return None
-        if isinstance(obs, th.Tensor) and self._feedback_numpy_forward:
-            logits = self.feedback_net.numpy_forward(obs.numpy())
-        else:
-            logits = self.feedback_net(obs).cpu().numpy()
-        return mean_log_sigmoid_np(logits.astype(np.float64))
+        return mean_log_sigmoid_np(self.feedback_outputs_numpy(obs))
 
     def action_logits(self, obs: PyTorchObs) -> np.ndarray:
         return shaped_logits_np(

@@ -56,11 +56,12 @@ class RunResult:
 
 def algorithm_registry() -> dict[str, tuple[str, Callable[..., Any], bool]]:
     """``key -> (display name, class, uses feedback)`` for the algorithms runs can use."""
-    from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN
+    from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN, TamerDQN
 
     registry: dict[str, tuple[str, Callable[..., Any], bool]] = {
         "dqn": ("DQN (Boltzmann)", BoltzmannDQN, False),
         "dps": ("DPS", PolicyShapingDQN, True),
+        "tamer": ("DQN-TAMER", TamerDQN, True),
     }
     return registry
 

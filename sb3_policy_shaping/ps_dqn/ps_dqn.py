@@ -4,8 +4,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
-from sb3_policy_shaping.common.feedback import PolicyShapingMixin, check_feedback_net_settings
-from sb3_policy_shaping.common.utils import merge_policy_kwargs
+from sb3_policy_shaping.common.feedback import PolicyShapingMixin
 from sb3_policy_shaping.ps_dqn.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, PolicyShapingDQNPolicy
 from sb3_policy_shaping.teachers.base import Teacher
 
@@ -75,18 +74,14 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
         **kwargs: Any,
     ) -> None:
         self._init_policy_shaping(consistency, attenuation)
-        self._init_feedback(
+        policy_kwargs = self._init_feedback(
             teacher,
             feedback_stop,
             feedback_batch_size,
             feedback_gradient_steps,
             feedback_train_freq,
             feedback_train_freq_after_stop,
-        )
-        check_feedback_net_settings(n_feedback_heads, feedback_learning_rate, feedback_l2)
-        policy_kwargs = merge_policy_kwargs(
             policy_kwargs,
-            type(self).__name__,
             n_feedback_heads=n_feedback_heads,
             feedback_learning_rate=feedback_learning_rate,
             feedback_l2=feedback_l2,
