@@ -6,6 +6,7 @@ from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
 from sb3_policy_shaping.common.callbacks import FeedbackTrainingCallback, TeacherFeedbackCallback
 from sb3_policy_shaping.envs import SPARSE_REACHER_ID, DiscreteSparseReacherEnv, register_envs
 from sb3_policy_shaping.ps_dqn import PolicyShapingDQN
+from sb3_policy_shaping.ps_qrdqn import PolicyShapingQRDQN
 from sb3_policy_shaping.tamer_dqn import TamerDQN
 
 try:
@@ -21,6 +22,7 @@ __all__ = [
     "DiscreteSparseReacherEnv",
     "FeedbackTrainingCallback",
     "PolicyShapingDQN",
+    "PolicyShapingQRDQN",
     "TamerDQN",
     "TeacherFeedbackCallback",
     "__version__",

@@ -4,7 +4,7 @@ import gymnasium as gym
 import pytest
 from stable_baselines3 import DQN
 
-from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
+from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
 from sb3_policy_shaping.teachers import QValueOracle
 
 from .conftest import first_action_teacher
@@ -30,12 +30,16 @@ from .conftest import first_action_teacher
         (dict(policy_kwargs=dict(n_feedback_heads=3)), "n_feedback_heads: give it as an argument"),
     ],
 )
-def test_policy_shaping_dqn_bad_parameters(kwargs, message):
+@pytest.mark.parametrize("algo", [PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN])
+def test_feedback_algorithms_bad_parameters(algo, kwargs, message):
+    given = set(kwargs) | set(kwargs.get("policy_kwargs", {}))
+    if algo is TamerDQN and {"consistency", "n_feedback_heads"} & given:
+        pytest.skip("DQN-TAMER has no consistency and no ensemble")
     with pytest.raises(ValueError, match=message):
-        PolicyShapingDQN("MlpPolicy", "CartPole-v1", **kwargs)
+        algo("MlpPolicy", "CartPole-v1", **kwargs)
 
 
-@pytest.mark.parametrize("algo", [BoltzmannDQN, PolicyShapingDQN])
+@pytest.mark.parametrize("algo", [BoltzmannDQN, PolicyShapingDQN, TamerDQN, PolicyShapingQRDQN])
 def test_temperatures_and_action_space(algo):
     with pytest.raises(ValueError, match="temperature_initial must be > 0"):
         algo("MlpPolicy", "CartPole-v1", temperature_initial=-5)
@@ -43,10 +47,11 @@ def test_temperatures_and_action_space(algo):
         algo("MlpPolicy", "Pendulum-v1")
 
 
-def test_teacher_with_other_observations():
+@pytest.mark.parametrize("algo", [PolicyShapingDQN, TamerDQN, PolicyShapingQRDQN])
+def test_teacher_with_other_observations(algo):
     cartpole_oracle = QValueOracle(DQN("MlpPolicy", "CartPole-v1"))
     with pytest.raises(ValueError, match=r"teacher: its observation shape \(4,\) differs from the environment's \(10,\)"):
-        PolicyShapingDQN("MlpPolicy", SPARSE_REACHER_ID, teacher=cartpole_oracle)
+        algo("MlpPolicy", SPARSE_REACHER_ID, teacher=cartpole_oracle)
 
 
 def test_teacher_given_at_load_is_checked_before_training(tmp_path):

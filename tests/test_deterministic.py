@@ -4,12 +4,15 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
+from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
+from sb3_policy_shaping.common.feedback import FeedbackMixin
 from sb3_policy_shaping.teachers import NoisyTeacher
 
 
 def run(algo, seed: int, teacher_seed: int = 0, **kwargs):
-    if algo is PolicyShapingDQN:
+    if algo is PolicyShapingQRDQN:
+        kwargs["policy_kwargs"] = dict(n_quantiles=10)
+    if issubclass(algo, FeedbackMixin):
         from sb3_policy_shaping.teachers import load_reacher_oracle
 
         kwargs["teacher"] = NoisyTeacher(load_reacher_oracle(), correctness=0.75, seed=teacher_seed)
@@ -22,14 +25,14 @@ def run(algo, seed: int, teacher_seed: int = 0, **kwargs):
     return model, actions, parameters
 
 
-@pytest.mark.parametrize("algo", [BoltzmannDQN, PolicyShapingDQN])
+@pytest.mark.parametrize("algo", [BoltzmannDQN, PolicyShapingDQN, TamerDQN, PolicyShapingQRDQN])
 def test_same_seed_same_run(algo):
     first, first_actions, first_parameters = run(algo, seed=3)
     second, second_actions, second_parameters = run(algo, seed=3)
     assert (first_actions == second_actions).all()
     assert th.equal(first_parameters, second_parameters)
     assert (first.replay_buffer.actions[:400] == second.replay_buffer.actions[:400]).all()
-    if algo is PolicyShapingDQN:
+    if issubclass(algo, FeedbackMixin):
         assert (first.feedback_buffer.labels[:400] == second.feedback_buffer.labels[:400]).all()
     _, _, other_parameters = run(algo, seed=4)
     assert not th.equal(first_parameters, other_parameters)

@@ -1,6 +1,7 @@
 """Smoke tests in the style of sb3-contrib: every kind of environment, wrapper and option DQN supports."""
 
 import gymnasium as gym
+import torch as th
 import numpy as np
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
@@ -8,17 +9,21 @@ from stable_baselines3.common.envs import FakeImageEnv, SimpleMultiObsEnv
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecFrameStack, VecNormalize
 
-from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
+from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
+from sb3_policy_shaping.common.feedback import FeedbackMixin
 
 from .conftest import first_action_teacher
 
-ALGORITHMS = [BoltzmannDQN, PolicyShapingDQN]
+ALGORITHMS = [BoltzmannDQN, PolicyShapingDQN, TamerDQN, PolicyShapingQRDQN]
+FEEDBACK_ALGORITHMS = [PolicyShapingDQN, TamerDQN, PolicyShapingQRDQN]
 SMALL = dict(learning_starts=20, buffer_size=1000, batch_size=16, target_update_interval=50, seed=0)
 
 
 def algo_kwargs(algo, teacher=first_action_teacher, **kwargs):
-    if algo is PolicyShapingDQN:
+    if issubclass(algo, FeedbackMixin):
         kwargs.update(teacher=teacher, feedback_batch_size=16)
+    if algo is PolicyShapingQRDQN:
+        kwargs.setdefault("policy_kwargs", dict(n_quantiles=10))
     return {**SMALL, **kwargs}
 
 
@@ -29,8 +34,11 @@ def test_sparse_reacher(algo):
     assert model.num_timesteps == 200
 
 
-def test_default_call_without_teacher_runs():
-    PolicyShapingDQN("MlpPolicy", "CartPole-v1").learn(150)
+@pytest.mark.parametrize("algo", FEEDBACK_ALGORITHMS)
+def test_default_call_without_teacher_runs(algo):
+    model = algo("MlpPolicy", "CartPole-v1")
+    model.learn(150)
+    assert not model.policy.has_feedback
 
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
@@ -38,11 +46,11 @@ def test_image_observations(algo):
     env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1, discrete=True)
     model = algo("CnnPolicy", env, **algo_kwargs(algo, buffer_size=200))
     model.learn(60)
-    if algo is PolicyShapingDQN:
-        # The feedback ensemble learns from pixels with its own CNN
+    if issubclass(algo, FeedbackMixin):
+        # The feedback network learns from pixels with its own CNN
         extractor = model.policy.feedback_net.features_extractor
         assert type(extractor).__name__ == "NatureCNN"
-        assert extractor is not model.policy.q_net.features_extractor
+        assert all(extractor is not module for module in model.policy.children())
         assert model.policy.has_feedback
 
 
@@ -50,7 +58,7 @@ def test_image_observations(algo):
 def test_dict_observations(algo):
     model = algo("MultiInputPolicy", SimpleMultiObsEnv(random_start=True), **algo_kwargs(algo, buffer_size=200))
     model.learn(60)
-    if algo is PolicyShapingDQN:
+    if issubclass(algo, FeedbackMixin):
         assert type(model.policy.feedback_net.features_extractor).__name__ == "CombinedExtractor"
         assert len(model.feedback_buffer) == 60
 
@@ -60,16 +68,17 @@ def test_vec_normalize_and_n_steps(algo):
     env = VecNormalize(make_vec_env("CartPole-v1", n_envs=2, seed=0))
     model = algo("MlpPolicy", env, **algo_kwargs(algo, n_steps=3))
     model.learn(120)
-    if algo is PolicyShapingDQN:
+    if issubclass(algo, FeedbackMixin):
         # The buffer keeps the raw observations, as the replay buffer does
         stored = model.feedback_buffer.observations[: len(model.feedback_buffer)]
         assert np.abs(stored).max() < 5.0  # CartPole's raw range, not normalised
         model.train_feedback()
 
 
-def test_subproc_vec_env():
+@pytest.mark.parametrize("algo", FEEDBACK_ALGORITHMS)
+def test_subproc_vec_env(algo):
     env = make_vec_env("CartPole-v1", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
-    model = PolicyShapingDQN("MlpPolicy", env, **algo_kwargs(PolicyShapingDQN))
+    model = algo("MlpPolicy", env, **algo_kwargs(algo))
     model.learn(100)
     # Every env's step is labelled (the last rollout goes a little past 100 steps)
     assert len(model.feedback_buffer) == model.num_timesteps >= 100
@@ -136,29 +145,64 @@ def test_shaping_follows_the_feedback():
     assert 0.4 < (actions == 0).mean() < 0.6
 
 
-def test_tensorboard_scalars(tmp_path, reacher_oracle):
+COMMON_SCALARS = {
+    "shaping/temperature",
+    "feedback/labels",
+    "feedback/positive_rate",
+    "feedback/loss",
+    "feedback/teacher_agreement",
+    "rollout/ep_rew_mean",
+    "train/loss",
+}
+SCALARS = {
+    PolicyShapingDQN: {"shaping/beta", "feedback/ensemble_std"},
+    PolicyShapingQRDQN: {"shaping/beta", "feedback/ensemble_std"},
+    TamerDQN: {"tamer/alpha_h"},
+}
+
+
+@pytest.mark.parametrize("algo", FEEDBACK_ALGORITHMS)
+def test_tensorboard_scalars(tmp_path, reacher_oracle, algo):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    model = PolicyShapingDQN("MlpPolicy", SPARSE_REACHER_ID, teacher=reacher_oracle, tensorboard_log=str(tmp_path), **SMALL)
-    model.learn(400, tb_log_name="dps")
+    model = algo("MlpPolicy", SPARSE_REACHER_ID, tensorboard_log=str(tmp_path), **algo_kwargs(algo, teacher=reacher_oracle))
+    model.learn(400, tb_log_name="run")
     runs = list(tmp_path.iterdir())
-    assert [run.name for run in runs] == ["dps_1"]
+    assert [run.name for run in runs] == ["run_1"]
     events = EventAccumulator(str(runs[0]))
     events.Reload()
     tags = set(events.Tags()["scalars"])
-    expected = {
-        "shaping/temperature",
-        "shaping/beta",
-        "feedback/labels",
-        "feedback/positive_rate",
-        "feedback/loss",
-        "feedback/teacher_agreement",
-        "feedback/ensemble_std",
-        "rollout/ep_rew_mean",
-        "train/loss",
-    }
-    assert expected <= tags
+    assert COMMON_SCALARS | SCALARS[algo] <= tags
     labels = [event.value for event in events.Scalars("feedback/labels")]
     assert labels == sorted(labels) and labels[-1] == 400
     temperatures = [event.value for event in events.Scalars("shaping/temperature")]
     assert temperatures == sorted(temperatures, reverse=True)
+
+
+def test_tamer_alpha_schedule_and_human_reward():
+    """alpha_h = attenuation^t, alpha_q = 1 - alpha_h; H is regressed to +1 / -1 on the labelled actions."""
+    model = TamerDQN("MlpPolicy", "CartPole-v1", teacher=first_action_teacher, attenuation=0.999, feedback_stop=300, **SMALL)
+    model.learn(400)
+    assert model.policy.alpha_h.item() == pytest.approx(0.999**400)
+    obs = th.as_tensor(model.feedback_buffer.observations[:300])
+    with th.no_grad():
+        human_reward = model.policy.human_reward(obs).numpy()
+    # The teacher likes action 0 only: H(s, 0) near +1, H(s, 1) near -1 on the states it labelled
+    assert np.mean(np.abs(human_reward[:, 0] - 1.0)) < 0.25
+    assert np.mean(np.abs(human_reward[:, 1] + 1.0)) < 0.25
+    # The policy's logits are Boltzmann over alpha_q Q + alpha_h H
+    q = model.policy.q_values(obs).detach().numpy()
+    alpha_h, temperature = model.policy.alpha_h.item(), model.policy.temperature.item()
+    combined = ((1 - alpha_h) * q + alpha_h * human_reward) / temperature
+    expected = combined - combined.max(axis=1, keepdims=True)
+    assert np.allclose(model.policy.action_logits(obs), expected, atol=1e-4)
+
+
+def test_qrdqn_q_values_are_the_mean_of_the_quantiles():
+    model = PolicyShapingQRDQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(n_quantiles=7), **SMALL)
+    model.learn(60)
+    obs = th.as_tensor(np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32))
+    with th.no_grad():
+        quantiles = model.policy.quantile_net(obs)
+    assert quantiles.shape == (5, 7, 2)
+    assert np.allclose(model.policy.q_values_numpy(obs), quantiles.mean(dim=1).numpy(), atol=1e-5)

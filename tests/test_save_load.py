@@ -8,7 +8,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN
+from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
 from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQNPolicy
 from sb3_policy_shaping.ps_dqn import PolicyShapingDQNPolicy
 
@@ -175,3 +175,38 @@ def test_boltzmann_round_trip_predictions(tmp_path, algo):
     np.random.seed(5)
     second = loaded.predict(observations)[0]
     assert (first == second).all()
+
+
+@pytest.mark.parametrize("algo", [TamerDQN, PolicyShapingQRDQN])
+def test_sibling_round_trip(tmp_path, algo):
+    """Predictions, parameters (H / the ensemble), its optimizer and the schedules survive save/load."""
+    extra = dict(policy_kwargs=dict(n_quantiles=10)) if algo is PolicyShapingQRDQN else {}
+    model = algo(
+        "MlpPolicy",
+        "CartPole-v1",
+        teacher=first_action_teacher,
+        attenuation=0.999,
+        feedback_learning_rate=2e-3,
+        feedback_net_arch=[32],
+        seed=0,
+        **SMALL,
+        **extra,
+    )
+    model.learn(300)
+    observations = np.random.default_rng(3).normal(size=(12, 4)).astype(np.float32)
+    policy_state = state(model.policy)
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model")
+    assert_same_state(policy_state, state(loaded.policy))
+    assert loaded.policy.feedback_optimizer.param_groups[0]["lr"] == 2e-3
+    assert loaded.policy.feedback_net_arch == [32] and loaded.attenuation == 0.999
+    assert len(loaded.policy.feedback_optimizer.state_dict()["state"]) > 0
+    np.random.seed(1)
+    first = model.predict(observations)[0]
+    np.random.seed(1)
+    assert (loaded.predict(observations)[0] == first).all()
+    assert (loaded.predict(observations, deterministic=True)[0] == model.predict(observations, deterministic=True)[0]).all()
+    loaded.set_env(make_vec_env("CartPole-v1", n_envs=1))
+    loaded.learn(100, reset_num_timesteps=False)
+    schedule = loaded.policy.alpha_h if algo is TamerDQN else loaded.policy.beta
+    assert schedule.item() == pytest.approx((0.999**400) * (0.5 if algo is PolicyShapingQRDQN else 1.0))

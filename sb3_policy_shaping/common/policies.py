@@ -51,6 +51,10 @@ class BoltzmannPolicyMixin:
         """The features extractor and the layers after it that give the Q-values, for a NumPy twin (None: none)."""
         return None
 
+    def _q_values_from_twin(self, outputs: np.ndarray) -> np.ndarray:
+        """Q-values from the outputs of the NumPy twin of ``_q_value_layers`` (the identity for a Q-network)."""
+        return outputs
+
     def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
         # Moving or casting the parameters invalidates the NumPy views of them
         self._q_numpy_forward = None
@@ -65,7 +69,7 @@ class BoltzmannPolicyMixin:
             if network is not None and has_numpy_twin(network[0], self.observation_space, network[1]):  # type: ignore[attr-defined]
                 self._q_numpy_forward = numpy_mlp(network[1])
         if self._q_numpy_forward is not None and isinstance(obs, th.Tensor):
-            return self._q_numpy_forward(obs.numpy()).astype(np.float64)
+            return self._q_values_from_twin(self._q_numpy_forward(obs.numpy()).astype(np.float64))
         return self.q_values(obs).cpu().numpy().astype(np.float64)
 
     def action_logits(self, obs: PyTorchObs) -> np.ndarray:

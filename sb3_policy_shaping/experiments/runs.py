@@ -56,12 +56,15 @@ class RunResult:
 
 def algorithm_registry() -> dict[str, tuple[str, Callable[..., Any], bool]]:
     """``key -> (display name, class, uses feedback)`` for the algorithms runs can use."""
-    from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN, TamerDQN
+    from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
 
     registry: dict[str, tuple[str, Callable[..., Any], bool]] = {
         "dqn": ("DQN (Boltzmann)", BoltzmannDQN, False),
         "dps": ("DPS", PolicyShapingDQN, True),
         "tamer": ("DQN-TAMER", TamerDQN, True),
+        # QR-DQN with Boltzmann exploration, without and with DPS (a PolicyShapingQRDQN with no teacher is the former)
+        "qrdqn": ("QR-DQN (Boltzmann)", PolicyShapingQRDQN, False),
+        "ps_qrdqn": ("DPS on QR-DQN", PolicyShapingQRDQN, True),
     }
     return registry
 

@@ -1,0 +1,42 @@
+import numpy as np
+import torch as th
+from sb3_contrib.qrdqn.policies import QRDQNPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, NatureCNN
+from stable_baselines3.common.type_aliases import PyTorchObs
+from torch import nn
+
+from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, PolicyShapingPolicyMixin
+
+
+class PolicyShapingQRDQNPolicy(PolicyShapingPolicyMixin, BoltzmannPolicyMixin, QRDQNPolicy):
+    """
+    sb3-contrib's ``QRDQNPolicy`` acting by Boltzmann exploration over Q = the mean of the quantiles, shaped by a
+    feedback ensemble (eq. 5). Takes the parameters of ``QRDQNPolicy`` and those of ``PolicyShapingPolicyMixin``.
+    Without feedback it is a Boltzmann QR-DQN policy.
+    """
+
+    def q_values(self, obs: PyTorchObs) -> th.Tensor:
+        return self.quantile_net(obs).mean(dim=1)
+
+    def _q_value_layers(self) -> tuple[BaseFeaturesExtractor, list[nn.Module]]:
+        return self.quantile_net.features_extractor, list(self.quantile_net.quantile_net)
+
+    def _q_values_from_twin(self, outputs: np.ndarray) -> np.ndarray:
+        return outputs.reshape(len(outputs), self.n_quantiles, -1).mean(axis=1)
+
+
+MlpPolicy = PolicyShapingQRDQNPolicy
+
+
+class CnnPolicy(PolicyShapingQRDQNPolicy):
+    """``PolicyShapingQRDQNPolicy`` for image observations (a ``NatureCNN`` for the quantiles and the ensemble each)."""
+
+    def __init__(self, *args, features_extractor_class=NatureCNN, **kwargs) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+class MultiInputPolicy(PolicyShapingQRDQNPolicy):
+    """``PolicyShapingQRDQNPolicy`` for ``Dict`` observations (``CombinedExtractor`` features extractors)."""
+
+    def __init__(self, *args, features_extractor_class=CombinedExtractor, **kwargs) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
