@@ -1,9 +1,9 @@
 """Smoke tests in the style of sb3-contrib: every kind of environment, wrapper and option DQN supports."""
 
 import gymnasium as gym
-import torch as th
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import FakeImageEnv, SimpleMultiObsEnv
 from stable_baselines3.common.evaluation import evaluate_policy
