@@ -16,66 +16,26 @@ import os
 import pathlib
 import sys
 import time
-from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from sb3_policy_shaping.experiments import RunSpec, algorithm_registry, train_run
 
-@dataclass(frozen=True)
-class DemoRun:
-    algorithm: str
-    seed: int
-    steps: int
-    correctness: float
-    feedback_stop: int
-    tensorboard_log: str
+DEMO_ALGORITHMS = ("dqn", "dps", "tamer")
 
 
-def _algorithms() -> dict[str, Callable[..., Any]]:
-    from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN
-
-    algorithms: dict[str, Callable[..., Any]] = {"DQN (Boltzmann)": BoltzmannDQN, "DPS": PolicyShapingDQN}
-    try:
-        from sb3_policy_shaping import TamerDQN  # type: ignore[attr-defined]
-
-        algorithms["DQN-TAMER"] = TamerDQN
-    except ImportError:
-        pass
-    return algorithms
-
-
-def run_one(run: DemoRun) -> dict[str, Any]:
-    """Train one algorithm with one seed; return its reward curve and wall time."""
-    import torch as th
-
-    from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN
-    from sb3_policy_shaping.common.monitoring import RewardCurveCallback, area_under_curve
-    from sb3_policy_shaping.teachers import NoisyTeacher, load_reacher_oracle
-
-    th.set_num_threads(1)
-    algorithm = _algorithms()[run.algorithm]
-    kwargs: dict[str, Any] = {}
-    if algorithm is not BoltzmannDQN:
-        kwargs["teacher"] = NoisyTeacher(load_reacher_oracle(), correctness=run.correctness, seed=run.seed)
-        kwargs["feedback_stop"] = run.feedback_stop
-        if "consistency" in algorithm.__init__.__code__.co_varnames:
-            kwargs["consistency"] = run.correctness
-    model = algorithm("MlpPolicy", SPARSE_REACHER_ID, seed=run.seed, tensorboard_log=run.tensorboard_log, **kwargs)
-    curve = RewardCurveCallback()
-    start = time.perf_counter()
-    name = run.algorithm.split(" ")[0].replace("-", "_")
-    model.learn(run.steps, callback=curve, tb_log_name=f"{name}_seed{run.seed}")
-    wall_time = time.perf_counter() - start
-    cumulative = curve.cumulative_rewards
+def run_one(spec: RunSpec) -> dict[str, Any]:
+    """Train one run; return what the table and the plot need."""
+    result = train_run(spec)
+    name = algorithm_registry()[spec.algorithm][0]
     return {
-        "algorithm": run.algorithm,
-        "seed": run.seed,
-        "cumulative_rewards": cumulative,
-        "auc": area_under_curve(cumulative),
-        "wall_time": wall_time,
+        "algorithm": name,
+        "seed": spec.seed,
+        "cumulative_rewards": result.cumulative_rewards,
+        "auc": result.auc,
+        "wall_time": result.wall_time,
     }
 
 
@@ -158,12 +118,13 @@ def main(argv: list[str] | None = None) -> int:
     args.output.mkdir(parents=True, exist_ok=True)
     tensorboard_log = str(args.output / "tensorboard")
     runs = [
-        DemoRun(name, seed, args.steps, args.correctness, args.feedback_stop, tensorboard_log)
+        RunSpec(algorithm, seed, args.steps, args.correctness, args.feedback_stop, tensorboard_log=tensorboard_log)
         for seed in range(args.seeds)
-        for name in _algorithms()
+        for algorithm in DEMO_ALGORITHMS
     ]
+    algorithm_registry()  # import the algorithms before the workers fork
     print(
-        f"Training {len(runs)} runs ({len(_algorithms())} algorithms x {args.seeds} seeds) of {args.steps} steps "
+        f"Training {len(runs)} runs ({len(DEMO_ALGORITHMS)} algorithms x {args.seeds} seeds) of {args.steps} steps "
         f"on DiscreteSparseReacher-v0 with {args.workers} workers (P = C = {args.correctness})...",
         flush=True,
     )
