@@ -137,9 +137,10 @@ def test_save_exclude_and_include(tmp_path):
     assert len(loaded.feedback_buffer) == 150
 
 
-def test_save_is_atomic(tmp_path, monkeypatch):
+@pytest.mark.parametrize("algo", [BoltzmannDQN, PolicyShapingDQN])
+def test_save_is_atomic(tmp_path, monkeypatch, algo):
     """A crash in the middle of a save leaves the earlier file intact and no stray file behind."""
-    model = trained_dps()
+    model = trained_dps() if algo is PolicyShapingDQN else BoltzmannDQN("MlpPolicy", "CartPole-v1", **SMALL)
     path = tmp_path / "dps.zip"
     model.save(path)
     before = path.read_bytes()
@@ -152,7 +153,7 @@ def test_save_is_atomic(tmp_path, monkeypatch):
         model.save(path)
     assert path.read_bytes() == before
     assert sorted(os.listdir(tmp_path)) == ["dps.zip"]
-    PolicyShapingDQN.load(path)
+    algo.load(path)
 
 
 def test_save_to_a_file_object(tmp_path):

@@ -1,5 +1,8 @@
 """Boltzmann exploration for SB3's value-based off-policy algorithms (eq. 4 of the paper)."""
 
+import io
+import pathlib
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -9,6 +12,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_policy_shaping.common.shaping import boltzmann_temperature
+from sb3_policy_shaping.common.utils import atomic_write
 
 
 def check_positive(value: float, name: str) -> float:
@@ -89,6 +93,22 @@ class BoltzmannExplorationMixin:
     ) -> tuple[np.ndarray, np.ndarray]:
         # Sample the Boltzmann policy from step 0: no uniform warm-up before ``learning_starts``
         return super()._sample_action(0, action_noise, n_envs)  # type: ignore[misc]
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        Save the model as SB3 does, but atomically: a crash or a Ctrl-C during the save leaves any earlier file at
+        ``path`` intact (the content goes to a temporary file that then replaces it).
+
+        :param path: where to save (``.zip`` is added when the path has no extension), or a file object
+        :param exclude: names of parameters not to save, on top of the defaults
+        :param include: names of parameters to save that would otherwise be excluded
+        """
+        atomic_write(path, lambda file: super(BoltzmannExplorationMixin, self).save(file, exclude, include), suffix="zip")  # type: ignore[misc]
 
     def predict(
         self,

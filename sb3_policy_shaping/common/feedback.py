@@ -166,22 +166,6 @@ class FeedbackMixin:
         buffer.device = self.device  # type: ignore[attr-defined]
         self.feedback_buffer = buffer
 
-    def save(
-        self,
-        path: str | pathlib.Path | io.BufferedIOBase,
-        exclude: Any = None,
-        include: Any = None,
-    ) -> None:
-        """
-        Save the model (with its feedback network and optimizer) as SB3 does, but atomically: a crash or a Ctrl-C
-        during the save leaves any earlier file at ``path`` intact.
-
-        :param path: where to save (``.zip`` is added when the path has no extension)
-        :param exclude: names of parameters not to save, on top of the defaults
-        :param include: names of parameters to save that would otherwise be excluded
-        """
-        atomic_write(path, lambda file: super(FeedbackMixin, self).save(file, exclude, include), suffix="zip")  # type: ignore[misc]
-
     def _excluded_save_params(self) -> list[str]:
         # The teacher may be a person behind a GUI; the buffer is saved on its own, like the replay buffer
         return [*super()._excluded_save_params(), "teacher", "feedback_buffer"]  # type: ignore[misc]
