@@ -21,6 +21,8 @@ class RunSpec:
     :param hyperparameters: extra keyword arguments of the algorithm (e.g. ``feedback_learning_rate``)
     :param env_id: the task
     :param tensorboard_log: TensorBoard folder, if any
+    :param experiment: the experiment of a sweep it belongs to ("best", "average"), if any
+    :param setting: index of its hyper-parameter setting in the experiment
     """
 
     algorithm: str
@@ -31,10 +33,29 @@ class RunSpec:
     hyperparameters: tuple[tuple[str, Any], ...] = ()
     env_id: str = "DiscreteSparseReacher-v0"
     tensorboard_log: str | None = None
+    experiment: str = ""
+    setting: int = 0
 
     @property
     def name(self) -> str:
         return f"{self.algorithm}_P{self.correctness}_seed{self.seed}"
+
+    @property
+    def run_id(self) -> str:
+        """A name unique within a sweep, safe as a file name."""
+        prefix = f"{self.experiment}-" if self.experiment else ""
+        return f"{prefix}{self.algorithm}-P{self.correctness:g}-setting{self.setting}-seed{self.seed}"
+
+    def to_dict(self) -> dict[str, Any]:
+        data = dataclasses.asdict(self)
+        data["hyperparameters"] = dict(self.hyperparameters)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "RunSpec":
+        data = dict(data)
+        data["hyperparameters"] = tuple(sorted(dict(data.get("hyperparameters", {})).items()))
+        return cls(**data)
 
 
 @dataclasses.dataclass
@@ -42,6 +63,7 @@ class RunResult:
     spec: RunSpec
     cumulative_rewards: np.ndarray
     wall_time: float
+    model: Any = None
 
     @property
     def auc(self) -> float:
@@ -69,8 +91,13 @@ def algorithm_registry() -> dict[str, tuple[str, Callable[..., Any], bool]]:
     return registry
 
 
-def train_run(spec: RunSpec) -> RunResult:
-    """Train one run (one torch thread) and return its cumulative reward at every step."""
+def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:
+    """
+    Train one run (one torch thread) and return its cumulative reward at every step.
+
+    :param spec: the run
+    :param keep_model: return the trained model too (``result.model``)
+    """
     import torch as th
 
     from sb3_policy_shaping.common.monitoring import RewardCurveCallback
@@ -88,7 +115,7 @@ def train_run(spec: RunSpec) -> RunResult:
     curve = RewardCurveCallback()
     start = time.perf_counter()
     model.learn(spec.steps, callback=curve, tb_log_name=spec.name)
-    return RunResult(spec, curve.cumulative_rewards, time.perf_counter() - start)
+    return RunResult(spec, curve.cumulative_rewards, time.perf_counter() - start, model if keep_model else None)
 
 
 def _parameters(algorithm: Callable[..., Any]) -> set[str]:

@@ -1,0 +1,214 @@
+"""
+sb3-policy-shaping: the paper's experiments from the command line.
+
+    sb3-policy-shaping train --algorithm dps --correctness 0.75 --steps 100000
+    sb3-policy-shaping sweep --scale demo --output runs/demo          # run it again to resume
+    sb3-policy-shaping report --output runs/demo
+    sb3-policy-shaping train-oracle --steps 200000
+
+(also ``python -m sb3_policy_shaping ...``). ``<command> --help`` explains every option.
+"""
+
+import argparse
+import json
+import pathlib
+import sys
+from typing import Any
+
+from sb3_policy_shaping.experiments.protocol import EXPERIMENTS, PAPER_RANGES, SCALES, Protocol
+from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _hyperparameters(pairs: list[str]) -> dict[str, Any]:
+    values = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise SystemExit(f"--hp: expected NAME=VALUE, got {pair!r}")
+        name, value = pair.split("=", 1)
+        values[name] = _parse_value(value)
+    return values
+
+
+def command_train(args: argparse.Namespace) -> int:
+    from sb3_policy_shaping.experiments.runs import train_run
+
+    hyperparameters = _hyperparameters(args.hp)
+    if args.consistency is not None:
+        hyperparameters["consistency"] = args.consistency
+    spec = RunSpec(
+        args.algorithm,
+        seed=args.seed,
+        steps=args.steps,
+        correctness=args.correctness,
+        feedback_stop=args.feedback_stop,
+        hyperparameters=tuple(sorted(hyperparameters.items())),
+        tensorboard_log=args.tensorboard_log,
+    )
+    result = train_run(spec, keep_model=args.save is not None)
+    print(
+        f"{algorithm_registry()[args.algorithm][0]}, P = {args.correctness}, seed {args.seed}: "
+        f"cumulative reward {result.final_reward:.0f}, AUC {result.auc:.6g}, {result.wall_time:.0f} s "
+        f"({args.steps / result.wall_time:.0f} steps/s)"
+    )
+    if args.save is not None:
+        result.model.save(args.save)
+        print(f"model saved to {args.save}")
+    return 0
+
+
+def protocol_from_args(args: argparse.Namespace) -> Protocol:
+    settings: dict[str, Any] = dict(SCALES[args.scale])
+    for name in ("steps", "feedback_stop", "best_settings", "best_runs", "average_settings", "seed"):
+        value = getattr(args, name)
+        if value is not None:
+            settings[name] = value
+    if args.correctness:
+        settings["correctness"] = tuple(args.correctness)
+    if args.algorithms:
+        settings["algorithms"] = tuple(args.algorithms)
+    if args.experiments:
+        settings["experiments"] = tuple(args.experiments)
+    return Protocol(**settings)
+
+
+def command_sweep(args: argparse.Namespace) -> int:
+    from sb3_policy_shaping.experiments.report import write_report
+    from sb3_policy_shaping.experiments.store import ResultStore
+    from sb3_policy_shaping.experiments.sweep import run_sweep
+
+    try:
+        protocol = protocol_from_args(args)
+    except ValueError as error:
+        raise SystemExit(f"sweep: {error}") from error
+    store = ResultStore(args.output)
+    stored = store.read_protocol()
+    if stored is not None and stored != protocol.as_dict():
+        raise SystemExit(
+            f"--output: {args.output} holds a sweep with another protocol ({args.output}/protocol.json); "
+            "give the same options to resume it, or another folder"
+        )
+    store.write_protocol(protocol.as_dict())
+    specs = protocol.all_runs()
+    print(f"{len(specs)} runs of {protocol.steps} steps ({', '.join(protocol.experiments)}) into {args.output}")
+    counts = run_sweep(specs, store, backend=args.backend, workers=args.workers, address=args.address, progress=not args.quiet)
+    print(f"{counts['ok']} runs done, {counts['error']} crashed, {counts['skipped']} already done before")
+    if not args.no_report:
+        _print_report(write_report(store, protocol))
+    return 1 if counts["error"] else 0
+
+
+def command_report(args: argparse.Namespace) -> int:
+    from sb3_policy_shaping.experiments.report import write_report
+    from sb3_policy_shaping.experiments.store import ResultStore
+
+    store = ResultStore(args.output)
+    stored = store.read_protocol()
+    if stored is None:
+        raise SystemExit(f"--output: no sweep in {args.output} (no protocol.json)")
+    stored["ranges"] = tuple((name, tuple(bounds)) for name, bounds in stored["ranges"].items())
+    for name in ("algorithms", "correctness", "experiments"):
+        stored[name] = tuple(stored[name])
+    written = write_report(store, Protocol(**stored), args.report_dir)
+    _print_report(written)
+    return 0
+
+
+def _print_report(written: dict[str, Any]) -> None:
+    from sb3_policy_shaping.experiments.report import to_markdown
+
+    for name, rows in written["tables"].items():
+        title = "Best settings (section 4.1)" if name == "best_settings" else f"Table 1, experiment '{name}'"
+        print(f"\n{title}:\n{to_markdown(rows)}")
+    missing, failed = written["missing"]["missing"], written["missing"]["failed"]
+    if missing or failed:
+        print(f"Incomplete: {len(missing)} runs missing, {len(failed)} crashed (run the sweep again to resume):")
+        for line in (missing + failed)[:20]:
+            print(f"  {line}")
+    print("Written: " + ", ".join(written["files"]))
+
+
+def command_train_oracle(args: argparse.Namespace) -> int:
+    from sb3_policy_shaping.teachers.train_oracle import main as train_oracle_main
+
+    return train_oracle_main(args.oracle_args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sb3-policy-shaping", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    algorithms = list(algorithm_registry())
+
+    train = commands.add_parser("train", help="one run of one algorithm on the sparse Reacher")
+    train.add_argument(
+        "--algorithm", choices=algorithms, default="dps", help="dqn = Boltzmann DQN, dps, tamer, qrdqn, ps_qrdqn"
+    )
+    train.add_argument("--steps", type=int, default=100_000, help="training steps (default: 100000)")
+    train.add_argument("--seed", type=int, default=0, help="seed of the agent and of the label noise (default: 0)")
+    train.add_argument("--correctness", type=float, default=1.0, help="P, the oracle's label correctness (default: 1.0)")
+    train.add_argument("--consistency", type=float, default=None, help="C for DPS (default: C = P)")
+    train.add_argument("--feedback-stop", type=int, default=10_000, help="steps with feedback (default: 10000)")
+    train.add_argument("--hp", nargs="*", default=[], metavar="NAME=VALUE", help="more algorithm arguments (JSON values)")
+    train.add_argument("--tensorboard-log", default=None, help="TensorBoard folder (default: none)")
+    train.add_argument("--save", default=None, help="save the trained model there")
+    train.set_defaults(handler=command_train)
+
+    sweep = commands.add_parser(
+        "sweep",
+        help="an experiment of the paper: random search, runs in parallel, then the report",
+        description="Run the protocol of section 3.4 (resumable: run the same command again) and write its report.",
+    )
+    sweep.add_argument(
+        "--scale", choices=list(SCALES), default="demo", help="preset counts: smoke, demo or paper (default: demo)"
+    )
+    sweep.add_argument("--output", type=pathlib.Path, default=pathlib.Path("runs/sweep"), help="the sweep's folder")
+    sweep.add_argument("--steps", type=int, default=None, help="override: training steps per run")
+    sweep.add_argument("--feedback-stop", type=int, default=None, help="override: steps with feedback")
+    sweep.add_argument("--best-settings", type=int, default=None, help="override: settings of the 'best' experiment")
+    sweep.add_argument("--best-runs", type=int, default=None, help="override: runs per setting of the 'best' experiment")
+    sweep.add_argument("--average-settings", type=int, default=None, help="override: settings of the 'average' experiment")
+    sweep.add_argument(
+        "--correctness", type=float, nargs="+", default=None, help="override: values of P (default: 1.0 0.75 0.6)"
+    )
+    sweep.add_argument(
+        "--algorithms", nargs="+", choices=algorithms, default=None, help="override: feedback algorithms (default: dps tamer)"
+    )
+    sweep.add_argument("--experiments", nargs="+", choices=EXPERIMENTS, default=None, help="override: best and/or average")
+    sweep.add_argument("--seed", type=int, default=None, help="override: seed of the random search and first run seed")
+    sweep.add_argument("--backend", choices=["local", "ray"], default="local", help="local processes or Ray tasks")
+    sweep.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray instance)")
+    sweep.add_argument("--workers", type=int, default=None, help="local processes (default: one per core)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.add_argument("--no-report", action="store_true", help="do not write the report at the end")
+    sweep.set_defaults(handler=command_sweep)
+    ranges = ", ".join(f"{name} [{low:g}, {high:g}]" for name, (low, high) in PAPER_RANGES.items())
+    sweep.epilog = f"Hyper-parameters are drawn log-uniformly: {ranges}. Scales: " + "; ".join(
+        f"{name}: {values}" for name, values in SCALES.items()
+    )
+
+    report = commands.add_parser("report", help="Table 1, the best settings and Figure 3 from a sweep's results")
+    report.add_argument("--output", type=pathlib.Path, default=pathlib.Path("runs/sweep"), help="the sweep's folder")
+    report.add_argument("--report-dir", type=pathlib.Path, default=None, help="where to write (default: <output>/report)")
+    report.set_defaults(handler=command_report)
+
+    oracle = commands.add_parser("train-oracle", help="train the bundled oracle again (see its own --help)", add_help=False)
+    oracle.add_argument("oracle_args", nargs=argparse.REMAINDER)
+    oracle.set_defaults(handler=command_train_oracle)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.handler(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
