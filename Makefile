@@ -17,7 +17,7 @@ $(BIN)/.installed: pyproject.toml
 setup: $(BIN)/.installed
 
 demo: setup
-	$(BIN)/python -m sb3_policy_shaping.demo
+	$(BIN)/python -m sb3_policy_shaping sweep --scale demo --output demo_runs --tensorboard-log demo_runs/tensorboard
 
 test: setup
 	$(BIN)/python -m pytest -q

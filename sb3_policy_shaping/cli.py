@@ -10,6 +10,7 @@ sb3-policy-shaping: the paper's experiments from the command line.
 """
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -89,13 +90,15 @@ def command_sweep(args: argparse.Namespace) -> int:
         raise SystemExit(f"sweep: {error}") from error
     store = ResultStore(args.output)
     stored = store.read_protocol()
-    if stored is not None and stored != protocol.as_dict():
+    if stored is not None and stored != json.loads(json.dumps(protocol.as_dict())):
         raise SystemExit(
             f"--output: {args.output} holds a sweep with another protocol ({args.output}/protocol.json); "
             "give the same options to resume it, or another folder"
         )
     store.write_protocol(protocol.as_dict())
     specs = protocol.all_runs()
+    if args.tensorboard_log:
+        specs = [dataclasses.replace(spec, tensorboard_log=args.tensorboard_log) for spec in specs]
     print(f"{len(specs)} runs of {protocol.steps} steps ({', '.join(protocol.experiments)}) into {args.output}")
     counts = run_sweep(specs, store, backend=args.backend, workers=args.workers, address=args.address, progress=not args.quiet)
     print(f"{counts['ok']} runs done, {counts['error']} crashed, {counts['skipped']} already done before")
@@ -124,7 +127,12 @@ def _print_report(written: dict[str, Any]) -> None:
     from sb3_policy_shaping.experiments.report import to_markdown
 
     for name, rows in written["tables"].items():
-        title = "Best settings (section 4.1)" if name == "best_settings" else f"Table 1, experiment '{name}'"
+        if name == "best_settings":
+            title = "Best settings (section 4.1)"
+        elif name.startswith("summary_"):
+            title = f"Side by side, experiment '{name[8:]}'"
+        else:
+            title = f"Table 1, experiment '{name}'"
         print(f"\n{title}:\n{to_markdown(rows)}")
     missing, failed = written["missing"]["missing"], written["missing"]["failed"]
     if missing or failed:
@@ -186,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--backend", choices=["local", "ray"], default="local", help="local processes or Ray tasks")
     sweep.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray instance)")
     sweep.add_argument("--workers", type=int, default=None, help="local processes (default: one per core)")
+    sweep.add_argument("--tensorboard-log", default=None, help="TensorBoard folder for every run (default: none)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.add_argument("--no-report", action="store_true", help="do not write the report at the end")
     sweep.set_defaults(handler=command_sweep)

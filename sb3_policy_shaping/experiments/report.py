@@ -74,6 +74,31 @@ def table_1(groups: Groups, experiment: str, algorithms: list[str], correctness:
     return rows
 
 
+def summary_table(groups: Groups, experiment: str, algorithms: list[str], correctness: list[float]) -> list[dict[str, Any]]:
+    """Side by side, per P: each algorithm's mean final cumulative reward, mean AUC and AUC ratio to the baseline."""
+    names = {key: value[0] for key, value in algorithm_registry().items()}
+    baseline_aucs = _aucs(groups.baseline_runs(experiment))
+    baseline_auc = float(baseline_aucs.mean()) if len(baseline_aucs) else float("nan")
+    rows = []
+    for p in correctness:
+        for algorithm in [*algorithms, groups.baseline]:
+            runs = groups.group(experiment, algorithm, p)[0]
+            if not runs:
+                continue
+            aucs = _aucs(runs)
+            rows.append(
+                {
+                    "P": p,
+                    "algorithm": names.get(algorithm, algorithm),
+                    "runs": len(runs),
+                    "cumulative reward": float(np.mean([r["final_reward"] for r in runs])),
+                    "mean AUC": float(aucs.mean()),
+                    "AUC / DQN": float(aucs.mean()) / baseline_auc if baseline_auc else float("nan"),
+                }
+            )
+    return rows
+
+
 def best_settings(groups: Groups, algorithms: list[str], correctness: list[float]) -> list[dict[str, Any]]:
     """Section 4.1: the best setting of each algorithm and P (by mean AUC), its hyper-parameters and AUC."""
     names = {key: value[0] for key, value in algorithm_registry().items()}
@@ -107,6 +132,8 @@ def _cell(value: Any, column: str) -> str:
             return format_p(value)
         if column in SEARCHED:
             return f"{value:.6g}"
+        if column == "AUC / DQN":
+            return f"{value:.2f}"
         return f"{value:.1f}" if not np.isnan(value) else "n/a"
     return str(value)
 
@@ -187,6 +214,9 @@ def write_report(store: ResultStore, protocol: Protocol, output: pathlib.Path | 
         written["files"].append(str(output / name))
 
     for experiment in protocol.experiments:
+        rows = summary_table(groups, experiment, algorithms, correctness)
+        written["tables"][f"summary_{experiment}"] = rows
+        save(f"summary_{experiment}.md", to_markdown(rows))
         rows = table_1(groups, experiment, algorithms, correctness)
         written["tables"][experiment] = rows
         save(f"table1_{experiment}.md", to_markdown(rows))

@@ -1,0 +1,259 @@
+"""The experiments of section 3.4 and the statistics of section 4."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from sb3_policy_shaping.cli import main as cli_main
+from sb3_policy_shaping.common.monitoring import area_under_curve
+from sb3_policy_shaping.experiments.protocol import PAPER_RANGES, SCALES, Protocol, sample_log_uniform
+from sb3_policy_shaping.experiments.report import Groups, table_1, to_csv, to_markdown, write_report
+from sb3_policy_shaping.experiments.runs import RunSpec
+from sb3_policy_shaping.experiments.statistics import anova_and_tukey, format_p
+from sb3_policy_shaping.experiments.store import ResultStore, versions
+from sb3_policy_shaping.experiments.sweep import execute_run, run_sweep
+
+
+def test_sampling_ranges_and_log_uniformity():
+    rng = np.random.default_rng(0)
+    draws = [sample_log_uniform(PAPER_RANGES, rng) for _ in range(20_000)]
+    for name, (low, high) in PAPER_RANGES.items():
+        values = np.array([draw[name] for draw in draws])
+        assert values.min() >= low and values.max() <= high
+        # log(value) is uniform on [log low, log high]: a Kolmogorov-Smirnov test, and the median is the geometric mean
+        logs = (np.log(values) - math.log(low)) / (math.log(high) - math.log(low))
+        assert stats.kstest(logs, "uniform").pvalue > 0.01
+        # (20k draws: the standard error of the median is about 2.5% of it over three decades)
+        assert np.median(values) == pytest.approx(math.sqrt(low * high), rel=0.08 if name != "attenuation" else 1e-5)
+    # Not uniform in the values themselves: most learning rates lie in the lowest decades
+    learning_rates = np.array([draw["feedback_learning_rate"] for draw in draws])
+    assert np.mean(learning_rates < 0.005) == pytest.approx(2 / 3, abs=0.02)
+
+
+def test_protocol_runs():
+    protocol = Protocol(**SCALES["paper"])
+    best, average = protocol.runs("best"), protocol.runs("average")
+    # About 700 runs of 100k steps per experiment
+    assert len(average) == 2 * 100 * 3 + 100 and len(best) == 2 * 10 * 10 * 3 + 10
+    assert {spec.steps for spec in best + average} == {100_000}
+    dps = [spec for spec in best if spec.algorithm == "dps"]
+    assert len({spec.setting for spec in dps}) == 10
+    # The same settings for every P; seeds differ between the runs of a setting
+    by_setting = {}
+    for spec in dps:
+        by_setting.setdefault(spec.setting, set()).add(spec.hyperparameters)
+    assert all(len(values) == 1 for values in by_setting.values())
+    assert len({spec.seed for spec in dps if spec.setting == 0 and spec.correctness == 1.0}) == 10
+    # The paper's DQN settings, and the baseline without feedback hyper-parameters, once for every P
+    baseline = [spec for spec in average if spec.algorithm == "dqn"]
+    assert len(baseline) == 100 and {spec.correctness for spec in baseline} == {1.0}
+    assert dict(baseline[0].hyperparameters) == {"learning_rate": 1e-4, "target_update_interval": 2500}
+    assert set(dict(dps[0].hyperparameters)) == {"learning_rate", "target_update_interval", *PAPER_RANGES}
+    # Reproducible, and a different seed gives other settings
+    assert Protocol(**SCALES["paper"]).runs("best") == best
+    assert Protocol(**SCALES["paper"], seed=1).settings("best", "dps") != protocol.settings("best", "dps")
+    with pytest.raises(ValueError, match="best_runs"):
+        Protocol(best_runs=0)
+    with pytest.raises(ValueError, match="correctness"):
+        Protocol(correctness=(1.5,))
+
+
+def test_auc_on_a_known_curve():
+    rewards = np.array([0.0, 1.0, 0.0, 1.0, 1.0])
+    cumulative = np.cumsum(rewards)  # 0, 1, 1, 2, 3
+    assert area_under_curve(cumulative) == 7.0
+    # A constant reward r per step for n steps: the area is r n (n + 1) / 2
+    assert area_under_curve(np.cumsum(np.full(1000, 0.5))) == 0.5 * 1000 * 1001 / 2
+
+
+def test_anova_and_tukey_against_hand_computation():
+    groups = {
+        "dps": np.array([15.0, 17.0, 16.5, 18.0, 14.5]),
+        "tamer": np.array([13.0, 14.0, 15.5, 12.5, 14.0]),
+        "dqn": np.array([12.0, 13.5, 13.0, 12.5, 14.0]),
+    }
+    result = anova_and_tukey(groups)
+    samples = list(groups.values())
+    k, n_total = len(samples), sum(len(s) for s in samples)
+    grand_mean = np.concatenate(samples).mean()
+    between = sum(len(s) * (s.mean() - grand_mean) ** 2 for s in samples) / (k - 1)
+    within_ss = sum(((s - s.mean()) ** 2).sum() for s in samples)
+    mse = within_ss / (n_total - k)
+    f = between / mse
+    assert result["anova_f"] == pytest.approx(f)
+    assert result["anova_p"] == pytest.approx(stats.f.sf(f, k - 1, n_total - k))
+    names = list(groups)
+    for (first, second), p in result["tukey"].items():
+        a, b = groups[first], groups[second]
+        q = abs(a.mean() - b.mean()) / math.sqrt(mse / 2 * (1 / len(a) + 1 / len(b)))
+        assert p == pytest.approx(stats.studentized_range.sf(q, k, n_total - k), rel=1e-3, abs=1e-6)
+    assert list(result["tukey"]) == [(names[0], names[1]), (names[0], names[2]), (names[1], names[2])]
+    assert format_p(0.0004) == "p < 0.001" and format_p(0.004) == "p < 0.005" and format_p(0.0744) == "p = 0.0744"
+
+
+def fake_record(spec: RunSpec, auc: float) -> dict:
+    steps = [1, spec.steps]
+    return {
+        "run_id": spec.run_id,
+        "spec": spec.to_dict(),
+        "seed": spec.seed,
+        "versions": {},
+        "status": "ok",
+        "wall_time": 0.0,
+        "auc": auc,
+        "final_reward": auc / spec.steps,
+        "curve": {"steps": steps, "cumulative_reward": [0.0, 2 * auc / spec.steps]},
+    }
+
+
+def fake_run(spec: RunSpec) -> dict:
+    """A stand-in for training: an AUC that depends on the algorithm, P and seed."""
+    base = {"dps": 30.0, "tamer": 20.0, "dqn": 10.0}[spec.algorithm]
+    return fake_record(spec, base * spec.correctness + spec.seed % 3)
+
+
+SMALL_PROTOCOL = Protocol(
+    steps=100, feedback_stop=50, best_settings=2, best_runs=3, average_settings=4, correctness=(1.0, 0.6)
+)
+
+
+def test_table_1_layout(tmp_path):
+    store = ResultStore(tmp_path)
+    store.write_protocol(SMALL_PROTOCOL.as_dict())
+    for spec in SMALL_PROTOCOL.all_runs():
+        store.write(fake_run(spec))
+    written = write_report(store, SMALL_PROTOCOL)
+    rows = written["tables"]["average"]
+    assert [row["P"] for row in rows] == [1.0, 0.6]
+    assert list(rows[0]) == [
+        "P",
+        "DPS",
+        "n DPS",
+        "DQN-TAMER",
+        "n DQN-TAMER",
+        "DQN (Boltzmann)",
+        "n DQN (Boltzmann)",
+        "DPS vs DQN (Boltzmann)",
+        "DQN-TAMER vs DQN (Boltzmann)",
+        "DPS vs DQN-TAMER",
+        "ANOVA",
+    ]
+    groups = Groups(store.records())
+    dps_aucs = [r["auc"] for r in groups.group("average", "dps", 1.0)[0]]
+    assert rows[0]["DPS"] == pytest.approx(np.mean(dps_aucs)) and rows[0]["n DPS"] == 4
+    assert rows[0]["n DQN (Boltzmann)"] == 4  # as many baseline runs as settings, shared by every P
+    assert rows[0]["ANOVA"] < 0.001
+    markdown = (tmp_path / "report" / "table1_average.md").read_text()
+    assert markdown.splitlines()[0].startswith("| P | DPS |") and "p < 0.001" in markdown
+    assert (tmp_path / "report" / "table1_best.csv").read_text().startswith("P,DPS,n DPS,")
+    assert (tmp_path / "report" / "figure3_best.png").stat().st_size > 10_000
+    best = written["tables"]["best_settings"]
+    assert {row["algorithm"] for row in best} == {"DPS", "DQN-TAMER"} and all(row["runs"] == 3 for row in best)
+    assert written["missing"] == {"missing": [], "failed": []}
+    assert to_markdown([]) == "(no completed runs)\n" and to_csv([]) == ""
+    assert table_1(Groups([]), "best", ["dps"], [1.0])[0]["n DPS"] == 0
+
+
+def test_resume_runs_nothing_twice_and_loses_nothing(tmp_path):
+    store = ResultStore(tmp_path)
+    specs = SMALL_PROTOCOL.all_runs()
+    calls = []
+
+    def interrupted(spec):
+        if len(calls) == 10:
+            raise KeyboardInterrupt  # Ctrl-C in the middle of the sweep
+        calls.append(spec.run_id)
+        return fake_run(spec)
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(specs, store, workers=1, progress=False, run_function=interrupted)
+    assert len(store.records()) == 10
+    second_calls = []
+
+    def counting(spec):
+        second_calls.append(spec.run_id)
+        return fake_run(spec)
+
+    counts = run_sweep(specs, store, workers=1, progress=False, run_function=counting)
+    assert counts == {"total": len(specs), "skipped": 10, "ok": len(specs) - 10, "error": 0}
+    assert not set(calls) & set(second_calls)
+    assert sorted(calls + second_calls) == sorted(spec.run_id for spec in specs)
+    assert run_sweep(specs, store, workers=1, progress=False, run_function=counting)["skipped"] == len(specs)
+
+
+def test_a_crashing_run_is_recorded_and_the_sweep_goes_on(tmp_path):
+    store = ResultStore(tmp_path)
+    good = RunSpec("dqn", seed=0, steps=60, experiment="average")
+    bad = RunSpec("dps", seed=1, steps=60, hyperparameters=(("consistency", 2.0),), experiment="average")
+    counts = run_sweep([bad, good], store, workers=1, progress=False)
+    assert counts["ok"] == 1 and counts["error"] == 1
+    record = store.read(bad)
+    assert record["status"] == "error" and "consistency must be in [0, 1]" in record["error"]
+    assert store.read(good)["status"] == "ok"
+    assert store.read(good)["versions"] == versions()
+    assert not store.is_done(bad)  # run again on resume
+
+
+def test_sweep_end_to_end_and_resume_after_a_kill(tmp_path):
+    """A smoke-scale sweep from the command line, killed half way, then resumed: nothing lost or run twice."""
+    output = tmp_path / "sweep"
+    command = [sys.executable, "-m", "sb3_policy_shaping", "sweep", "--scale", "smoke", "--output", str(output)]
+    command += ["--correctness", "1.0", "0.6", "--workers", "2", "--quiet", "--steps", "200"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    runs_dir = output / "runs"
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(runs_dir.glob("*.json"))) < 6:
+        time.sleep(0.2)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    before = {path.name: path.read_text() for path in runs_dir.glob("*.json")}
+    assert len(before) >= 6
+    assert all(json.loads(text)["status"] == "ok" for text in before.values())  # no half-written record
+
+    assert cli_main(command[3:]) == 0
+    after = {path.name: path.read_text() for path in runs_dir.glob("*.json")}
+    # Every record written before the kill is kept as it was (not run again)
+    assert all(after[name] == text for name, text in before.items())
+    protocol = Protocol(**{**SCALES["smoke"], "steps": 200, "correctness": (1.0, 0.6)})
+    assert len(after) == len(protocol.all_runs())
+    assert (output / "report" / "table1_best.md").exists() and (output / "report" / "figure3_average.png").exists()
+    # report on its own, and a refusal to mix protocols in one folder
+    assert cli_main(["report", "--output", str(output)]) == 0
+    with pytest.raises(SystemExit, match="another protocol"):
+        cli_main(["sweep", "--scale", "smoke", "--output", str(output), "--steps", "300", "--quiet"])
+
+
+def test_ray_backend_gives_the_same_aucs_as_local(tmp_path):
+    ray = pytest.importorskip("ray")
+    specs = [
+        RunSpec("dps", seed=1, steps=100, correctness=0.75, feedback_stop=60, experiment="best"),
+        RunSpec("dqn", seed=0, steps=100, experiment="best"),
+    ]
+    local = ResultStore(tmp_path / "local")
+    run_sweep(specs, local, backend="local", workers=2, progress=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ResultStore(tmp_path / "ray")
+        counts = run_sweep(specs, remote, backend="ray", progress=False)
+    finally:
+        ray.shutdown()
+    assert counts["ok"] == 2
+    for spec in specs:
+        assert remote.read(spec)["auc"] == local.read(spec)["auc"]
+        assert remote.read(spec)["curve"] == local.read(spec)["curve"]
+
+
+def test_execute_run_record(tmp_path):
+    record = execute_run(RunSpec("tamer", seed=0, steps=120, correctness=0.6, feedback_stop=50))
+    assert record["status"] == "ok" and record["seed"] == 0
+    assert record["curve"]["steps"][-1] == 120 and len(record["curve"]["steps"]) == 120
+    assert record["auc"] >= 0 and record["spec"]["correctness"] == 0.6
+    assert set(record["versions"]) >= {"python", "stable_baselines3", "torch"}
