@@ -215,6 +215,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["train-oracle"]:  # every option (--help included) belongs to the oracle's own parser
+        from sb3_policy_shaping.teachers.train_oracle import main as train_oracle_main
+
+        return train_oracle_main(argv[1:])
     args = build_parser().parse_args(argv)
     return args.handler(args)
 

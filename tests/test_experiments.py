@@ -257,3 +257,15 @@ def test_execute_run_record(tmp_path):
     assert record["curve"]["steps"][-1] == 120 and len(record["curve"]["steps"]) == 120
     assert record["auc"] >= 0 and record["spec"]["correctness"] == 0.6
     assert set(record["versions"]) >= {"python", "stable_baselines3", "torch"}
+
+
+def test_cli_help_and_train(tmp_path, capsys):
+    for command in (["--help"], ["train", "--help"], ["sweep", "--help"], ["report", "--help"], ["train-oracle", "--help"]):
+        with pytest.raises(SystemExit) as exit_info:
+            cli_main(command)
+        assert exit_info.value.code == 0
+    assert "--best-settings" in capsys.readouterr().out
+    assert cli_main(["train", "--algorithm", "dps", "--steps", "120", "--feedback-stop", "60", "--save", str(tmp_path / "m")]) == 0
+    assert "cumulative reward" in capsys.readouterr().out and (tmp_path / "m.zip").exists()
+    with pytest.raises(SystemExit, match="no sweep"):
+        cli_main(["report", "--output", str(tmp_path / "nothing")])

@@ -1,7 +1,7 @@
 """
 Train the oracle that ships with the package: a DQN on ``DiscreteSparseReacher-v0`` with a dense reward.
 
-    python -m sb3_policy_shaping.teachers.train_oracle [--steps 400000] [--seed 0] [--output DIR]
+    python -m sb3_policy_shaping.teachers.train_oracle [--steps 200000] [--seed 0] [--output DIR]
 
 The DQN learns from ``sparse_weight * sparse reward - distance_weight * distance`` (the sparse reward alone is
 too rare for a DQN to learn from quickly). Every ``--eval-freq`` steps its greedy policy is evaluated on
@@ -124,7 +124,7 @@ class KeepBestCallback(BaseCallback):
 
 
 def train_oracle(
-    steps: int = 400_000,
+    steps: int = 200_000,
     seed: int = 0,
     eval_freq: int = 25_000,
     eval_episodes: int = 50,
@@ -171,8 +171,10 @@ def train_oracle(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=400_000, help="training steps (default: 400000)")
+    parser = argparse.ArgumentParser(
+        prog="sb3-policy-shaping train-oracle", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--steps", type=int, default=200_000, help="training steps (default: 200000, as the bundled oracle)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--eval-freq", type=int, default=25_000, help="steps between evaluations (default: 25000)")
     parser.add_argument("--eval-episodes", type=int, default=50, help="episodes per evaluation (default: 50)")
