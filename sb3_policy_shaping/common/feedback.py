@@ -28,7 +28,7 @@ class FeedbackMixin:
     """
     What an off-policy algorithm needs to learn from a teacher: a teacher, a ``FeedbackBuffer``, the two callbacks
     of the paper's protocol (attached by ``learn`` itself when a teacher is given), the training of the policy's
-    ``feedback_net`` on the buffer, atomic saves and the saving and loading of the feedback buffer.
+    ``feedback_net`` on the buffer, and the (atomic) saving and loading of the feedback buffer.
 
     A subclass defines ``_feedback_loss(samples) -> (loss, scalars to log)``.
     """
@@ -96,7 +96,7 @@ class FeedbackMixin:
             self._logged_no_teacher = True
             self.logger.log(  # type: ignore[attr-defined]
                 f"{type(self).__name__}: no teacher and no TeacherFeedbackCallback, so no feedback: "
-                "the feedback factor stays uniform"
+                "it learns as a Boltzmann-exploring agent (the feedback factor stays uniform)"
             )
         return super()._init_callback([*callbacks, *extra], progress_bar)  # type: ignore[misc]
 
