@@ -265,7 +265,10 @@ def test_cli_help_and_train(tmp_path, capsys):
             cli_main(command)
         assert exit_info.value.code == 0
     assert "--best-settings" in capsys.readouterr().out
-    assert cli_main(["train", "--algorithm", "dps", "--steps", "120", "--feedback-stop", "60", "--save", str(tmp_path / "m")]) == 0
+    assert (
+        cli_main(["train", "--algorithm", "dps", "--steps", "120", "--feedback-stop", "60", "--save", str(tmp_path / "m")])
+        == 0
+    )
     assert "cumulative reward" in capsys.readouterr().out and (tmp_path / "m.zip").exists()
     with pytest.raises(SystemExit, match="no sweep"):
         cli_main(["report", "--output", str(tmp_path / "nothing")])
