@@ -25,7 +25,9 @@ def test_notebook_runs(tmp_path, monkeypatch, name, environment):
     notebook = nbformat.read(NOTEBOOKS / name, as_version=4)
     # Outputs are stripped in git
     assert all(not cell.get("outputs") for cell in notebook.cells if cell.cell_type == "code")
-    nbclient.NotebookClient(notebook, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
+    nbclient.NotebookClient(
+        notebook, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    ).execute()
     outputs = [output for cell in notebook.cells if cell.cell_type == "code" for output in cell.outputs]
     assert not [output for output in outputs if output.output_type == "error"]
     if name == "reproduce_paper.ipynb":
