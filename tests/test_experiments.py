@@ -239,7 +239,10 @@ def test_ray_backend_gives_the_same_aucs_as_local(tmp_path):
     ]
     local = ResultStore(tmp_path / "local")
     run_sweep(specs, local, backend="local", workers=2, progress=False)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    except (RuntimeError, ConnectionError, OSError) as error:  # a machine where Ray cannot start at all
+        pytest.skip(f"a local Ray instance cannot start here: {error}")
     try:
         remote = ResultStore(tmp_path / "ray")
         counts = run_sweep(specs, remote, backend="ray", progress=False)
