@@ -102,3 +102,21 @@ def test_bad_yaml(tmp_path):
         )
     with pytest.raises(ValueError, match="unknown arguments"):
         OracleFeedbackCallback(oracle="reacher_oracle", correctnes=0.7)
+
+
+@pytest.mark.parametrize("algo", ZOO_NAMES)
+def test_shipped_configs(tmp_path, algo):
+    """zoo_configs/<algo>.yml holds the sparse Reacher (the paper's settings) and CartPole, and runs as it is."""
+    import yaml
+
+    config = pathlib.Path(__file__).parents[1] / "zoo_configs" / f"{algo}.yml"
+    hyperparams = yaml.load(config.read_text(), Loader=yaml.UnsafeLoader)  # as rl-zoo3 reads it
+    assert set(hyperparams) == {"DiscreteSparseReacher-v0", "CartPole-v1"}
+    reacher = hyperparams["DiscreteSparseReacher-v0"]
+    assert reacher["learning_rate"] == 1e-4 and reacher["target_update_interval"] == 2500
+    if algo != "boltzmann_dqn":
+        (teacher,) = reacher["callback"]
+        assert teacher["sb3_policy_shaping.zoo.OracleFeedbackCallback"]["oracle"] == "reacher_oracle"
+    # The default configuration file is found without -conf
+    zoo_main(["train", "--algo", algo, "--env", "CartPole-v1", "-n", "100", "-f", str(tmp_path), "--eval-freq", "-1"])
+    assert (tmp_path / algo / "CartPole-v1_1" / "CartPole-v1.zip").exists()
