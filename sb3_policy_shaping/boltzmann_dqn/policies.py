@@ -1,10 +1,10 @@
 import torch as th
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, NatureCNN
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.dqn.policies import DQNPolicy
 from torch import nn
 
-from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin
+from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, image_and_dict_variants
 
 
 class BoltzmannDQNPolicy(BoltzmannPolicyMixin, DQNPolicy):
@@ -22,16 +22,4 @@ class BoltzmannDQNPolicy(BoltzmannPolicyMixin, DQNPolicy):
 
 MlpPolicy = BoltzmannDQNPolicy
 
-
-class CnnPolicy(BoltzmannDQNPolicy):
-    """``BoltzmannDQNPolicy`` for image observations (``NatureCNN`` features extractor)."""
-
-    def __init__(self, *args, features_extractor_class=NatureCNN, **kwargs) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
-
-
-class MultiInputPolicy(BoltzmannDQNPolicy):
-    """``BoltzmannDQNPolicy`` for ``Dict`` observations (``CombinedExtractor`` features extractor)."""
-
-    def __init__(self, *args, features_extractor_class=CombinedExtractor, **kwargs) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+CnnPolicy, MultiInputPolicy = image_and_dict_variants(BoltzmannDQNPolicy, __name__)

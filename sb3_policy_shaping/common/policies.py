@@ -19,6 +19,28 @@ from sb3_policy_shaping.common.shaping import (
 )
 
 
+def image_and_dict_variants(base: type, module: str) -> tuple[type, type]:
+    """
+    The ``CnnPolicy`` and ``MultiInputPolicy`` of a policy class, as SB3 defines them: the same class with
+    ``NatureCNN`` (images) or ``CombinedExtractor`` (``Dict`` observations) as default features extractor.
+
+    :param base: the policy class (its ``MlpPolicy``)
+    :param module: the module the variants are defined in (so that saved models find them again)
+    """
+    from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
+
+    def variant(name: str, extractor: type, what: str) -> type:
+        def __init__(self, *args: Any, features_extractor_class: type = extractor, **kwargs: Any) -> None:
+            base.__init__(self, *args, features_extractor_class=features_extractor_class, **kwargs)
+
+        doc = f"``{base.__name__}`` for {what} (``{extractor.__name__}`` features extractors)."
+        return type(name, (base,), {"__init__": __init__, "__doc__": doc, "__module__": module, "__qualname__": name})
+
+    return variant("CnnPolicy", NatureCNN, "image observations"), variant(
+        "MultiInputPolicy", CombinedExtractor, "Dict observations"
+    )
+
+
 def make_adam(module: th.nn.Module, learning_rate: float, weight_decay: float) -> th.optim.Adam:
     """Adam over ``module``'s parameters, fused where torch can (much cheaper for small networks on a CPU)."""
     try:

@@ -1,7 +1,5 @@
-from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
-
 from sb3_policy_shaping.boltzmann_dqn.policies import BoltzmannDQNPolicy
-from sb3_policy_shaping.common.policies import PolicyShapingPolicyMixin
+from sb3_policy_shaping.common.policies import PolicyShapingPolicyMixin, image_and_dict_variants
 
 
 class PolicyShapingDQNPolicy(PolicyShapingPolicyMixin, BoltzmannDQNPolicy):
@@ -15,16 +13,4 @@ class PolicyShapingDQNPolicy(PolicyShapingPolicyMixin, BoltzmannDQNPolicy):
 
 MlpPolicy = PolicyShapingDQNPolicy
 
-
-class CnnPolicy(PolicyShapingDQNPolicy):
-    """``PolicyShapingDQNPolicy`` for image observations: the Q-network and the ensemble each get a ``NatureCNN``."""
-
-    def __init__(self, *args, features_extractor_class=NatureCNN, **kwargs) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
-
-
-class MultiInputPolicy(PolicyShapingDQNPolicy):
-    """``PolicyShapingDQNPolicy`` for ``Dict`` observations (``CombinedExtractor`` features extractors)."""
-
-    def __init__(self, *args, features_extractor_class=CombinedExtractor, **kwargs) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+CnnPolicy, MultiInputPolicy = image_and_dict_variants(PolicyShapingDQNPolicy, __name__)

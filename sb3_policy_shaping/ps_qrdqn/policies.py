@@ -1,11 +1,11 @@
 import numpy as np
 import torch as th
 from sb3_contrib.qrdqn.policies import QRDQNPolicy
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, NatureCNN
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
-from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, PolicyShapingPolicyMixin
+from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, PolicyShapingPolicyMixin, image_and_dict_variants
 
 
 class PolicyShapingQRDQNPolicy(PolicyShapingPolicyMixin, BoltzmannPolicyMixin, QRDQNPolicy):
@@ -27,16 +27,4 @@ class PolicyShapingQRDQNPolicy(PolicyShapingPolicyMixin, BoltzmannPolicyMixin, Q
 
 MlpPolicy = PolicyShapingQRDQNPolicy
 
-
-class CnnPolicy(PolicyShapingQRDQNPolicy):
-    """``PolicyShapingQRDQNPolicy`` for image observations (a ``NatureCNN`` for the quantiles and the ensemble each)."""
-
-    def __init__(self, *args, features_extractor_class=NatureCNN, **kwargs) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
-
-
-class MultiInputPolicy(PolicyShapingQRDQNPolicy):
-    """``PolicyShapingQRDQNPolicy`` for ``Dict`` observations (``CombinedExtractor`` features extractors)."""
-
-    def __init__(self, *args, features_extractor_class=CombinedExtractor, **kwargs) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+CnnPolicy, MultiInputPolicy = image_and_dict_variants(PolicyShapingQRDQNPolicy, __name__)

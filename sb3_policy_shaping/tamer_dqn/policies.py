@@ -2,12 +2,11 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_policy_shaping.boltzmann_dqn.policies import BoltzmannDQNPolicy
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
-from sb3_policy_shaping.common.policies import FeedbackNetPolicyMixin
+from sb3_policy_shaping.common.policies import FeedbackNetPolicyMixin, image_and_dict_variants
 from sb3_policy_shaping.common.shaping import boltzmann_logits_np
 
 
@@ -69,16 +68,4 @@ class TamerDQNPolicy(FeedbackNetPolicyMixin, BoltzmannDQNPolicy):
 
 MlpPolicy = TamerDQNPolicy
 
-
-class CnnPolicy(TamerDQNPolicy):
-    """``TamerDQNPolicy`` for image observations: the Q-network and H each get a ``NatureCNN``."""
-
-    def __init__(self, *args, features_extractor_class=NatureCNN, **kwargs) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
-
-
-class MultiInputPolicy(TamerDQNPolicy):
-    """``TamerDQNPolicy`` for ``Dict`` observations (``CombinedExtractor`` features extractors)."""
-
-    def __init__(self, *args, features_extractor_class=CombinedExtractor, **kwargs) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+CnnPolicy, MultiInputPolicy = image_and_dict_variants(TamerDQNPolicy, __name__)
