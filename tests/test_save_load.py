@@ -211,3 +211,16 @@ def test_sibling_round_trip(tmp_path, algo):
     loaded.learn(100, reset_num_timesteps=False)
     schedule = loaded.policy.alpha_h if algo is TamerDQN else loaded.policy.beta
     assert schedule.item() == pytest.approx((0.999**400) * (0.5 if algo is PolicyShapingQRDQN else 1.0))
+
+
+@pytest.mark.parametrize("algo", [PolicyShapingDQN, TamerDQN])
+def test_image_policy_round_trip(tmp_path, algo):
+    from stable_baselines3.common.envs import FakeImageEnv
+
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1, discrete=True)
+    model = algo("CnnPolicy", env, teacher=first_action_teacher, buffer_size=100, learning_starts=10, seed=0)
+    model.learn(30)
+    model.save(tmp_path / "cnn")
+    loaded = algo.load(tmp_path / "cnn")
+    assert type(loaded.policy) is type(model.policy) and type(model.policy).__name__ == "CnnPolicy"
+    assert_same_state(state(model.policy), state(loaded.policy))
