@@ -15,6 +15,7 @@ from sb3_policy_shaping.teachers import (
     as_teacher,
     reacher_oracle_card,
 )
+from sb3_policy_shaping.teachers.oracles import model_q_values
 from sb3_policy_shaping.teachers.train_oracle import evaluate_greedy
 
 
@@ -60,6 +61,9 @@ def test_q_value_oracle_reads_a_real_model():
     obs = np.random.default_rng(0).normal(size=(8, 4)).astype(np.float32)
     q = oracle.q_values(obs)
     assert q.shape == (8, 2)
+    # The NumPy twin answers as the torch network does
+    assert oracle._numpy_q_values is not None
+    assert np.allclose(q, model_q_values(model, obs).numpy(), atol=1e-5)
     best = q.argmax(axis=1)
     assert (oracle.label(obs, best) == 1).all()
     assert isinstance(oracle, Teacher)

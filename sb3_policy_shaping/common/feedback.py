@@ -124,7 +124,10 @@ class FeedbackMixin:
         batch_size = self.feedback_batch_size if batch_size is None else batch_size
         policy = self.policy  # type: ignore[attr-defined]
         optimizer = policy.feedback_optimizer
-        policy.feedback_net.set_training_mode(True)
+        # Only networks with dropout or batch norm care about the mode (switching it costs a walk over the modules)
+        mode_sensitive = policy.feedback_net_is_mode_sensitive
+        if mode_sensitive:
+            policy.feedback_net.set_training_mode(True)
         losses = []
         scalars: dict[str, float] = {}
         for step in range(gradient_steps):
@@ -137,7 +140,8 @@ class FeedbackMixin:
             losses.append(loss.item())
         # Drop the gradients so that nothing else (e.g. a gradient clipping over all parameters) sees them
         optimizer.zero_grad(set_to_none=True)
-        policy.feedback_net.set_training_mode(False)
+        if mode_sensitive:
+            policy.feedback_net.set_training_mode(False)
         policy.feedback_updates += gradient_steps
         mean_loss = float(np.mean(losses))
         self.logger.record("feedback/loss", mean_loss)  # type: ignore[attr-defined]

@@ -140,6 +140,9 @@ class FeedbackNetPolicyMixin:
         self.feedback_optimizer = make_adam(self.feedback_net, self.feedback_learning_rate, 2.0 * self.feedback_l2)
         self.register_buffer("feedback_updates", th.tensor(0, dtype=th.long, device=self.device))  # type: ignore[attr-defined]
         self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
+        mode_sensitive_types = (th.nn.Dropout, th.nn.modules.batchnorm._BatchNorm)
+        self.feedback_net_is_mode_sensitive = any(isinstance(m, mode_sensitive_types) for m in self.feedback_net.modules())
+        self.feedback_net.set_training_mode(False)
 
     def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
         result = super()._apply(*args, **kwargs)  # type: ignore[misc]

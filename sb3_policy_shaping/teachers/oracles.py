@@ -9,6 +9,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_policy_shaping.common.numpy_forward import has_numpy_twin, numpy_mlp
 from sb3_policy_shaping.common.shaping import check_consistency
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher
 
@@ -55,9 +56,20 @@ class QValueOracle:
         self.model = model
         self.tolerance = float(tolerance)
         self.observation_space = model.observation_space
+        # An MLP DQN on the CPU (the bundled oracle) answers through its NumPy twin: a label per step stays cheap
+        q_net = getattr(model.policy, "q_net", None)
+        layers = list(getattr(q_net, "q_net", []))
+        self._numpy_q_values = (
+            numpy_mlp(layers)
+            if q_net is not None and layers and has_numpy_twin(q_net.features_extractor, model.observation_space, layers)
+            else None
+        )
 
     def q_values(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
         """Q-values of the oracle's model, shape (batch, n_actions)."""
+        if self._numpy_q_values is not None and isinstance(observations, np.ndarray):
+            shape = self.observation_space.shape
+            return self._numpy_q_values(observations.reshape(-1, *shape)).astype(np.float64)
         return model_q_values(self.model, observations).cpu().numpy()
 
     def optimal_actions(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
