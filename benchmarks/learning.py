@@ -34,6 +34,7 @@ def run_record(spec: RunSpec) -> dict:
         "correctness": spec.correctness,
         "seed": spec.seed,
         "steps": spec.steps,
+        "hyperparameters": dict(spec.hyperparameters),
         "auc": result.auc,
         "final_reward": result.final_reward,
         "wall_time": result.wall_time,
@@ -48,14 +49,18 @@ def main() -> None:
     parser.add_argument("--algorithms", nargs="+", default=None, help="feedback algorithms (default: all)")
     parser.add_argument("--baseline", default="dqn", help="the algorithm without feedback (default: dqn)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes")
+    parser.add_argument(
+        "--hp", nargs="*", default=[], metavar="NAME=VALUE", help="hyper-parameters of every run (JSON values)"
+    )
     parser.add_argument("--results", type=pathlib.Path, default=pathlib.Path("benchmark_runs/learning.jsonl"))
     args = parser.parse_args()
 
     registry = algorithm_registry()  # imports every algorithm before the workers fork
     feedback_algorithms = args.algorithms or [key for key, (_, _, uses) in registry.items() if uses]
-    specs = [RunSpec(args.baseline, seed, args.steps) for seed in range(args.seeds)]
+    hyperparameters = tuple(sorted((name, json.loads(value)) for name, value in (pair.split("=", 1) for pair in args.hp)))
+    specs = [RunSpec(args.baseline, seed, args.steps, hyperparameters=hyperparameters) for seed in range(args.seeds)]
     specs += [
-        RunSpec(algorithm, seed, args.steps, correctness)
+        RunSpec(algorithm, seed, args.steps, correctness, hyperparameters=hyperparameters)
         for correctness in args.correctness
         for algorithm in feedback_algorithms
         for seed in range(args.seeds)
