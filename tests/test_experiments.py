@@ -97,6 +97,7 @@ def test_anova_and_tukey_against_hand_computation():
         assert p == pytest.approx(stats.studentized_range.sf(q, k, n_total - k), rel=1e-3, abs=1e-6)
     assert list(result["tukey"]) == [(names[0], names[1]), (names[0], names[2]), (names[1], names[2])]
     assert format_p(0.0004) == "p < 0.001" and format_p(0.004) == "p < 0.005" and format_p(0.0744) == "p = 0.0744"
+    assert format_p(1.0) == "p = 1"
 
 
 def fake_record(spec: RunSpec, auc: float) -> dict:

@@ -29,4 +29,4 @@ def format_p(p: float) -> str:
     for bound in (0.001, 0.005, 0.01):
         if p < bound:
             return f"p < {bound:g}"
-    return f"p = {p:.6f}".rstrip("0")
+    return f"p = {p:.6f}".rstrip("0").rstrip(".")
