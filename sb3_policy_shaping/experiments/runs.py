@@ -37,10 +37,6 @@ class RunSpec:
     setting: int = 0
 
     @property
-    def name(self) -> str:
-        return f"{self.algorithm}_P{self.correctness}_seed{self.seed}"
-
-    @property
     def run_id(self) -> str:
         """A name unique within a sweep, safe as a file name."""
         prefix = f"{self.experiment}-" if self.experiment else ""
@@ -114,7 +110,7 @@ def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:
     model = algorithm("MlpPolicy", spec.env_id, seed=spec.seed, tensorboard_log=spec.tensorboard_log, **kwargs)
     curve = RewardCurveCallback()
     start = time.perf_counter()
-    model.learn(spec.steps, callback=curve, tb_log_name=spec.name)
+    model.learn(spec.steps, callback=curve, tb_log_name=spec.run_id)
     return RunResult(spec, curve.cumulative_rewards, time.perf_counter() - start, model if keep_model else None)
 
 
