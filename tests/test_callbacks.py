@@ -131,3 +131,14 @@ def test_callback_bad_input():
         FeedbackTrainingCallback(train_freq_after_stop=-5)
     with pytest.raises(TypeError, match="teacher"):
         TeacherFeedbackCallback("not a teacher")
+
+
+def test_gradient_steps_after_feedback_stops():
+    model = small_model(teacher=first_action_teacher, feedback_stop=200, feedback_gradient_steps_after_stop=1)
+    trained_at = record_trainings(model)
+    model.learn(500)
+    # 4 gradient steps per training up to the stop (21 trainings), 1 after it (6 trainings)
+    assert len(trained_at) == 27
+    assert int(model.policy.feedback_updates.item()) == 21 * model.feedback_gradient_steps + 6
+    with pytest.raises(ValueError, match="feedback_gradient_steps_after_stop"):
+        small_model(feedback_gradient_steps_after_stop=0)

@@ -101,6 +101,8 @@ class FeedbackTrainingCallback(BaseCallback):
     :param train_freq_after_stop: training period after ``feedback_stop`` (>= 1)
     :param feedback_stop: time step at which feedback stops; ``None`` takes the model's ``feedback_stop``
     :param gradient_steps: gradient steps per training; ``None`` takes the model's ``feedback_gradient_steps``
+    :param gradient_steps_after_stop: gradient steps per training after ``feedback_stop``; ``None`` takes the
+        model's ``feedback_gradient_steps_after_stop`` if it has one, else the number used while feedback comes
     :param batch_size: minibatch size; ``None`` takes the model's ``feedback_batch_size``
     :param verbose: verbosity level
     """
@@ -112,6 +114,7 @@ class FeedbackTrainingCallback(BaseCallback):
         feedback_stop: int | None = None,
         gradient_steps: int | None = None,
         batch_size: int | None = None,
+        gradient_steps_after_stop: int | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -119,6 +122,11 @@ class FeedbackTrainingCallback(BaseCallback):
         self.train_freq_after_stop = _check_positive_int(train_freq_after_stop, "train_freq_after_stop")
         self.feedback_stop = None if feedback_stop is None else _check_non_negative_int(feedback_stop, "feedback_stop")
         self.gradient_steps = None if gradient_steps is None else _check_positive_int(gradient_steps, "gradient_steps")
+        self.gradient_steps_after_stop = (
+            None
+            if gradient_steps_after_stop is None
+            else _check_positive_int(gradient_steps_after_stop, "gradient_steps_after_stop")
+        )
         self.batch_size = None if batch_size is None else _check_positive_int(batch_size, "batch_size")
         self.n_trainings = 0
         self._next_training = 0
@@ -155,7 +163,12 @@ class FeedbackTrainingCallback(BaseCallback):
     def _on_step(self) -> bool:
         if self.num_timesteps < self._next_training:
             return True
-        if _feedback_model(self).train_feedback(self.gradient_steps, self.batch_size) is not None:
+        model = _feedback_model(self)
+        gradient_steps = self.gradient_steps
+        if self.num_timesteps > self.stop:
+            after_stop = self.gradient_steps_after_stop or getattr(model, "feedback_gradient_steps_after_stop", None)
+            gradient_steps = after_stop or gradient_steps
+        if model.train_feedback(gradient_steps, self.batch_size) is not None:
             self.n_trainings += 1
         self._next_training = self.next_training(self.num_timesteps)
         return True

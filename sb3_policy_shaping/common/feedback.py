@@ -45,6 +45,7 @@ class FeedbackMixin:
         feedback_train_freq: int,
         feedback_train_freq_after_stop: int,
         policy_kwargs: dict[str, Any] | None,
+        feedback_gradient_steps_after_stop: int | None = None,
         **feedback_net_settings: Any,
     ) -> dict[str, Any]:
         """
@@ -56,6 +57,11 @@ class FeedbackMixin:
         self.feedback_stop = _check_non_negative_int(feedback_stop, "feedback_stop")
         self.feedback_batch_size = _check_positive_int(feedback_batch_size, "feedback_batch_size")
         self.feedback_gradient_steps = _check_positive_int(feedback_gradient_steps, "feedback_gradient_steps")
+        self.feedback_gradient_steps_after_stop = (
+            None
+            if feedback_gradient_steps_after_stop is None
+            else _check_positive_int(feedback_gradient_steps_after_stop, "feedback_gradient_steps_after_stop")
+        )
         self.feedback_train_freq = _check_positive_int(feedback_train_freq, "feedback_train_freq")
         self.feedback_train_freq_after_stop = _check_positive_int(
             feedback_train_freq_after_stop, "feedback_train_freq_after_stop"

@@ -41,6 +41,8 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
     :param feedback_head_arch: hidden layer sizes of each head (default none: linear heads)
     :param feedback_train_freq: train the ensemble every this many steps while feedback comes
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop``
+    :param feedback_gradient_steps_after_stop: gradient steps per training after ``feedback_stop``
+        (default: ``feedback_gradient_steps``; fewer make the long tail of a run cheaper)
     :param kwargs: the parameters of ``BoltzmannDQN`` (``learning_rate``, ``buffer_size``, ``temperature_initial``,
         ``double_q``, ``tensorboard_log``, ``policy_kwargs``, ``seed``, ...)
     """
@@ -69,6 +71,7 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
         feedback_head_arch: list[int] | None = None,
         feedback_train_freq: int = 10,
         feedback_train_freq_after_stop: int = 50,
+        feedback_gradient_steps_after_stop: int | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
@@ -82,6 +85,7 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
             feedback_train_freq,
             feedback_train_freq_after_stop,
             policy_kwargs,
+            feedback_gradient_steps_after_stop,
             n_feedback_heads=n_feedback_heads,
             feedback_learning_rate=feedback_learning_rate,
             feedback_l2=feedback_l2,

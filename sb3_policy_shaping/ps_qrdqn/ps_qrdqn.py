@@ -35,6 +35,8 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannExplorationMixin, QRDQN):
     :param feedback_head_arch: hidden layer sizes of each head (default none: linear heads)
     :param feedback_train_freq: train the ensemble every this many steps while feedback comes
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop``
+    :param feedback_gradient_steps_after_stop: gradient steps per training after ``feedback_stop``
+        (default: ``feedback_gradient_steps``; fewer make the long tail of a run cheaper)
     :param temperature_initial: T_0, the Boltzmann temperature at step 0 (> 0)
     :param temperature_final: T_min, the temperature it decays to (> 0)
     :param temperature_decay: time constant of the decay, in environment steps (> 0)
@@ -68,6 +70,7 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannExplorationMixin, QRDQN):
         feedback_head_arch: list[int] | None = None,
         feedback_train_freq: int = 10,
         feedback_train_freq_after_stop: int = 50,
+        feedback_gradient_steps_after_stop: int | None = None,
         temperature_initial: float = 100.0,
         temperature_final: float = 0.05,
         temperature_decay: float = 25_000.0,
@@ -88,6 +91,7 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannExplorationMixin, QRDQN):
             feedback_train_freq,
             feedback_train_freq_after_stop,
             policy_kwargs,
+            feedback_gradient_steps_after_stop,
             n_feedback_heads=n_feedback_heads,
             feedback_learning_rate=feedback_learning_rate,
             feedback_l2=feedback_l2,

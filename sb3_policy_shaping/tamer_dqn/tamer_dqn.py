@@ -39,6 +39,8 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
     :param feedback_net_arch: hidden layer sizes of H (default [64, 64])
     :param feedback_train_freq: train H every this many steps while feedback comes
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop``
+    :param feedback_gradient_steps_after_stop: gradient steps per training after ``feedback_stop``
+        (default: ``feedback_gradient_steps``; fewer make the long tail of a run cheaper)
     :param kwargs: the parameters of ``BoltzmannDQN`` (``learning_rate``, ``temperature_initial``, ``double_q``,
         ``tensorboard_log``, ``policy_kwargs``, ``seed``, ...)
     """
@@ -64,6 +66,7 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
         feedback_net_arch: list[int] | None = None,
         feedback_train_freq: int = 10,
         feedback_train_freq_after_stop: int = 50,
+        feedback_gradient_steps_after_stop: int | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
@@ -77,6 +80,7 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
             feedback_train_freq,
             feedback_train_freq_after_stop,
             policy_kwargs,
+            feedback_gradient_steps_after_stop,
             feedback_learning_rate=feedback_learning_rate,
             feedback_l2=feedback_l2,
             feedback_net_arch=feedback_net_arch,
