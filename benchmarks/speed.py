@@ -1,6 +1,8 @@
 """
 Speed: steps per second of SB3's DQN, BoltzmannDQN and PolicyShapingDQN (with the bundled oracle as teacher)
-on DiscreteSparseReacher-v0, measured one after the other in this process, printed as ratios to DQN.
+on DiscreteSparseReacher-v0, measured one after the other in this process, printed as ratios to DQN; and
+PolicyShapingDQN with ``feedback_gradient_steps_after_stop=1`` (one gradient step per training once feedback
+has stopped, instead of the default 4).
 
     python benchmarks/speed.py [--steps 100000] [--repeats 1]
 
@@ -25,8 +27,12 @@ def time_run(name: str, steps: int, seed: int) -> float:
         model = DQN("MlpPolicy", SPARSE_REACHER_ID, **common)
     elif name == "BoltzmannDQN":
         model = BoltzmannDQN("MlpPolicy", SPARSE_REACHER_ID, **common)
-    else:
+    elif name == "PolicyShapingDQN":
         model = PolicyShapingDQN("MlpPolicy", SPARSE_REACHER_ID, teacher=load_reacher_oracle(), **common)
+    else:  # the lighter variant: one gradient step per training once feedback has stopped
+        model = PolicyShapingDQN(
+            "MlpPolicy", SPARSE_REACHER_ID, teacher=load_reacher_oracle(), feedback_gradient_steps_after_stop=1, **common
+        )
     start = time.perf_counter()
     model.learn(steps)
     return time.perf_counter() - start
@@ -38,7 +44,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1, help="rounds of the three runs (default: 1)")
     args = parser.parse_args()
     th.set_num_threads(1)
-    names = ["DQN", "BoltzmannDQN", "PolicyShapingDQN"]
+    names = ["DQN", "BoltzmannDQN", "PolicyShapingDQN", "PolicyShapingDQN (1 step after stop)"]
     times: dict[str, list[float]] = {name: [] for name in names}
     for repeat in range(args.repeats):
         for name in names:
@@ -48,7 +54,7 @@ def main() -> None:
     print(f"\n{args.steps} steps x {args.repeats} round(s) on {SPARSE_REACHER_ID}, torch {th.__version__}, 1 thread")
     print("| algorithm | steps/s | time / DQN time | target |")
     print("|---|---:|---:|---:|")
-    targets = {"DQN": "", "BoltzmannDQN": "<= 1.05", "PolicyShapingDQN": "<= 1.25"}
+    targets = {"DQN": "", "BoltzmannDQN": "<= 1.05", "PolicyShapingDQN": "<= 1.25", names[3]: "<= 1.25"}
     for name in names:
         total = sum(times[name])
         print(f"| {name} | {args.steps * args.repeats / total:.0f} | {total / baseline:.3f} | {targets[name]} |")
