@@ -206,3 +206,55 @@ def test_qrdqn_q_values_are_the_mean_of_the_quantiles():
         quantiles = model.policy.quantile_net(obs)
     assert quantiles.shape == (5, 7, 2)
     assert np.allclose(model.policy.q_values_numpy(obs), quantiles.mean(dim=1).numpy(), atol=1e-5)
+
+
+def _fused_adam_supported() -> bool:
+    try:
+        th.optim.Adam([th.nn.Parameter(th.zeros(1))], fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return False
+    return True
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_default_adam_is_fused_unless_chosen(algo):
+    model = algo("MlpPolicy", "CartPole-v1", **algo_kwargs(algo))
+    optimizer = model.policy.optimizer
+    assert isinstance(optimizer, th.optim.Adam)
+    assert bool(optimizer.defaults["fused"]) == _fused_adam_supported()
+    # The optimizer still covers exactly the online network's parameters, with the learning rate
+    q_params = {id(p) for group in optimizer.param_groups for p in group["params"]}
+    online = model.policy.quantile_net if algo is PolicyShapingQRDQN else model.policy.q_net
+    assert q_params == {id(p) for p in online.parameters()}
+    assert optimizer.param_groups[0]["lr"] == pytest.approx(model.learning_rate)
+    # A choice in optimizer_kwargs (or another optimizer class) is left alone
+    # (QR-DQN replaces optimizer_kwargs by its own unless optimizer_class is given too)
+    policy_kwargs = dict(optimizer_class=th.optim.Adam, optimizer_kwargs=dict(foreach=False, weight_decay=0.1))
+    if algo is PolicyShapingQRDQN:
+        policy_kwargs["n_quantiles"] = 10
+    chosen = algo("MlpPolicy", "CartPole-v1", **{**algo_kwargs(algo), "policy_kwargs": policy_kwargs}).policy.optimizer
+    assert not chosen.defaults["fused"] and chosen.defaults["foreach"] is False and chosen.defaults["weight_decay"] == 0.1
+    policy_kwargs = dict(optimizer_class=th.optim.SGD, **(dict(n_quantiles=10) if algo is PolicyShapingQRDQN else {}))
+    sgd = algo("MlpPolicy", "CartPole-v1", **{**algo_kwargs(algo), "policy_kwargs": policy_kwargs}).policy.optimizer
+    assert isinstance(sgd, th.optim.SGD)
+
+
+class _CustomTrain(th.nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list[bool] = []
+        self.inner = th.nn.Dropout(0.5)
+
+    def train(self, mode: bool = True):  # type: ignore[override]
+        self.calls.append(mode)
+        return super().train(mode)
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_set_training_mode_sets_every_module(algo):
+    policy = algo("MlpPolicy", "CartPole-v1", **algo_kwargs(algo)).policy
+    policy.extra = _CustomTrain()
+    for mode in (True, False, True, False):
+        policy.set_training_mode(mode)
+        assert all(module.training is mode for module in policy.modules())
+    assert policy.extra.calls == [True, False, True, False]

@@ -18,7 +18,6 @@ from sb3_policy_shaping.common.callbacks import (
     find_callback,
 )
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
-from sb3_policy_shaping.common.feedback_ensemble import mean_log_sigmoid
 from sb3_policy_shaping.common.shaping import check_attenuation, check_consistency, consistency_loss, shaping_beta
 from sb3_policy_shaping.common.utils import atomic_write, merge_policy_kwargs
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
@@ -218,12 +217,13 @@ class PolicyShapingMixin(FeedbackMixin):
         loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), self.consistency)
         if not with_scalars:
             return loss, {}
-        with th.no_grad():
-            probs = th.sigmoid(logits)
-            ensemble_std = probs.std(dim=1).mean().item() if n_heads > 1 else 0.0
-            mean_prob = mean_log_sigmoid(logits).exp()
-            accuracy = (mean_prob.gather(1, samples.actions.long().view(-1, 1)).squeeze(1) > 0.5) == (samples.labels > 0.5)
-        return loss, {"ensemble_std": ensemble_std, "label_accuracy": accuracy.float().mean().item()}
+        # In NumPy: a handful of small NumPy operations cost less than their torch twins on a CPU
+        probs = 1.0 / (1.0 + np.exp(-np.clip(logits.detach().cpu().numpy().astype(np.float64), -80.0, 80.0)))
+        ensemble_std = float(probs.std(axis=1, ddof=1).mean()) if n_heads > 1 else 0.0
+        actions = samples.actions.cpu().numpy().reshape(-1)
+        labelled_mean_prob = probs.mean(axis=1)[np.arange(len(actions)), actions]
+        accuracy = (labelled_mean_prob > 0.5) == (samples.labels.cpu().numpy().reshape(-1) > 0.5)
+        return loss, {"ensemble_std": ensemble_std, "label_accuracy": float(accuracy.mean())}
 
 
 def check_feedback_net_settings(

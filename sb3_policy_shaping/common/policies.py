@@ -1,6 +1,6 @@
 """Policy mixins: Boltzmann sampling over Q-values and the feedback ensemble that shapes it."""
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -41,12 +41,34 @@ def image_and_dict_variants(base: type, module: str) -> tuple[type, type]:
     )
 
 
-def make_adam(module: th.nn.Module, learning_rate: float, weight_decay: float) -> th.optim.Adam:
-    """Adam over ``module``'s parameters, fused where torch can (much cheaper for small networks on a CPU)."""
+def make_adam(params: Iterable[th.nn.Parameter], learning_rate: float, **kwargs: Any) -> th.optim.Adam:
+    """
+    Adam over ``params``, fused where torch can (much cheaper for small networks on a CPU).
+
+    :param params: the parameters to optimise
+    :param learning_rate: the learning rate
+    :param kwargs: Adam's other keyword arguments (``weight_decay``, ``betas``, ...)
+    """
+    params = list(params)
     try:
-        return th.optim.Adam(module.parameters(), lr=learning_rate, weight_decay=weight_decay, fused=True)
+        return th.optim.Adam(params, lr=learning_rate, fused=True, **kwargs)
     except (RuntimeError, TypeError, ValueError):
-        return th.optim.Adam(module.parameters(), lr=learning_rate, weight_decay=weight_decay)
+        return th.optim.Adam(params, lr=learning_rate, **kwargs)
+
+
+def set_training_flags(module: th.nn.Module, mode: bool) -> None:
+    """
+    ``module.train(mode)``, without ``nn.Module.__setattr__``, which makes ``train()`` cost more than a small
+    network's forward pass on a CPU (SB3 switches the mode at every ``predict`` and every ``train``). A module
+    with its own ``train()`` gets it called.
+    """
+    if type(module).train is not th.nn.Module.train:
+        module.train(mode)
+        return
+    module.__dict__["training"] = mode
+    for child in module._modules.values():
+        if child is not None:
+            set_training_flags(child, mode)
 
 
 class BoltzmannPolicyMixin:
@@ -64,6 +86,19 @@ class BoltzmannPolicyMixin:
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)  # type: ignore[misc]
         self.register_buffer("temperature", th.tensor(1.0, device=self.device))  # type: ignore[attr-defined]
+        # SB3's default optimizer, Adam, takes its fused implementation unless the user chose one in optimizer_kwargs
+        optimizer_kwargs = self.optimizer_kwargs  # type: ignore[attr-defined]
+        if self.optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(optimizer_kwargs):  # type: ignore[attr-defined]
+            params = [param for group in self.optimizer.param_groups for param in group["params"]]  # type: ignore[has-type]
+            self.optimizer = make_adam(params, lr_schedule(1), **optimizer_kwargs)
+
+    def set_training_mode(self, mode: bool) -> None:
+        """
+        Put the policy in training or evaluation mode (as SB3's, with a cheaper walk over the modules).
+
+        :param mode: True for training mode
+        """
+        set_training_flags(self, mode)  # type: ignore[arg-type]
 
     def q_values(self, obs: PyTorchObs) -> th.Tensor:
         """Q-values of every action, shape (batch, n_actions)."""
@@ -137,7 +172,9 @@ class FeedbackNetPolicyMixin:
         super()._build(lr_schedule)  # type: ignore[misc]
         self.feedback_net = self.make_feedback_net()
         # Adam's (coupled) weight decay adds wd * w to the gradient: the gradient of (wd / 2) ||w||^2
-        self.feedback_optimizer = make_adam(self.feedback_net, self.feedback_learning_rate, 2.0 * self.feedback_l2)
+        self.feedback_optimizer = make_adam(
+            self.feedback_net.parameters(), self.feedback_learning_rate, weight_decay=2.0 * self.feedback_l2
+        )
         self.register_buffer("feedback_updates", th.tensor(0, dtype=th.long, device=self.device))  # type: ignore[attr-defined]
         self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
         mode_sensitive_types = (th.nn.Dropout, th.nn.modules.batchnorm._BatchNorm)

@@ -190,11 +190,13 @@ def consistency_loss(logits: th.Tensor, labels: th.Tensor, consistency: float) -
     :return: the mean loss (a scalar tensor)
     """
     check_consistency(consistency)
-    labels = labels.to(logits.dtype)
-    # c_h = P(h | optimal) = C if h = 1 else 1 - C; P(h | not optimal) = 1 - c_h
-    c_h = labels * consistency + (1.0 - labels) * (1.0 - consistency)
-    log_likelihood = th.logaddexp(
-        th.log(c_h) + F.logsigmoid(logits),
-        th.log1p(-c_h) + F.logsigmoid(-logits),
-    )
+    log_c = math.log(consistency) if consistency > 0.0 else -math.inf
+    log_not_c = math.log1p(-consistency) if consistency < 1.0 else -math.inf
+    # log c_h = log P(h | optimal): log C if h = 1 else log(1 - C); log P(h | not optimal) = log(1 - c_h)
+    positive = labels > 0.5
+    log_c_h = th.where(positive, log_c, log_not_c)
+    log_not_c_h = th.where(positive, log_not_c, log_c)
+    log_y = F.logsigmoid(logits)
+    # log(1 - y) = log_y - logits
+    log_likelihood = th.logaddexp(log_c_h + log_y, log_not_c_h + (log_y - logits))
     return -log_likelihood.mean()
