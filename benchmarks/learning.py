@@ -15,6 +15,7 @@ resumes where it stopped.
 """
 
 import argparse
+import inspect
 import json
 import os
 import pathlib
@@ -24,9 +25,24 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 import numpy as np
 from scipy import stats
 
+from sb3_policy_shaping import __version__
 from sb3_policy_shaping.experiments import RunSpec, algorithm_registry, train_run
 
 TARGETS = {("dps", 1.0): 3.0, ("dps", 0.75): 2.0, ("dps", 0.6): 1.3}
+
+
+def constructor_defaults(algorithm: str) -> dict:
+    """The default values of the algorithm's constructor (numbers, strings, ...): a record made with other defaults
+    (an older version of the package) is not reused."""
+    simple = (bool, int, float, str, type(None))
+    defaults: dict = {}
+    # Along the class hierarchy: a subclass that passes **kwargs on keeps its parents' defaults
+    for cls in algorithm_registry()[algorithm][1].__mro__:
+        if "__init__" in vars(cls):
+            for name, parameter in inspect.signature(cls.__init__).parameters.items():
+                if isinstance(parameter.default, simple) and parameter.default is not inspect.Parameter.empty:
+                    defaults.setdefault(name, parameter.default)
+    return defaults
 
 
 def run_record(spec: RunSpec) -> dict:
@@ -37,6 +53,8 @@ def run_record(spec: RunSpec) -> dict:
         "seed": spec.seed,
         "steps": spec.steps,
         "hyperparameters": dict(spec.hyperparameters),
+        "defaults": constructor_defaults(spec.algorithm),
+        "version": __version__,
         "auc": result.auc,
         "final_reward": result.final_reward,
         "wall_time": result.wall_time,
@@ -67,6 +85,9 @@ def compare(
         for seed in range(seeds)
     ]
     records = [json.loads(line) for line in results.read_text().splitlines()] if results.exists() else []
+
+    # Only records made with the same defaults count (a record from before a change of defaults is not reused)
+    records = [r for r in records if r.get("defaults") == json.loads(json.dumps(constructor_defaults(r["algorithm"])))]
 
     def key(algorithm: str, p: float, seed: int, run_steps: int, hp: dict) -> tuple:
         return (algorithm, 1.0 if algorithm == baseline else p, seed, run_steps, json.dumps(hp, sort_keys=True))

@@ -51,13 +51,17 @@ def main() -> None:
             times[name].append(time_run(name, args.steps, seed=repeat))
             print(f"round {repeat + 1}: {name}: {args.steps / times[name][-1]:.0f} steps/s", flush=True)
     baseline = sum(times["DQN"])
+    boltzmann = sum(times["BoltzmannDQN"])
     print(f"\n{args.steps} steps x {args.repeats} round(s) on {SPARSE_REACHER_ID}, torch {th.__version__}, 1 thread")
-    print("| algorithm | steps/s | time / DQN time | target |")
-    print("|---|---:|---:|---:|")
+    print("| algorithm | steps/s | time / DQN time | target | time / BoltzmannDQN time |")
+    print("|---|---:|---:|---:|---:|")
     targets = {"DQN": "", "BoltzmannDQN": "<= 1.05", "PolicyShapingDQN": "<= 1.25", names[3]: "<= 1.25"}
     for name in names:
         total = sum(times[name])
-        print(f"| {name} | {args.steps * args.repeats / total:.0f} | {total / baseline:.3f} | {targets[name]} |")
+        # The cost of the feedback alone: PolicyShapingDQN is a BoltzmannDQN with a teacher and an ensemble
+        over_boltzmann = f"{total / boltzmann:.3f}" if name.startswith("PolicyShaping") else ""
+        steps_per_second = args.steps * args.repeats / total
+        print(f"| {name} | {steps_per_second:.0f} | {total / baseline:.3f} | {targets[name]} | {over_boltzmann} |")
 
 
 if __name__ == "__main__":

@@ -224,3 +224,13 @@ def test_image_policy_round_trip(tmp_path, algo):
     loaded = algo.load(tmp_path / "cnn")
     assert type(loaded.policy) is type(model.policy) and type(model.policy).__name__ == "CnnPolicy"
     assert_same_state(state(model.policy), state(loaded.policy))
+
+
+def test_pretraining_on_a_loaded_feedback_buffer_before_learn(tmp_path):
+    """Feedback collected beforehand (e.g. from a person) can train the ensemble before the first learn()."""
+    trained_dps().save_feedback_buffer(tmp_path / "feedback")
+    fresh = PolicyShapingDQN("MlpPolicy", "CartPole-v1", **SMALL)
+    fresh.load_feedback_buffer(tmp_path / "feedback.pkl")
+    assert fresh.train_feedback(gradient_steps=3) > 0.0
+    assert int(fresh.policy.feedback_updates.item()) == 3
+    assert fresh.policy.has_feedback

@@ -149,10 +149,13 @@ class FeedbackMixin:
             policy.feedback_net.set_training_mode(False)
         policy.feedback_updates += gradient_steps
         mean_loss = float(np.mean(losses))
-        self.logger.record("feedback/loss", mean_loss)  # type: ignore[attr-defined]
-        self.logger.record("feedback/n_updates", int(policy.feedback_updates.item()), exclude="tensorboard")  # type: ignore[attr-defined]
-        for key, value in scalars.items():
-            self.logger.record(f"feedback/{key}", value)  # type: ignore[attr-defined]
+        # Before the first learn() (e.g. pre-training on a loaded feedback buffer) there is no logger yet
+        logger = getattr(self, "_logger", None)
+        if logger is not None:
+            logger.record("feedback/loss", mean_loss)
+            logger.record("feedback/n_updates", int(policy.feedback_updates.item()), exclude="tensorboard")
+            for key, value in scalars.items():
+                logger.record(f"feedback/{key}", value)
         return mean_loss
 
     def save_feedback_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
