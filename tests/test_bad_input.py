@@ -27,6 +27,7 @@ from .conftest import first_action_teacher
         (dict(feedback_l2=-1e-3), "feedback_l2 must be >= 0"),
         (dict(feedback_batch_size=0), "feedback_batch_size must be an integer >= 1"),
         (dict(feedback_train_freq=0), "feedback_train_freq must be an integer >= 1"),
+        (dict(feedback_normalize_observations="yes"), "feedback_normalize_observations must be True or False"),
         (dict(policy_kwargs=dict(n_feedback_heads=3)), "n_feedback_heads: give it as an argument"),
     ],
 )

@@ -5,7 +5,7 @@ import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_policy_shaping import BoltzmannDQN, FeedbackTrainingCallback, PolicyShapingDQN, TeacherFeedbackCallback
+from sb3_policy_shaping import BoltzmannDQN, FeedbackTrainingCallback, PolicyShapingDQN, TamerDQN, TeacherFeedbackCallback
 from sb3_policy_shaping.teachers import CallableTeacher
 
 from .conftest import first_action_teacher
@@ -142,3 +142,16 @@ def test_gradient_steps_after_feedback_stops():
     assert int(model.policy.feedback_updates.item()) == 21 * model.feedback_gradient_steps + 6
     with pytest.raises(ValueError, match="feedback_gradient_steps_after_stop"):
         small_model(feedback_gradient_steps_after_stop=0)
+
+
+@pytest.mark.parametrize("algo", [PolicyShapingDQN, TamerDQN])
+def test_feedback_net_standardises_with_the_labelled_observations(algo):
+    model = algo("MlpPolicy", "CartPole-v1", teacher=first_action_teacher, feedback_stop=120, feedback_batch_size=16, seed=0)
+    model.learn(300)
+    labelled = model.feedback_buffer.observations[: len(model.feedback_buffer)].astype(np.float64)
+    assert len(labelled) == 120
+    normalizer = model.policy.feedback_net.observation_normalizer
+    assert np.allclose(normalizer.mean.numpy(), labelled.mean(axis=0), atol=1e-5)
+    assert np.allclose(normalizer.std.numpy(), labelled.std(axis=0), rtol=1e-4, atol=1e-4)
+    off = algo("MlpPolicy", "CartPole-v1", teacher=first_action_teacher, feedback_normalize_observations=False, seed=0)
+    assert off.policy.feedback_net.observation_normalizer is None

@@ -115,3 +115,45 @@ def test_numpy_q_values_are_the_q_network(net_arch):
             expected = model.policy.q_values(obs).numpy()
         assert np.allclose(model.policy.q_values_numpy(obs), expected, atol=1e-5)
         assert model.policy._q_numpy_forward is not None
+
+
+def test_observation_standardisation():
+    th.manual_seed(0)
+    ensemble = make_ensemble(n_heads=3)
+    normalizer = ensemble.observation_normalizer
+    assert normalizer is not None and ensemble._layers[0] is normalizer
+    rng = np.random.default_rng(0)
+    # Features of very different scales, as angles and velocities
+    data = (rng.normal(size=(500, 3, 2)) * np.array([0.1, 1.0, 10.0, 0.01, 3.0, 1.0]).reshape(3, 2) + 5.0).astype(np.float32)
+    ensemble.set_observation_statistics(data)
+    with th.no_grad():
+        standardised = normalizer(th.as_tensor(data.reshape(500, -1))).numpy()
+    assert np.allclose(standardised.mean(axis=0), 0.0, atol=1e-4)
+    assert np.allclose(standardised.std(axis=0), 1.0, atol=1e-3)
+    # Outliers are clipped, as VecNormalize does
+    far = np.full((1, 3, 2), 1e6, dtype=np.float32)
+    with th.no_grad():
+        assert normalizer(th.as_tensor(far.reshape(1, -1))).max().item() == pytest.approx(10.0)
+    # The NumPy twin sees the statistics, also after they change
+    with th.no_grad():
+        assert np.allclose(ensemble.numpy_forward(data[:9]), ensemble(th.as_tensor(data[:9])).numpy(), atol=1e-4)
+    ensemble.set_observation_statistics(data[:50] * 2.0)
+    with th.no_grad():
+        assert np.allclose(ensemble.numpy_forward(data[:9]), ensemble(th.as_tensor(data[:9])).numpy(), atol=1e-4)
+    # The statistics are buffers: saved and loaded with the network, never trained
+    assert {"observation_normalizer.mean", "observation_normalizer.std"} <= set(ensemble.state_dict())
+    assert all(parameter is not normalizer.mean for parameter in ensemble.parameters())
+    other = make_ensemble(n_heads=3)
+    other.load_state_dict(ensemble.state_dict())
+    assert th.equal(other.observation_normalizer.std, normalizer.std)
+
+
+def test_observation_standardisation_off_and_for_images():
+    assert make_ensemble(normalize_observations=False).observation_normalizer is None
+    from stable_baselines3.common.torch_layers import NatureCNN
+
+    image_space = spaces.Box(0, 255, shape=(3, 36, 36), dtype=np.uint8)
+    extractor = NatureCNN(image_space, features_dim=16)
+    ensemble = FeedbackEnsemble(image_space, ACTION_SPACE, extractor, 16)
+    assert ensemble.observation_normalizer is None
+    ensemble.set_observation_statistics(np.zeros((2, 3, 36, 36)))  # nothing to set: no error

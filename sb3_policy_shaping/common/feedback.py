@@ -66,6 +66,7 @@ class FeedbackMixin:
             feedback_train_freq_after_stop, "feedback_train_freq_after_stop"
         )
         self._logged_no_teacher = False
+        self._statistics_size = -1  # labels behind the feedback network's observation statistics (-1: none yet)
         return merge_policy_kwargs(policy_kwargs, type(self).__name__, **feedback_net_settings)
 
     def _setup_model(self) -> None:
@@ -128,6 +129,7 @@ class FeedbackMixin:
         gradient_steps = self.feedback_gradient_steps if gradient_steps is None else gradient_steps
         batch_size = self.feedback_batch_size if batch_size is None else batch_size
         policy = self.policy  # type: ignore[attr-defined]
+        self._update_observation_statistics()
         optimizer = policy.feedback_optimizer
         # Only networks with dropout or batch norm care about the mode (switching it costs a walk over the modules)
         mode_sensitive = policy.feedback_net_is_mode_sensitive
@@ -158,6 +160,19 @@ class FeedbackMixin:
                 logger.record(f"feedback/{key}", value)
         return mean_loss
 
+    def _update_observation_statistics(self) -> None:
+        """Give the feedback network's observation standardisation (if any) the statistics of the labelled
+        observations, when there are new ones (as the network sees them: through VecNormalize if the env has one)."""
+        feedback_net = self.policy.feedback_net  # type: ignore[attr-defined]
+        size = len(self.feedback_buffer)
+        if getattr(feedback_net, "observation_normalizer", None) is None or size == self._statistics_size:
+            return
+        observations = self.feedback_buffer.observations[:size]
+        if self._vec_normalize_env is not None:  # type: ignore[attr-defined]
+            observations = self._vec_normalize_env.normalize_obs(observations)  # type: ignore[attr-defined]
+        feedback_net.set_observation_statistics(observations)
+        self._statistics_size = size
+
     def save_feedback_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """
         Save the feedback buffer as a pickle file (written atomically: a crash leaves the old file intact).
@@ -180,7 +195,8 @@ class FeedbackMixin:
 
     def _excluded_save_params(self) -> list[str]:
         # The teacher may be a person behind a GUI; the buffer is saved on its own, like the replay buffer
-        return [*super()._excluded_save_params(), "teacher", "feedback_buffer"]  # type: ignore[misc]
+        # (_statistics_size describes the buffer, which a loaded model does not have)
+        return [*super()._excluded_save_params(), "teacher", "feedback_buffer", "_statistics_size"]  # type: ignore[misc]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()  # type: ignore[misc]
@@ -230,9 +246,15 @@ class PolicyShapingMixin(FeedbackMixin):
 
 
 def check_feedback_net_settings(
-    feedback_learning_rate: float, feedback_l2: float, n_feedback_heads: int = 1, **sizes: list[int] | None
+    feedback_learning_rate: float,
+    feedback_l2: float,
+    n_feedback_heads: int = 1,
+    feedback_normalize_observations: bool = True,
+    **sizes: list[int] | None,
 ) -> None:
     """Raise a ``ValueError`` naming the parameter if a feedback network setting is out of range."""
+    if not isinstance(feedback_normalize_observations, (bool, np.bool_)):
+        raise ValueError(f"feedback_normalize_observations must be True or False, got {feedback_normalize_observations!r}")
     if int(n_feedback_heads) != n_feedback_heads or n_feedback_heads < 1:
         raise ValueError(f"n_feedback_heads (the ensemble size) must be an integer >= 1, got {n_feedback_heads}")
     if not feedback_learning_rate > 0.0:

@@ -7,11 +7,11 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_mlp
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
-from sb3_policy_shaping.common.numpy_forward import MultiHeadLinear, has_numpy_twin, numpy_mlp
+from sb3_policy_shaping.common.numpy_forward import MultiHeadLinear, ObservationNormalizer, has_numpy_twin, numpy_mlp
 
 
 class FeedbackEnsemble(BaseModel):
@@ -29,6 +29,9 @@ class FeedbackEnsemble(BaseModel):
     :param head_arch: hidden layer sizes of each head before its output layer (default none: linear heads)
     :param activation_fn: activation function
     :param normalize_images: whether to divide images by 255
+    :param normalize_observations: whether to standardise flat observations (``Box`` spaces with a
+        ``FlattenExtractor``) feature by feature, with statistics set by ``set_observation_statistics``
+        (from the labelled observations); other observations are left as they are
     """
 
     action_space: spaces.Discrete
@@ -44,6 +47,7 @@ class FeedbackEnsemble(BaseModel):
         head_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
+        normalize_observations: bool = True,
     ) -> None:
         super().__init__(
             observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
@@ -56,6 +60,10 @@ class FeedbackEnsemble(BaseModel):
         self.activation_fn = activation_fn
         self.features_dim = features_dim
         self.n_actions = int(action_space.n)
+        self.normalize_observations = normalize_observations
+        # Flat observations (features = the flattened observation) mix scales, e.g. angles and velocities
+        flat = isinstance(features_extractor, FlattenExtractor) and isinstance(observation_space, spaces.Box)
+        self.observation_normalizer = ObservationNormalizer(features_dim) if normalize_observations and flat else None
         self.base = nn.Sequential(*create_mlp(features_dim, -1, self.net_arch, activation_fn))
         base_dim = self.net_arch[-1] if self.net_arch else features_dim
         # The first layer of the heads reads the shared base: one wide linear layer serves all heads at once
@@ -65,7 +73,8 @@ class FeedbackEnsemble(BaseModel):
             layers += [activation_fn(), MultiHeadLinear(n_heads, in_size, out_size)]
         self.heads = nn.Sequential(*layers)
         # Called through .forward(): the module-call machinery costs more than these small layers on a CPU
-        self._layers = [*self.base, *self.heads]
+        normalizer = [] if self.observation_normalizer is None else [self.observation_normalizer]
+        self._layers = [*normalizer, *self.base, *self.heads]
         self._numpy_forward: Callable[[np.ndarray], np.ndarray] | None = None
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
@@ -82,6 +91,15 @@ class FeedbackEnsemble(BaseModel):
         # Moving or casting the parameters invalidates the NumPy views of them
         self._numpy_forward = None
         return super()._apply(*args, **kwargs)
+
+    def set_observation_statistics(self, observations: np.ndarray) -> None:
+        """
+        Set the statistics of the observation standardisation (if any) from a batch of observations.
+
+        :param observations: shape (n, *observation_shape), as the network receives them
+        """
+        if self.observation_normalizer is not None:
+            self.observation_normalizer.set_statistics(observations)
 
     @property
     def has_numpy_forward(self) -> bool:
@@ -117,6 +135,7 @@ class FeedbackEnsemble(BaseModel):
                 net_arch=self.net_arch,
                 head_arch=self.head_arch,
                 activation_fn=self.activation_fn,
+                normalize_observations=self.normalize_observations,
             )
         )
         return data

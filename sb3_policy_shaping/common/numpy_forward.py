@@ -61,8 +61,49 @@ class MultiHeadLinear(nn.Module):
         return f"n_heads={self.n_heads}, in_features={self.in_features}, out_features={self.out_features}"
 
 
+class ObservationNormalizer(nn.Module):
+    """
+    Standardises flat observations feature by feature, ``clip((x - mean) / std, -clip, clip)``, with statistics
+    that are set from data (``set_statistics``), not trained. They are buffers: saved with the module.
+
+    :param n_features: number of features of an observation
+    :param clip: bound of the standardised values (as VecNormalize's ``clip_obs``)
+    :param epsilon: added to the variance (as VecNormalize's)
+    """
+
+    def __init__(self, n_features: int, clip: float = 10.0, epsilon: float = 1e-8) -> None:
+        super().__init__()
+        import torch as th
+
+        self.clip, self.epsilon = clip, epsilon
+        self.register_buffer("mean", th.zeros(n_features))
+        self.register_buffer("std", th.ones(n_features))
+
+    def set_statistics(self, observations: np.ndarray) -> None:
+        """
+        Take the mean and standard deviation of ``observations`` (shape (n, n_features)); in place, so that NumPy
+        twins see them.
+        """
+        import torch as th
+
+        observations = np.asarray(observations, dtype=np.float64).reshape(len(observations), -1)
+        if len(observations) == 0:
+            return
+        self.mean.copy_(th.as_tensor(observations.mean(axis=0)))
+        self.std.copy_(th.as_tensor(np.sqrt(observations.var(axis=0) + self.epsilon)))
+
+    def forward(self, x):  # type: ignore[no-untyped-def]
+        return ((x - self.mean) / self.std).clamp(-self.clip, self.clip)
+
+    def extra_repr(self) -> str:
+        return f"n_features={len(self.mean)}, clip={self.clip}"
+
+
 def numpy_layer(layer: nn.Module) -> NumpyLayer:
-    """The NumPy twin of one layer (``Linear``, ``MultiHeadLinear``, ``Unflatten``, ``Flatten``, ReLU, Tanh)."""
+    """
+    The NumPy twin of one layer (``Linear``, ``MultiHeadLinear``, ``ObservationNormalizer``, ``Unflatten``,
+    ``Flatten``, ReLU, Tanh).
+    """
     if isinstance(layer, nn.Linear):
         weight_t = layer.weight.detach().numpy().T
         if layer.bias is None:
@@ -72,6 +113,9 @@ def numpy_layer(layer: nn.Module) -> NumpyLayer:
     if isinstance(layer, MultiHeadLinear):
         weight, head_bias = layer.weight.detach().numpy(), layer.bias.detach().numpy()
         return lambda x: np.matmul(x.transpose(1, 0, 2), weight).transpose(1, 0, 2) + head_bias
+    if isinstance(layer, ObservationNormalizer):
+        mean, std, clip = layer.mean.numpy(), layer.std.numpy(), layer.clip
+        return lambda x: np.clip((x - mean) / std, -clip, clip)
     if isinstance(layer, nn.Unflatten):
         sizes = tuple(layer.unflattened_size)
         return lambda x: x.reshape(len(x), *sizes)
@@ -87,12 +131,12 @@ def has_numpy_twin(
 ) -> bool:
     """Whether a network (a features extractor, then ``layers``) has a NumPy twin: flat Box input, CPU, known layers."""
     layers = list(layers)
-    known = (nn.Linear, MultiHeadLinear, nn.Unflatten, nn.Flatten, *NUMPY_ACTIVATIONS)
+    known = (nn.Linear, MultiHeadLinear, ObservationNormalizer, nn.Unflatten, nn.Flatten, *NUMPY_ACTIVATIONS)
     return (
         isinstance(features_extractor, FlattenExtractor)
         and isinstance(observation_space, spaces.Box)
         and all(isinstance(layer, known) for layer in layers)
-        and all(parameter.device.type == "cpu" for layer in layers for parameter in layer.parameters())
+        and all(tensor.device.type == "cpu" for layer in layers for tensor in (*layer.parameters(), *layer.buffers()))
     )
 
 

@@ -155,14 +155,24 @@ class FeedbackNetPolicyMixin:
 
     :param feedback_learning_rate: learning rate of the feedback network
     :param feedback_l2: L2 regularisation coefficient of its weights (the loss gets ``l2 * ||w||^2``)
+    :param feedback_normalize_observations: whether the feedback network standardises flat observations with the
+        statistics of the labelled ones (see ``FeedbackEnsemble``)
     """
 
     feedback_net: th.nn.Module
     feedback_updates: th.Tensor
 
-    def __init__(self, *args: Any, feedback_learning_rate: float = 5e-3, feedback_l2: float = 1e-4, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *args: Any,
+        feedback_learning_rate: float = 5e-3,
+        feedback_l2: float = 1e-4,
+        feedback_normalize_observations: bool = True,
+        **kwargs: Any,
+    ) -> None:
         self.feedback_learning_rate = feedback_learning_rate
         self.feedback_l2 = feedback_l2
+        self.feedback_normalize_observations = feedback_normalize_observations
         super().__init__(*args, **kwargs)
 
     def make_feedback_net(self) -> th.nn.Module:
@@ -200,7 +210,11 @@ class FeedbackNetPolicyMixin:
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()  # type: ignore[misc]
-        data.update(feedback_learning_rate=self.feedback_learning_rate, feedback_l2=self.feedback_l2)
+        data.update(
+            feedback_learning_rate=self.feedback_learning_rate,
+            feedback_l2=self.feedback_l2,
+            feedback_normalize_observations=self.feedback_normalize_observations,
+        )
         return data
 
 
@@ -243,6 +257,7 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
             head_arch=self.feedback_head_arch,
             activation_fn=self.activation_fn,  # type: ignore[attr-defined]
             normalize_images=self.normalize_images,  # type: ignore[attr-defined]
+            normalize_observations=self.feedback_normalize_observations,
         ).to(self.device)  # type: ignore[attr-defined]
 
     def _build(self, lr_schedule: Schedule) -> None:

@@ -29,6 +29,8 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannExplorationMixin, QRDQN):
     :param n_feedback_heads: size of the feedback ensemble (>= 1)
     :param feedback_learning_rate: learning rate of the ensemble (Adam)
     :param feedback_l2: L2 regularisation of the ensemble's weights (>= 0)
+    :param feedback_normalize_observations: whether the ensemble standardises flat (``Box``) observations feature by
+        feature, with the mean and standard deviation of the labelled observations
     :param feedback_batch_size: minibatch size of the ensemble's training
     :param feedback_gradient_steps: gradient steps each time the ensemble is trained
     :param feedback_net_arch: layer sizes of the ensemble's shared base (default [64, 64])
@@ -64,6 +66,7 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannExplorationMixin, QRDQN):
         n_feedback_heads: int = 5,
         feedback_learning_rate: float = 5e-3,
         feedback_l2: float = 1e-4,
+        feedback_normalize_observations: bool = True,
         feedback_batch_size: int = 256,
         feedback_gradient_steps: int = 4,
         feedback_net_arch: list[int] | None = None,
@@ -95,6 +98,7 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannExplorationMixin, QRDQN):
             n_feedback_heads=n_feedback_heads,
             feedback_learning_rate=feedback_learning_rate,
             feedback_l2=feedback_l2,
+            feedback_normalize_observations=feedback_normalize_observations,
             feedback_net_arch=feedback_net_arch,
             feedback_head_arch=feedback_head_arch,
         )

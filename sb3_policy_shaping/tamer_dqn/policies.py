@@ -20,6 +20,8 @@ class TamerDQNPolicy(FeedbackNetPolicyMixin, BoltzmannDQNPolicy):
     :param feedback_net_arch: hidden layer sizes of H
     :param feedback_learning_rate: learning rate of H
     :param feedback_l2: L2 regularisation of H's weights
+    :param feedback_normalize_observations: whether H standardises flat observations with the statistics of the
+        labelled ones
     """
 
     alpha_h: th.Tensor
@@ -42,6 +44,7 @@ class TamerDQNPolicy(FeedbackNetPolicyMixin, BoltzmannDQNPolicy):
             head_arch=[],
             activation_fn=self.activation_fn,
             normalize_images=self.normalize_images,
+            normalize_observations=self.feedback_normalize_observations,
         ).to(self.device)
 
     def _build(self, lr_schedule: Schedule) -> None:

@@ -34,6 +34,8 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
     :param feedback_stop: number of steps during which the teacher gives feedback (>= 0)
     :param feedback_learning_rate: learning rate of H (Adam)
     :param feedback_l2: L2 regularisation of H's weights (>= 0)
+    :param feedback_normalize_observations: whether H standardises flat (``Box``) observations feature by
+        feature, with the mean and standard deviation of the labelled observations
     :param feedback_batch_size: minibatch size of H's training
     :param feedback_gradient_steps: gradient steps each time H is trained
     :param feedback_net_arch: hidden layer sizes of H (default [64, 64])
@@ -61,6 +63,7 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
         feedback_stop: int = 10_000,
         feedback_learning_rate: float = 5e-3,
         feedback_l2: float = 1e-4,
+        feedback_normalize_observations: bool = True,
         feedback_batch_size: int = 256,
         feedback_gradient_steps: int = 4,
         feedback_net_arch: list[int] | None = None,
@@ -83,6 +86,7 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
             feedback_gradient_steps_after_stop,
             feedback_learning_rate=feedback_learning_rate,
             feedback_l2=feedback_l2,
+            feedback_normalize_observations=feedback_normalize_observations,
             feedback_net_arch=feedback_net_arch,
         )
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=_init_setup_model, **kwargs)
