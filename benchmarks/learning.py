@@ -87,7 +87,8 @@ def compare(
     records = [json.loads(line) for line in results.read_text().splitlines()] if results.exists() else []
 
     # Only records made with the same defaults count (a record from before a change of defaults is not reused)
-    records = [r for r in records if r.get("defaults") == json.loads(json.dumps(constructor_defaults(r["algorithm"])))]
+    current = {algorithm: json.loads(json.dumps(constructor_defaults(algorithm))) for algorithm in registry}
+    records = [r for r in records if r["algorithm"] in current and r.get("defaults") == current[r["algorithm"]]]
 
     def key(algorithm: str, p: float, seed: int, run_steps: int, hp: dict) -> tuple:
         return (algorithm, 1.0 if algorithm == baseline else p, seed, run_steps, json.dumps(hp, sort_keys=True))

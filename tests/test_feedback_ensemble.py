@@ -142,7 +142,7 @@ def test_observation_standardisation():
         assert np.allclose(ensemble.numpy_forward(data[:9]), ensemble(th.as_tensor(data[:9])).numpy(), atol=1e-4)
     # The statistics are buffers: saved and loaded with the network, never trained
     assert {"observation_normalizer.mean", "observation_normalizer.std"} <= set(ensemble.state_dict())
-    assert all(parameter is not normalizer.mean for parameter in ensemble.parameters())
+    assert list(normalizer.parameters()) == []
     other = make_ensemble(n_heads=3)
     other.load_state_dict(ensemble.state_dict())
     assert th.equal(other.observation_normalizer.std, normalizer.std)

@@ -234,3 +234,32 @@ def test_pretraining_on_a_loaded_feedback_buffer_before_learn(tmp_path):
     assert fresh.train_feedback(gradient_steps=3) > 0.0
     assert int(fresh.policy.feedback_updates.item()) == 3
     assert fresh.policy.has_feedback
+
+
+def test_model_saved_before_observation_standardisation_loads(tmp_path):
+    # A file of the earlier format: no feedback_normalize_observations in policy_kwargs, no normalizer in the state
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_normalize_observations=False, **SMALL)
+    assert model.policy_kwargs["feedback_normalize_observations"] is False
+    model.policy_kwargs.pop("feedback_normalize_observations")
+    model.save(tmp_path / "old")
+    loaded = PolicyShapingDQN.load(tmp_path / "old")
+    assert loaded.policy.feedback_net.observation_normalizer is None
+    assert_same_state(state(model.policy), state(loaded.policy))
+    # New models keep the setting both ways
+    for normalize in (True, False):
+        PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_normalize_observations=normalize, **SMALL).save(tmp_path / "new")
+        reloaded = PolicyShapingDQN.load(tmp_path / "new").policy.feedback_net
+        assert (reloaded.observation_normalizer is not None) is normalize
+
+
+def test_loading_a_feedback_buffer_takes_its_statistics(tmp_path):
+    model = trained_dps()
+    model.save_feedback_buffer(tmp_path / "feedback")
+    other = trained_dps()
+    buffer = other.feedback_buffer
+    buffer.observations[: len(buffer)] = buffer.observations[: len(buffer)] * 3.0 + 1.0  # same size, other data
+    other.save_feedback_buffer(tmp_path / "scaled")
+    model.load_feedback_buffer(tmp_path / "scaled.pkl")
+    model.train_feedback(1)
+    labelled = model.feedback_buffer.observations[: len(model.feedback_buffer)].astype(np.float64)
+    assert np.allclose(model.policy.feedback_net.observation_normalizer.mean.numpy(), labelled.mean(axis=0), atol=1e-5)

@@ -143,3 +143,15 @@ def test_sampling_follows_the_distribution():
     frequencies = np.bincount(draws, minlength=3) / len(draws)
     # 20k draws: the standard error of each frequency is below 0.004
     assert np.allclose(frequencies, expected[0], atol=0.015)
+
+
+@pytest.mark.parametrize("consistency", [0.0, 0.5, 0.7, 1.0])
+def test_consistency_loss_keeps_float64(consistency):
+    logits = th.linspace(-8, 8, 17, dtype=th.float64)
+    labels = (th.arange(17) % 3 == 0).double()
+    loss = consistency_loss(logits, labels, consistency)
+    assert loss.dtype == th.float64
+    expected = np.mean(
+        [-math.log(likelihood(1 / (1 + math.exp(-float(z))), int(h), consistency)) for z, h in zip(logits, labels)]
+    )
+    assert loss.item() == pytest.approx(expected, rel=1e-12)

@@ -70,6 +70,9 @@ class FeedbackMixin:
         return merge_policy_kwargs(policy_kwargs, type(self).__name__, **feedback_net_settings)
 
     def _setup_model(self) -> None:
+        # A model saved before the feedback networks standardised observations has no such setting: it loads as it
+        # was saved (new models always have the setting in policy_kwargs)
+        self.policy_kwargs.setdefault("feedback_normalize_observations", False)  # type: ignore[attr-defined]
         super()._setup_model()  # type: ignore[misc]
         # A buffer may already be there: loaded with save(include=["feedback_buffer"])
         if not isinstance(getattr(self, "feedback_buffer", None), FeedbackBuffer):
@@ -192,6 +195,7 @@ class FeedbackMixin:
             raise TypeError(f"path: expected a saved FeedbackBuffer, got a {type(buffer).__name__}")
         buffer.device = self.device  # type: ignore[attr-defined]
         self.feedback_buffer = buffer
+        self._statistics_size = -1  # the observation statistics are taken again from this buffer
 
     def _excluded_save_params(self) -> list[str]:
         # The teacher may be a person behind a GUI; the buffer is saved on its own, like the replay buffer

@@ -7,6 +7,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
@@ -62,7 +63,12 @@ class FeedbackEnsemble(BaseModel):
         self.n_actions = int(action_space.n)
         self.normalize_observations = normalize_observations
         # Flat observations (features = the flattened observation) mix scales, e.g. angles and velocities
-        flat = isinstance(features_extractor, FlattenExtractor) and isinstance(observation_space, spaces.Box)
+        # (not images: SB3 divides them by 255 before the network, and their pixels need no standardisation)
+        flat = (
+            isinstance(features_extractor, FlattenExtractor)
+            and isinstance(observation_space, spaces.Box)
+            and not is_image_space(observation_space, check_channels=False)
+        )
         self.observation_normalizer = ObservationNormalizer(features_dim) if normalize_observations and flat else None
         self.base = nn.Sequential(*create_mlp(features_dim, -1, self.net_arch, activation_fn))
         base_dim = self.net_arch[-1] if self.net_arch else features_dim

@@ -62,7 +62,8 @@ def set_training_flags(module: th.nn.Module, mode: bool) -> None:
     network's forward pass on a CPU (SB3 switches the mode at every ``predict`` and every ``train``). A module
     with its own ``train()`` gets it called.
     """
-    if type(module).train is not th.nn.Module.train:
+    # (A TorchScript module keeps its flag on the C++ side, through its own __setattr__)
+    if type(module).train is not th.nn.Module.train or type(module).__setattr__ is not th.nn.Module.__setattr__:
         module.train(mode)
         return
     module.__dict__["training"] = mode

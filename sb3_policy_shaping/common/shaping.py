@@ -194,8 +194,10 @@ def consistency_loss(logits: th.Tensor, labels: th.Tensor, consistency: float) -
     log_not_c = math.log1p(-consistency) if consistency < 1.0 else -math.inf
     # log c_h = log P(h | optimal): log C if h = 1 else log(1 - C); log P(h | not optimal) = log(1 - c_h)
     positive = labels > 0.5
-    log_c_h = th.where(positive, log_c, log_not_c)
-    log_not_c_h = th.where(positive, log_not_c, log_c)
+    log_c_t = th.full((), log_c, dtype=logits.dtype, device=logits.device)
+    log_not_c_t = th.full((), log_not_c, dtype=logits.dtype, device=logits.device)
+    log_c_h = th.where(positive, log_c_t, log_not_c_t)
+    log_not_c_h = th.where(positive, log_not_c_t, log_c_t)
     log_y = F.logsigmoid(logits)
     # log(1 - y) = log_y - logits
     log_likelihood = th.logaddexp(log_c_h + log_y, log_not_c_h + (log_y - logits))
