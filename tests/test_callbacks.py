@@ -155,3 +155,19 @@ def test_feedback_net_standardises_with_the_labelled_observations(algo):
     assert np.allclose(normalizer.std.numpy(), labelled.std(axis=0), rtol=1e-4, atol=1e-4)
     off = algo("MlpPolicy", "CartPole-v1", teacher=first_action_teacher, feedback_normalize_observations=False, seed=0)
     assert off.policy.feedback_net.observation_normalizer is None
+
+
+def test_feedback_net_trains_in_training_mode_and_acts_in_evaluation_mode():
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", teacher=first_action_teacher, feedback_batch_size=16, seed=0)
+    model.learn(30)
+    seen = []
+    loss = model._feedback_loss
+
+    def recording_loss(samples, with_scalars=False):
+        seen.append(all(module.training for module in model.policy.feedback_net.modules()))
+        return loss(samples, with_scalars)
+
+    model._feedback_loss = recording_loss
+    model.train_feedback(2)
+    assert seen == [True, True]
+    assert not any(module.training for module in model.policy.feedback_net.modules())

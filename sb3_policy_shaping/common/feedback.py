@@ -18,6 +18,7 @@ from sb3_policy_shaping.common.callbacks import (
     find_callback,
 )
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
+from sb3_policy_shaping.common.policies import set_training_flags
 from sb3_policy_shaping.common.shaping import check_attenuation, check_consistency, consistency_loss, shaping_beta
 from sb3_policy_shaping.common.utils import atomic_write, merge_policy_kwargs
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
@@ -134,10 +135,8 @@ class FeedbackMixin:
         policy = self.policy  # type: ignore[attr-defined]
         self._update_observation_statistics()
         optimizer = policy.feedback_optimizer
-        # Only networks with dropout or batch norm care about the mode (switching it costs a walk over the modules)
-        mode_sensitive = policy.feedback_net_is_mode_sensitive
-        if mode_sensitive:
-            policy.feedback_net.set_training_mode(True)
+        # (the cheap switch of the policy's own modes: nn.Module.train costs more than a gradient step's forward pass)
+        set_training_flags(policy.feedback_net, True)
         losses = []
         scalars: dict[str, float] = {}
         for step in range(gradient_steps):
@@ -150,8 +149,7 @@ class FeedbackMixin:
             losses.append(loss.item())
         # Drop the gradients so that nothing else (e.g. a gradient clipping over all parameters) sees them
         optimizer.zero_grad(set_to_none=True)
-        if mode_sensitive:
-            policy.feedback_net.set_training_mode(False)
+        set_training_flags(policy.feedback_net, False)
         policy.feedback_updates += gradient_steps
         mean_loss = float(np.mean(losses))
         # Before the first learn() (e.g. pre-training on a loaded feedback buffer) there is no logger yet

@@ -188,8 +188,6 @@ class FeedbackNetPolicyMixin:
         )
         self.register_buffer("feedback_updates", th.tensor(0, dtype=th.long, device=self.device))  # type: ignore[attr-defined]
         self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
-        mode_sensitive_types = (th.nn.Dropout, th.nn.modules.batchnorm._BatchNorm)
-        self.feedback_net_is_mode_sensitive = any(isinstance(m, mode_sensitive_types) for m in self.feedback_net.modules())
         self.feedback_net.set_training_mode(False)
 
     def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
