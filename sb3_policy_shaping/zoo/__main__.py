@@ -4,21 +4,39 @@
 
 Registers the package's algorithms (ps_dqn, ps_qrdqn, tamer_dqn, boltzmann_dqn) with rl-zoo3, then runs rl-zoo3's
 own ``train`` or ``enjoy`` with the given options. For the package's algorithms ``train`` reads
-``zoo_configs/<algo>.yml`` (from the current folder, else the package's source tree) unless ``-conf`` is given.
+``zoo_configs/<algo>.yml`` from the current folder (a user override) or else the configs shipped with the package
+(``sb3_policy_shaping.zoo.configs``, built from the top-level ``zoo_configs/`` folder), unless ``-conf`` is given.
 """
 
+import importlib.resources
 import pathlib
 import sys
 
 from sb3_policy_shaping.zoo import ZOO_NAMES, register_algorithms
 
 
+def _shipped_config(name: str) -> pathlib.Path | None:
+    """``zoo_configs/<name>`` as installed with the package. A wheel holds the folder as the package
+    ``sb3_policy_shaping.zoo.configs`` (pyproject.toml maps the top-level folder onto it). An editable install
+    (``pip install -e .``) cannot import that folder (it has no ``__init__.py``), nor can a source tree put on
+    ``sys.path``: for them the ``zoo_configs/`` folder beside the package is read."""
+    try:
+        resource = importlib.resources.files("sb3_policy_shaping.zoo.configs") / name
+    except ModuleNotFoundError:
+        resource = None
+    if resource is not None and resource.is_file():
+        return pathlib.Path(str(resource))  # an installed package is a plain folder (a zipped one would need as_file())
+    path = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs" / name
+    return path if path.is_file() else None
+
+
 def _config_for(algo: str) -> str | None:
-    for root in (pathlib.Path.cwd(), pathlib.Path(__file__).resolve().parents[2]):
-        path = root / "zoo_configs" / f"{algo}.yml"
-        if path.exists():
-            return str(path)
-    return None
+    """The default configuration of ``algo``: ``./zoo_configs/<algo>.yml`` if there is one, else the shipped one."""
+    path = pathlib.Path.cwd() / "zoo_configs" / f"{algo}.yml"
+    if path.is_file():
+        return str(path)
+    shipped = _shipped_config(f"{algo}.yml")
+    return None if shipped is None else str(shipped)
 
 
 def _option(argv: list[str], *names: str) -> str | None:
