@@ -142,19 +142,24 @@ def test_table_1_layout(tmp_path):
         "n DQN-TAMER",
         "DQN (Boltzmann)",
         "n DQN (Boltzmann)",
-        "DPS vs DQN (Boltzmann)",
-        "DQN-TAMER vs DQN (Boltzmann)",
-        "DPS vs DQN-TAMER",
-        "ANOVA",
+        "p (Tukey HSD) DPS vs DQN (Boltzmann)",
+        "p (Tukey HSD) DQN-TAMER vs DQN (Boltzmann)",
+        "p (Tukey HSD) DPS vs DQN-TAMER",
+        "p (one-way ANOVA)",
     ]
     groups = Groups(store.records())
     dps_aucs = [r["auc"] for r in groups.group("average", "dps", 1.0)[0]]
     assert rows[0]["DPS"] == pytest.approx(np.mean(dps_aucs)) and rows[0]["n DPS"] == 4
     assert rows[0]["n DQN (Boltzmann)"] == 4  # as many baseline runs as settings, shared by every P
-    assert rows[0]["ANOVA"] < 0.001
+    assert rows[0]["p (one-way ANOVA)"] < 0.001
     markdown = (tmp_path / "report" / "table1_average.md").read_text()
     assert markdown.splitlines()[0].startswith("| P | DPS |") and "p < 0.001" in markdown
-    assert (tmp_path / "report" / "table1_best.csv").read_text().startswith("P,DPS,n DPS,")
+    # The written tables name the test behind each p-value: Tukey HSD for the pairs, one-way ANOVA for all
+    header = markdown.splitlines()[0]
+    assert "| p (Tukey HSD) DPS vs DQN (Boltzmann) |" in header and header.endswith("| p (one-way ANOVA) |")
+    csv_header = (tmp_path / "report" / "table1_best.csv").read_text().splitlines()[0]
+    assert csv_header.startswith("P,DPS,n DPS,") and csv_header.endswith(",p (Tukey HSD) DPS vs DQN-TAMER,p (one-way ANOVA)")
+    assert all(" vs " not in column or column.startswith("p (Tukey HSD) ") for column in csv_header.split(","))
     assert (tmp_path / "report" / "figure3_best.png").stat().st_size > 10_000
     best = written["tables"]["best_settings"]
     assert {row["algorithm"] for row in best} == {"DPS", "DQN-TAMER"} and all(row["runs"] == 3 for row in best)

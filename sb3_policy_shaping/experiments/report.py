@@ -8,13 +8,16 @@ from typing import Any
 
 import numpy as np
 
-from sb3_policy_shaping.common.utils import atomic_write
+from sb3_policy_shaping.common.files import atomic_write
 from sb3_policy_shaping.experiments.protocol import Protocol
 from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry
 from sb3_policy_shaping.experiments.statistics import anova_and_tukey, format_p
 from sb3_policy_shaping.experiments.store import ResultStore
 
 SEARCHED = ("feedback_learning_rate", "feedback_l2", "attenuation")
+# Table 1's p-value columns say which test gave them: "p (Tukey HSD) DPS vs DQN", ..., "p (one-way ANOVA)"
+TUKEY = "p (Tukey HSD)"
+ANOVA = "p (one-way ANOVA)"
 
 
 class Groups:
@@ -54,7 +57,8 @@ def _aucs(runs: list[dict[str, Any]]) -> np.ndarray:
 
 
 def table_1(groups: Groups, experiment: str, algorithms: list[str], correctness: list[float]) -> list[dict[str, Any]]:
-    """One row per P: mean AUC of each algorithm, Tukey HSD p-value of each pair, ANOVA p-value."""
+    """One row per P: mean AUC of each algorithm, Tukey HSD p-value of each pair (column ``"p (Tukey HSD) A vs B"``),
+    one-way ANOVA p-value (column ``"p (one-way ANOVA)"``)."""
     names = {key: value[0] for key, value in algorithm_registry().items()}
     order = [*algorithms, groups.baseline]
     rows = []
@@ -68,8 +72,8 @@ def table_1(groups: Groups, experiment: str, algorithms: list[str], correctness:
         statistics = anova_and_tukey(testable) if len(testable) >= 2 else {"anova_p": float("nan"), "tukey": {}}
         for first, second in [(a, groups.baseline) for a in algorithms] + list(zip(algorithms, algorithms[1:])):
             pair = statistics["tukey"].get((first, second), statistics["tukey"].get((second, first), float("nan")))
-            row[f"{names.get(first, first)} vs {names.get(second, second)}"] = pair
-        row["ANOVA"] = statistics["anova_p"]
+            row[f"{TUKEY} {names.get(first, first)} vs {names.get(second, second)}"] = pair
+        row[ANOVA] = statistics["anova_p"]
         rows.append(row)
     return rows
 
@@ -128,7 +132,7 @@ def _cell(value: Any, column: str) -> str:
     if column == "P":
         return f"{value:g}"
     if isinstance(value, float):
-        if " vs " in column or column == "ANOVA":
+        if column.startswith(TUKEY) or column == ANOVA:
             return format_p(value)
         if column in SEARCHED:
             return f"{value:.6g}"
