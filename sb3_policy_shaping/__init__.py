@@ -3,6 +3,7 @@
 from importlib.metadata import PackageNotFoundError, version
 
 from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
+from sb3_policy_shaping.boltzmann_qrdqn import BoltzmannQRDQN
 from sb3_policy_shaping.common.callbacks import FeedbackTrainingCallback, TeacherFeedbackCallback
 from sb3_policy_shaping.envs import SPARSE_REACHER_ID, DiscreteSparseReacherEnv, register_envs
 from sb3_policy_shaping.ps_dqn import PolicyShapingDQN
@@ -19,6 +20,7 @@ register_envs()
 __all__ = [
     "SPARSE_REACHER_ID",
     "BoltzmannDQN",
+    "BoltzmannQRDQN",
     "DiscreteSparseReacherEnv",
     "FeedbackTrainingCallback",
     "PolicyShapingDQN",

@@ -4,7 +4,7 @@ sb3-policy-shaping: the paper's experiments from the command line.
     sb3-policy-shaping train --algorithm dps --correctness 0.75 --steps 100000
     sb3-policy-shaping sweep --scale demo --output runs/demo          # run it again to resume
     sb3-policy-shaping report --output runs/demo
-    sb3-policy-shaping train-oracle --steps 200000
+    sb3-policy-shaping train-oracle --steps 200000                    # the options of teachers/train_oracle.py
 
 (also ``python -m sb3_policy_shaping ...``). ``<command> --help`` explains every option.
 """
@@ -16,31 +16,18 @@ import pathlib
 import sys
 from typing import Any
 
-from sb3_policy_shaping.experiments.protocol import EXPERIMENTS, PAPER_RANGES, SCALES, Protocol
-from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry
-
-
-def _parse_value(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def _hyperparameters(pairs: list[str]) -> dict[str, Any]:
-    values = {}
-    for pair in pairs:
-        if "=" not in pair:
-            raise SystemExit(f"--hp: expected NAME=VALUE, got {pair!r}")
-        name, value = pair.split("=", 1)
-        values[name] = _parse_value(value)
-    return values
+from sb3_policy_shaping.experiments.protocol import EXPERIMENTS, SCALES, Protocol
+from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry, parse_hyperparameters
+from sb3_policy_shaping.paper import FEEDBACK_STOP, SEARCH_RANGES, STEPS
 
 
 def command_train(args: argparse.Namespace) -> int:
     from sb3_policy_shaping.experiments.runs import train_run
 
-    hyperparameters = _hyperparameters(args.hp)
+    try:
+        hyperparameters = parse_hyperparameters(args.hp)
+    except ValueError as error:
+        raise SystemExit(str(error)) from error
     if args.consistency is not None:
         hyperparameters["consistency"] = args.consistency
     spec = RunSpec(
@@ -142,15 +129,12 @@ def _print_report(written: dict[str, Any]) -> None:
     print("Written: " + ", ".join(written["files"]))
 
 
-def command_train_oracle(args: argparse.Namespace) -> int:
-    from sb3_policy_shaping.teachers.train_oracle import main as train_oracle_main
-
-    return train_oracle_main(args.oracle_args)
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="sb3-policy-shaping", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="sb3-policy-shaping",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="train-oracle: train the bundled oracle again (sb3-policy-shaping train-oracle --help for its options)",
     )
     commands = parser.add_subparsers(dest="command", required=True)
     algorithms = list(algorithm_registry())
@@ -159,11 +143,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--algorithm", choices=algorithms, default="dps", help="dqn = Boltzmann DQN, dps, tamer, qrdqn, ps_qrdqn"
     )
-    train.add_argument("--steps", type=int, default=100_000, help="training steps (default: 100000)")
+    train.add_argument("--steps", type=int, default=STEPS, help=f"training steps (default: {STEPS})")
     train.add_argument("--seed", type=int, default=0, help="seed of the agent and of the label noise (default: 0)")
     train.add_argument("--correctness", type=float, default=1.0, help="P, the oracle's label correctness (default: 1.0)")
     train.add_argument("--consistency", type=float, default=None, help="C for DPS (default: C = P)")
-    train.add_argument("--feedback-stop", type=int, default=10_000, help="steps with feedback (default: 10000)")
+    train.add_argument(
+        "--feedback-stop", type=int, default=FEEDBACK_STOP, help=f"steps with feedback (default: {FEEDBACK_STOP})"
+    )
     train.add_argument("--hp", nargs="*", default=[], metavar="NAME=VALUE", help="more algorithm arguments (JSON values)")
     train.add_argument("--tensorboard-log", default=None, help="TensorBoard folder (default: none)")
     train.add_argument("--save", default=None, help="save the trained model there")
@@ -198,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.add_argument("--no-report", action="store_true", help="do not write the report at the end")
     sweep.set_defaults(handler=command_sweep)
-    ranges = ", ".join(f"{name} [{low:g}, {high:g}]" for name, (low, high) in PAPER_RANGES.items())
+    ranges = ", ".join(f"{name} [{low:g}, {high:g}]" for name, (low, high) in SEARCH_RANGES.items())
     sweep.epilog = f"Hyper-parameters are drawn log-uniformly: {ranges}. Scales: " + "; ".join(
         f"{name}: {values}" for name, values in SCALES.items()
     )
@@ -208,9 +194,6 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--report-dir", type=pathlib.Path, default=None, help="where to write (default: <output>/report)")
     report.set_defaults(handler=command_report)
 
-    oracle = commands.add_parser("train-oracle", help="train the bundled oracle again (see its own --help)", add_help=False)
-    oracle.add_argument("oracle_args", nargs=argparse.REMAINDER)
-    oracle.set_defaults(handler=command_train_oracle)
     return parser
 
 

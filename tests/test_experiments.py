@@ -14,12 +14,13 @@ from scipy import stats
 
 from sb3_policy_shaping.cli import main as cli_main
 from sb3_policy_shaping.common.monitoring import area_under_curve
-from sb3_policy_shaping.experiments.protocol import PAPER_RANGES, SCALES, Protocol, sample_log_uniform
+from sb3_policy_shaping.experiments.protocol import SCALES, Protocol, sample_log_uniform
 from sb3_policy_shaping.experiments.report import Groups, table_1, to_csv, to_markdown, write_report
 from sb3_policy_shaping.experiments.runs import RunSpec
 from sb3_policy_shaping.experiments.statistics import anova_and_tukey, format_p
 from sb3_policy_shaping.experiments.store import ResultStore, versions
 from sb3_policy_shaping.experiments.sweep import execute_run, run_sweep
+from sb3_policy_shaping.paper import SEARCH_RANGES as PAPER_RANGES
 
 
 def test_sampling_ranges_and_log_uniformity():
@@ -264,8 +265,15 @@ def test_execute_run_record(tmp_path):
     record = execute_run(RunSpec("tamer", seed=0, steps=120, correctness=0.6, feedback_stop=50))
     assert record["status"] == "ok" and record["seed"] == 0
     assert record["curve"]["steps"][-1] == 120 and len(record["curve"]["steps"]) == 120
-    assert record["auc"] >= 0 and record["spec"]["correctness"] == 0.6
+    assert record["spec"]["correctness"] == 0.6
     assert set(record["versions"]) >= {"python", "stable_baselines3", "torch"}
+    # The AUC and final reward are those of the recorded curve (every step of it: 120 points)
+    curve = np.array(record["curve"]["cumulative_reward"])
+    assert record["auc"] == pytest.approx(area_under_curve(curve)) and record["final_reward"] == curve[-1]
+    # On CartPole every step pays 1: the cumulative reward is t, the AUC 1 + 2 + ... + 120
+    cartpole = execute_run(RunSpec("dqn", seed=0, steps=120, env_id="CartPole-v1"))
+    assert cartpole["curve"]["cumulative_reward"] == list(range(1, 121))
+    assert cartpole["final_reward"] == 120 and cartpole["auc"] == 120 * 121 / 2
 
 
 def test_cli_help_and_train(tmp_path, capsys):

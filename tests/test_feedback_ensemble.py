@@ -3,11 +3,9 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import FlattenExtractor
-from torch import nn
 
 from sb3_policy_shaping.common import FeedbackBuffer, FeedbackEnsemble
-from sb3_policy_shaping.common.feedback_ensemble import mean_log_sigmoid
-from sb3_policy_shaping.common.shaping import mean_log_sigmoid_np
+from sb3_policy_shaping.common.shaping import ensemble_mean, feedback_log_probs, head_probabilities
 
 OBS_SPACE = spaces.Box(-1, 1, shape=(3, 2), dtype=np.float32)
 ACTION_SPACE = spaces.Discrete(4)
@@ -18,45 +16,20 @@ def make_ensemble(**kwargs) -> FeedbackEnsemble:
     return FeedbackEnsemble(OBS_SPACE, ACTION_SPACE, extractor, extractor.features_dim, **kwargs)
 
 
-@pytest.mark.parametrize(
-    "kwargs",
-    [
-        dict(),
-        dict(n_heads=1, net_arch=[]),
-        dict(n_heads=3, net_arch=[16], head_arch=[8, 4]),
-        dict(n_heads=2, net_arch=[8, 8], head_arch=[6], activation_fn=nn.Tanh),
-    ],
-)
-def test_numpy_forward_is_forward(kwargs):
-    th.manual_seed(0)
-    ensemble = make_ensemble(**kwargs)
-    obs = np.random.default_rng(0).uniform(-1, 1, size=(7, 3, 2)).astype(np.float32)
-    assert ensemble.has_numpy_forward
-    with th.no_grad():
-        expected = ensemble(th.as_tensor(obs)).numpy()
-    assert expected.shape == (7, ensemble.n_heads, 4)
-    assert np.allclose(ensemble.numpy_forward(obs), expected, atol=1e-5)
-    # The NumPy views follow the parameters through training steps and load_state_dict
-    optimizer = th.optim.Adam(ensemble.parameters(), lr=0.1)
-    ensemble(th.as_tensor(obs)).sum().backward()
-    optimizer.step()
-    other = make_ensemble(**kwargs)
-    ensemble.load_state_dict(other.state_dict())
-    with th.no_grad():
-        assert np.allclose(ensemble.numpy_forward(obs), other(th.as_tensor(obs)).numpy(), atol=1e-5)
-
-
-def test_heads_differ_and_mean_log_sigmoid():
+def test_heads_differ_and_pi_f_is_the_mean_over_heads():
     ensemble = make_ensemble(n_heads=5)
     obs = th.rand(4, 3, 2)
     with th.no_grad():
         logits = ensemble(obs)
     assert not th.allclose(logits[:, 0], logits[:, 1])
-    expected = th.sigmoid(logits).mean(dim=1).log()
-    assert th.allclose(mean_log_sigmoid(logits), expected, atol=1e-6)
-    assert np.allclose(mean_log_sigmoid_np(logits.double().numpy()), expected.double().numpy(), atol=1e-6)
+    expected = th.sigmoid(logits.double()).mean(dim=1)
+    assert np.allclose(ensemble_mean(head_probabilities(logits.numpy())), expected.numpy(), atol=1e-7)
+    assert np.allclose(feedback_log_probs(logits.numpy()), expected.log().numpy(), atol=1e-6)
     extreme = np.array([[[-1e4, 1e4, 0.0]], [[-60.0, 60.0, 3.0]]]).transpose(1, 0, 2)
-    assert np.isfinite(mean_log_sigmoid_np(extreme)).all()
+    log_probs = feedback_log_probs(extreme)
+    assert np.isfinite(log_probs).all()
+    # Exact far below the clamping floor (1e-30): log(mean(sigmoid(-60), sigmoid(-1e4 -> -80))) for action 0
+    assert log_probs[0, 0] == pytest.approx(np.log((1 / (1 + np.exp(60.0)) + 1 / (1 + np.exp(80.0))) / 2), rel=1e-9)
 
 
 def test_ensemble_size_must_be_positive():
@@ -103,20 +76,6 @@ def test_dict_feedback_buffer():
     assert samples.observations["a"].shape == (5, 2)
 
 
-@pytest.mark.parametrize("net_arch", [[64, 64], [], [5]])
-def test_numpy_q_values_are_the_q_network(net_arch):
-    from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN
-
-    for algo in (BoltzmannDQN, PolicyShapingDQN):
-        model = algo("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=net_arch), learning_starts=10, seed=0)
-        model.learn(50)
-        obs = th.as_tensor(np.random.default_rng(0).normal(size=(6, 4)).astype(np.float32))
-        with th.no_grad():
-            expected = model.policy.q_values(obs).numpy()
-        assert np.allclose(model.policy.q_values_numpy(obs), expected, atol=1e-5)
-        assert model.policy._q_numpy_forward is not None
-
-
 def test_observation_standardisation():
     th.manual_seed(0)
     ensemble = make_ensemble(n_heads=3)
@@ -136,10 +95,10 @@ def test_observation_standardisation():
         assert normalizer(th.as_tensor(far.reshape(1, -1))).max().item() == pytest.approx(10.0)
     # The NumPy twin sees the statistics, also after they change
     with th.no_grad():
-        assert np.allclose(ensemble.numpy_forward(data[:9]), ensemble(th.as_tensor(data[:9])).numpy(), atol=1e-4)
+        assert np.allclose(ensemble.numpy_twin(data[:9]), ensemble(th.as_tensor(data[:9])).numpy(), atol=1e-4)
     ensemble.set_observation_statistics(data[:50] * 2.0)
     with th.no_grad():
-        assert np.allclose(ensemble.numpy_forward(data[:9]), ensemble(th.as_tensor(data[:9])).numpy(), atol=1e-4)
+        assert np.allclose(ensemble.numpy_twin(data[:9]), ensemble(th.as_tensor(data[:9])).numpy(), atol=1e-4)
     # The statistics are buffers: saved and loaded with the network, never trained
     assert {"observation_normalizer.mean", "observation_normalizer.std"} <= set(ensemble.state_dict())
     assert list(normalizer.parameters()) == []

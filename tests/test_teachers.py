@@ -1,5 +1,3 @@
-import json
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -62,7 +60,7 @@ def test_q_value_oracle_reads_a_real_model():
     q = oracle.q_values(obs)
     assert q.shape == (8, 2)
     # The NumPy twin answers as the torch network does
-    assert oracle._numpy_q_values is not None
+    assert oracle._q_twin is not None and oracle._q_twin.available
     assert np.allclose(q, model_q_values(model, obs).numpy(), atol=1e-5)
     best = q.argmax(axis=1)
     assert (oracle.label(obs, best) == 1).all()
@@ -96,13 +94,18 @@ def test_teacher_protocol_and_bad_teachers():
         QValueOracle(DQN("MlpPolicy", "CartPole-v1"), tolerance=-0.1)
 
 
-def test_bundled_oracle_card():
+def test_bundled_oracle_card(reacher_oracle):
+    """The card describes the bundled model: its seed, steps and DQN settings are the model's own."""
     card = reacher_oracle_card()
     assert REACHER_ORACLE_PATH.exists()
     assert card["env"] == SPARSE_REACHER_ID
-    assert isinstance(card["seed"], int) and card["steps"] > 0
-    assert "train_oracle" in card["command"]
-    assert json.loads(json.dumps(card)) == card
+    model = reacher_oracle.model
+    assert model.seed == card["seed"] and model.num_timesteps == card["kept_checkpoint_step"] <= card["steps"]
+    settings = dict(card["dqn_settings"])
+    assert model.policy_kwargs == settings.pop("policy_kwargs")
+    assert model.train_freq.frequency == settings.pop("train_freq")
+    assert {name: getattr(model, name) for name in settings} == settings
+    assert f"train_oracle --steps {card['steps']} --seed {card['seed']}" in card["command"]
 
 
 def test_bundled_oracle_reaches_the_goal(reacher_oracle):

@@ -10,6 +10,7 @@ import zipfile
 
 import pytest
 
+from sb3_policy_shaping.zoo import ZOO_NAMES
 from sb3_policy_shaping.zoo.__main__ import _config_for
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -93,7 +94,7 @@ def test_zoo_trains_from_the_installed_wheel(wheel, tmp_path):
     assert "reacher_oracle" in (run / "DiscreteSparseReacher-v0" / "config.yml").read_text()  # the shipped config's teacher
 
 
-@pytest.mark.parametrize("algo", ["ps_dqn", "ps_qrdqn", "tamer_dqn", "boltzmann_dqn"])
+@pytest.mark.parametrize("algo", ZOO_NAMES)
 def test_config_lookup(tmp_path, monkeypatch, algo):
     """This (editable) install finds zoo_configs/<algo>.yml from any folder; ./zoo_configs/ overrides it."""
     monkeypatch.chdir(tmp_path)

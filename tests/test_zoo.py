@@ -31,7 +31,7 @@ def write_config(path: pathlib.Path, algo: str, oracle: str = "reacher_oracle", 
     ]
     if algo == "ps_qrdqn":
         lines.append("  policy_kwargs: 'dict(n_quantiles=10)'")
-    if algo != "boltzmann_dqn":
+    if algo not in ("boltzmann_dqn", "boltzmann_qrdqn"):
         lines.append(FEEDBACK.format(oracle=oracle, correctness=correctness))
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -67,7 +67,7 @@ def test_yaml_train_and_enjoy(tmp_path, algo):
     assert model.num_timesteps == 300
     tags = scalar_tags(tensorboard)
     assert "shaping/temperature" in tags and "rollout/ep_rew_mean" in tags
-    if algo != "boltzmann_dqn":
+    if algo not in ("boltzmann_dqn", "boltzmann_qrdqn"):
         assert {"feedback/labels", "feedback/loss", "feedback/positive_rate"} <= tags
         assert len(model.feedback_buffer) == 0  # not saved in the model; 150 labels were given
     if algo in ("ps_dqn", "ps_qrdqn"):
@@ -114,7 +114,7 @@ def test_shipped_configs(tmp_path, algo):
     assert set(hyperparams) == {"DiscreteSparseReacher-v0", "CartPole-v1"}
     reacher = hyperparams["DiscreteSparseReacher-v0"]
     assert reacher["learning_rate"] == 1e-4 and reacher["target_update_interval"] == 2500
-    if algo != "boltzmann_dqn":
+    if algo not in ("boltzmann_dqn", "boltzmann_qrdqn"):
         (teacher,) = reacher["callback"]
         assert teacher["sb3_policy_shaping.zoo.OracleFeedbackCallback"]["oracle"] == "reacher_oracle"
     # The default configuration file is found without -conf

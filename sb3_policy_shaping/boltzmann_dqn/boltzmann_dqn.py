@@ -1,17 +1,36 @@
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
-import numpy as np
 import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
-from torch.nn import functional as F
+from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, Schedule
+from torch import nn
 
+from sb3_policy_shaping import paper
 from sb3_policy_shaping.boltzmann_dqn.policies import BoltzmannDQNPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
-from sb3_policy_shaping.common.boltzmann import BoltzmannExplorationMixin, make_discrete_env
+from sb3_policy_shaping.checks import check_positive_int
+from sb3_policy_shaping.common.boltzmann import NO_EPSILON_GREEDY, BoltzmannExplorationMixin, make_discrete_env
 
-SelfBoltzmannDQN = TypeVar("SelfBoltzmannDQN", bound="BoltzmannDQN")
+
+class DoubleQTarget:
+    """
+    What DQN's training reads as its target network when Double-DQN targets are on: the online network picks the
+    next action, the target network evaluates it. Its output, shape (batch, 1), is that value, so that DQN's
+    ``max`` over it is the Double-DQN value (van Hasselt et al. 2016).
+
+    :param q_net: the online Q-network
+    :param q_net_target: the target Q-network
+    """
+
+    __slots__ = ("q_net", "q_net_target")
+
+    def __init__(self, q_net: nn.Module, q_net_target: nn.Module) -> None:
+        self.q_net, self.q_net_target = q_net, q_net_target
+
+    def __call__(self, next_observations: PyTorchObs) -> th.Tensor:
+        next_actions = self.q_net(next_observations).argmax(dim=1, keepdim=True)
+        return self.q_net_target(next_observations).gather(1, next_actions)
 
 
 class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
@@ -21,7 +40,9 @@ class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
     Actions are sampled from ``softmax(Q / T(t))`` with ``T(t) = T_min + (T_0 - T_min) exp(-t / decay)`` (eq. 4;
     by default 0.05 + 99.95 exp(-t / 25000)), for every environment of a VecEnv on its own and from the first
     step. ``predict(deterministic=True)`` takes the greedy action. Otherwise it is SB3's DQN (same parameters
-    except the epsilon-greedy ones), with the paper's target update interval (2500) as default.
+    except the epsilon-greedy ones), with the paper's learning rate (1e-4) and target update interval (2500) as
+    defaults. The Q-network's optimizer is Adam with ``fused=True`` where torch has it (see
+    ``BoltzmannExplorationMixin``; ``policy_kwargs=dict(optimizer_kwargs={})`` gives SB3's plain Adam).
 
     Double DQN: https://arxiv.org/abs/1509.06461
 
@@ -69,7 +90,7 @@ class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
         self,
         policy: str | type[BoltzmannDQNPolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 1e-4,
+        learning_rate: float | Schedule = paper.DQN_LEARNING_RATE,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
         batch_size: int = 32,
@@ -81,10 +102,10 @@ class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
-        target_update_interval: int = 2500,
-        temperature_initial: float = 100.0,
-        temperature_final: float = 0.05,
-        temperature_decay: float = 25_000.0,
+        target_update_interval: int = paper.TARGET_UPDATE_INTERVAL,
+        temperature_initial: float = paper.TEMPERATURE_INITIAL,
+        temperature_final: float = paper.TEMPERATURE_FINAL,
+        temperature_decay: float = paper.TEMPERATURE_DECAY,
         double_q: bool = True,
         max_grad_norm: float = 10,
         stats_window_size: int = 100,
@@ -95,7 +116,8 @@ class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        self._init_boltzmann(temperature_initial, temperature_final, temperature_decay)
+        self._init_boltzmann(temperature_initial, temperature_final, temperature_decay, policy_kwargs)
+        check_positive_int(target_update_interval, "target_update_interval")
         self.double_q = bool(double_q)
         super().__init__(
             policy,
@@ -113,10 +135,7 @@ class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
             optimize_memory_usage=optimize_memory_usage,
             n_steps=n_steps,
             target_update_interval=target_update_interval,
-            # No epsilon-greedy: exploration is the Boltzmann policy's own sampling
-            exploration_fraction=0.0,
-            exploration_initial_eps=0.0,
-            exploration_final_eps=0.0,
+            **NO_EPSILON_GREEDY,
             max_grad_norm=max_grad_norm,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
@@ -126,60 +145,17 @@ class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
             device=device,
             _init_setup_model=False,
         )
-        if target_update_interval < 1:
-            raise ValueError(f"target_update_interval must be >= 1, got {target_update_interval}")
         if _init_setup_model:
             self._setup_model()
 
-    def _target_q_values(self, replay_data: ReplayBufferSamples) -> th.Tensor:
-        """The (Double-)DQN TD targets of a batch, shape (batch, 1)."""
-        discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
-        with th.no_grad():
-            next_q_values = self.q_net_target(replay_data.next_observations)
-            if self.double_q:
-                # The online network chooses the next action, the target network evaluates it
-                next_actions = self.q_net(replay_data.next_observations).argmax(dim=1, keepdim=True)
-                next_q_values = next_q_values.gather(1, next_actions)
-            else:
-                next_q_values = next_q_values.max(dim=1, keepdim=True).values
-            return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
-
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        # As DQN.train, with the target of _target_q_values
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
-
-        losses = []
-        for _ in range(gradient_steps):
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            target_q_values = self._target_q_values(replay_data)
-            current_q_values = th.gather(self.q_net(replay_data.observations), dim=1, index=replay_data.actions.long())
-            loss = F.smooth_l1_loss(current_q_values, target_q_values)
-            losses.append(loss.item())
-
-            self.policy.optimizer.zero_grad()
-            loss.backward()
-            th.nn.utils.clip_grad_norm_(self.q_net.parameters(), self.max_grad_norm)
-            self.policy.optimizer.step()
-
-        self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", np.mean(losses))
-
-    def learn(
-        self: SelfBoltzmannDQN,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "BoltzmannDQN",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfBoltzmannDQN:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+        if not self.double_q:
+            super().train(gradient_steps, batch_size)
+            return
+        # DQN's training, with a target network that gives the Double-DQN value of the next state
+        q_net_target = self.q_net_target
+        self.q_net_target = DoubleQTarget(self.q_net, q_net_target)  # type: ignore[assignment]
+        try:
+            super().train(gradient_steps, batch_size)
+        finally:
+            self.q_net_target = q_net_target

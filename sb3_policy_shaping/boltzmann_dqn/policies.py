@@ -1,10 +1,9 @@
 import torch as th
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.dqn.policies import DQNPolicy
-from torch import nn
 
-from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, image_and_dict_variants
+from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, CombinedExtractorDefault, NatureCnnDefault
+from sb3_policy_shaping.numpy_twin import TwinnableNetwork
 
 
 class BoltzmannDQNPolicy(BoltzmannPolicyMixin, DQNPolicy):
@@ -16,10 +15,16 @@ class BoltzmannDQNPolicy(BoltzmannPolicyMixin, DQNPolicy):
     def q_values(self, obs: PyTorchObs) -> th.Tensor:
         return self.q_net(obs)
 
-    def _q_value_layers(self) -> tuple[BaseFeaturesExtractor, list[nn.Module]]:
-        return self.q_net.features_extractor, list(self.q_net.q_net)
+    def _q_value_network(self) -> TwinnableNetwork:
+        return self.q_net.features_extractor, self.observation_space, list(self.q_net.q_net)
 
 
 MlpPolicy = BoltzmannDQNPolicy
 
-CnnPolicy, MultiInputPolicy = image_and_dict_variants(BoltzmannDQNPolicy, __name__)
+
+class CnnPolicy(NatureCnnDefault, BoltzmannDQNPolicy):
+    """``BoltzmannDQNPolicy`` for image observations (``NatureCNN`` features extractor by default)."""
+
+
+class MultiInputPolicy(CombinedExtractorDefault, BoltzmannDQNPolicy):
+    """``BoltzmannDQNPolicy`` for ``Dict`` observations (``CombinedExtractor`` features extractor by default)."""

@@ -1,8 +1,9 @@
-from sb3_policy_shaping.common.callbacks import FeedbackTrainingCallback, TeacherFeedbackCallback
+from sb3_policy_shaping.common.callbacks import FeedbackLearner, FeedbackTrainingCallback, TeacherFeedbackCallback
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
+from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, ShapingSettings
 from sb3_policy_shaping.common.shaping import (
-    boltzmann_log_probs,
+    attenuation_weight,
     boltzmann_temperature,
     consistency_loss,
     shaped_action_probs,
@@ -13,10 +14,13 @@ from sb3_policy_shaping.common.shaping import (
 __all__ = [
     "FeedbackBuffer",
     "FeedbackEnsemble",
+    "FeedbackLearner",
     "FeedbackSamples",
+    "FeedbackSettings",
     "FeedbackTrainingCallback",
+    "ShapingSettings",
     "TeacherFeedbackCallback",
-    "boltzmann_log_probs",
+    "attenuation_weight",
     "boltzmann_temperature",
     "consistency_loss",
     "shaped_action_probs",

@@ -3,39 +3,64 @@
 import io
 import pathlib
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
+import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
+from sb3_policy_shaping.checks import check_positive
+from sb3_policy_shaping.common.files import atomic_write
+from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, check_policy_class
 from sb3_policy_shaping.common.shaping import boltzmann_temperature
-from sb3_policy_shaping.common.utils import atomic_write
+
+SelfBoltzmann = TypeVar("SelfBoltzmann", bound="BoltzmannExplorationMixin")
+
+#: The epsilon-greedy parameters of DQN / QR-DQN, turned off: exploration is the Boltzmann policy's own sampling
+NO_EPSILON_GREEDY: dict[str, float] = {
+    "exploration_fraction": 0.0,
+    "exploration_initial_eps": 0.0,
+    "exploration_final_eps": 0.0,
+}
+
+#: Every output format of SB3's logger (a key recorded with all of them excluded is written nowhere)
+_ALL_LOG_FORMATS = ("stdout", "log", "json", "csv", "tensorboard")
 
 
-def check_positive(value: float, name: str) -> float:
-    if not value > 0.0:
-        raise ValueError(f"{name} must be > 0, got {value}")
-    return float(value)
+class UnsupportedActionSpaceError(AssertionError, ValueError):
+    """
+    An environment whose action space the algorithm does not support. An ``AssertionError``, as SB3's own check
+    raises (so code written for SB3's DQN catches it), and a ``ValueError``, as for any other bad input.
+    """
 
 
 def make_discrete_env(env: GymEnv | str | None, verbose: int = 0) -> GymEnv | None:
     """
-    Make the environment from its id (as SB3 would) and raise a ``ValueError`` if its action space is not
-    ``Discrete``, before any model is built.
+    Make the environment from its id (as SB3 would) and raise an ``UnsupportedActionSpaceError`` if its action
+    space is not ``Discrete``, before any model is built.
 
     :param env: the environment or its Gymnasium id (``None`` when loading a model)
     :param verbose: verbosity level
     """
     env = maybe_make_env(env, verbose)
     if env is not None and not isinstance(env.action_space, spaces.Discrete):
-        raise ValueError(
+        raise UnsupportedActionSpaceError(
             f"env: the action space must be Discrete (one Q-value per action), got {env.action_space}; "
             "discretise it first (e.g. DiscreteSparseReacher-v0 for Reacher)"
         )
     return env
+
+
+def fused_adam_supported(device: th.device) -> bool:
+    """Whether torch has a fused Adam for tensors on ``device`` (CUDA, and the CPU from torch 2.4 on)."""
+    try:
+        th.optim.Adam([th.zeros(1, device=device, requires_grad=True)], fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return False
+    return True
 
 
 class BoltzmannExplorationMixin:
@@ -45,14 +70,27 @@ class BoltzmannExplorationMixin:
 
     Every environment of a VecEnv draws its own action, and the policy is sampled from the very first step
     (during ``learning_starts`` too), not a uniform action. The policy must be a ``BoltzmannPolicyMixin`` policy.
-    Logs ``shaping/temperature``.
+    Logs ``shaping/temperature`` (and not SB3's ``rollout/exploration_rate``, always 0 here).
+
+    The optimizer of the Q-network: SB3's default, Adam, with ``fused=True`` where torch has a fused Adam for the
+    device (on a CPU it makes a gradient step of a small network much cheaper, with the same arithmetic). Said once
+    at ``verbose >= 1``; a ``policy_kwargs`` with its own ``optimizer_class`` or ``optimizer_kwargs`` is used as
+    given (``optimizer_kwargs={}`` for SB3's plain Adam).
     """
 
     temperature_initial: float
     temperature_final: float
     temperature_decay: float
 
-    def _init_boltzmann(self, temperature_initial: float, temperature_final: float, temperature_decay: float) -> None:
+    def _init_boltzmann(
+        self,
+        temperature_initial: float,
+        temperature_final: float,
+        temperature_decay: float,
+        policy_kwargs: dict[str, Any] | None,
+    ) -> None:
+        # Whether the optimizer is the algorithm's default (Adam, then fused), or the user's choice (left as it is)
+        self._default_optimizer = not {"optimizer_class", "optimizer_kwargs"} & set(policy_kwargs or {})
         self.temperature_initial = check_positive(temperature_initial, "temperature_initial")
         self.temperature_final = check_positive(temperature_final, "temperature_final")
         self.temperature_decay = check_positive(temperature_decay, "temperature_decay")
@@ -75,8 +113,28 @@ class BoltzmannExplorationMixin:
         self.logger.record("shaping/temperature", self.policy.temperature.item())  # type: ignore[attr-defined]
 
     def _setup_model(self) -> None:
+        check_policy_class(self, BoltzmannPolicyMixin)
+        self._default_to_fused_adam()
         super()._setup_model()  # type: ignore[misc]
         self._update_schedules()
+
+    def _default_to_fused_adam(self) -> None:
+        """Add ``fused=True`` to the default optimizer's keyword arguments (QR-DQN's own ``eps`` kept), if torch can."""
+        policy_kwargs = self.policy_kwargs = dict(self.policy_kwargs)  # type: ignore[attr-defined]  # (not the user's dict)
+        optimizer_kwargs = dict(policy_kwargs.get("optimizer_kwargs") or {})
+        if (
+            not getattr(self, "_default_optimizer", True)
+            or policy_kwargs.get("optimizer_class", th.optim.Adam) is not th.optim.Adam
+            or {"fused", "foreach"} & set(optimizer_kwargs)
+            or not fused_adam_supported(self.device)  # type: ignore[attr-defined]
+        ):
+            return
+        policy_kwargs["optimizer_kwargs"] = {**optimizer_kwargs, "fused": True}
+        if self.verbose >= 1:  # type: ignore[attr-defined]
+            print(
+                f"{type(self).__name__}: the Q-network's optimizer is Adam with fused=True (faster, the same arithmetic); "
+                "policy_kwargs=dict(optimizer_kwargs={}) gives SB3's plain Adam"
+            )
 
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
         result = super()._setup_learn(*args, **kwargs)  # type: ignore[misc]
@@ -85,6 +143,8 @@ class BoltzmannExplorationMixin:
 
     def _on_step(self) -> None:
         super()._on_step()  # type: ignore[misc]
+        # SB3's exploration rate is the (zero) epsilon of epsilon-greedy: the temperature is logged instead
+        self.logger.record("rollout/exploration_rate", 0.0, exclude=_ALL_LOG_FORMATS)  # type: ignore[attr-defined]
         self._update_schedules()
         self._log_schedules()
 
@@ -93,6 +153,35 @@ class BoltzmannExplorationMixin:
     ) -> tuple[np.ndarray, np.ndarray]:
         # Sample the Boltzmann policy from step 0: no uniform warm-up before ``learning_starts``
         return super()._sample_action(0, action_noise, n_envs)  # type: ignore[misc]
+
+    def learn(
+        self: SelfBoltzmann,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfBoltzmann:
+        """
+        Train the model, as SB3's ``learn``.
+
+        :param total_timesteps: the total number of samples (env steps) to train on
+        :param callback: callback(s) called at every step with state of the algorithm
+        :param log_interval: the number of episodes before logging
+        :param tb_log_name: the name of the run for TensorBoard logging (default: the algorithm's class name)
+        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
+        :param progress_bar: display a progress bar using tqdm and rich
+        :return: the trained model
+        """
+        return super().learn(  # type: ignore[misc]
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=type(self).__name__ if tb_log_name is None else tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
 
     def save(
         self,

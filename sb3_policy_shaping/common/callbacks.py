@@ -1,40 +1,53 @@
 """The two callbacks of the feedback protocol (section 3.4): a teacher labels steps, the feedback network trains."""
 
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
+from sb3_policy_shaping import paper
+from sb3_policy_shaping.checks import check_non_negative_int, check_positive_int
+from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
 
-if TYPE_CHECKING:
-    from sb3_policy_shaping.common.feedback import FeedbackMixin
+
+@runtime_checkable
+class FeedbackLearner(Protocol):
+    """
+    What the feedback callbacks need of an algorithm (``PolicyShapingDQN``, ``PolicyShapingQRDQN`` and
+    ``TamerDQN`` have it, through ``FeedbackMixin``).
+    """
+
+    observation_space: spaces.Space
+    feedback_buffer: FeedbackBuffer
+    feedback_stop: int
+    feedback_gradient_steps_after_stop: int | None
+
+    def current_observations(self) -> np.ndarray | dict[str, np.ndarray]:
+        """The observations the actions of the current step were taken in, as the environment gave them."""
+        ...
+
+    def train_feedback(self, gradient_steps: int | None = None, batch_size: int | None = None) -> float | None:
+        """Train the feedback network on the feedback buffer; ``None`` if there is no feedback yet."""
+        ...
 
 
-def _check_non_negative_int(value: int, name: str) -> int:
-    if int(value) != value or value < 0:
-        raise ValueError(f"{name} must be an integer >= 0, got {value}")
-    return int(value)
+class FeedbackCallback(BaseCallback):
+    """A callback of an algorithm that learns from feedback: ``self.learner`` is the model, checked at the start."""
+
+    learner: FeedbackLearner
+
+    def _init_callback(self) -> None:
+        if not isinstance(self.model, FeedbackLearner):
+            raise TypeError(
+                f"{type(self).__name__} needs an algorithm that learns from feedback "
+                f"(PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN), got {type(self.model).__name__}"
+            )
+        self.learner = self.model
 
 
-def _check_positive_int(value: int, name: str) -> int:
-    if int(value) != value or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value}")
-    return int(value)
-
-
-def _feedback_model(callback: BaseCallback) -> "FeedbackMixin":
-    from sb3_policy_shaping.common.feedback import FeedbackMixin
-
-    if not isinstance(callback.model, FeedbackMixin):
-        raise TypeError(
-            f"{type(callback).__name__} needs an algorithm that learns from feedback "
-            f"(PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN), got {type(callback.model).__name__}"
-        )
-    return callback.model
-
-
-class TeacherFeedbackCallback(BaseCallback):
+class TeacherFeedbackCallback(FeedbackCallback):
     """
     Asks a teacher about the (observation, action) of every environment step from step 0 until ``feedback_stop``
     and stores the labels in the model's feedback buffer.
@@ -52,26 +65,30 @@ class TeacherFeedbackCallback(BaseCallback):
     """
 
     def __init__(
-        self, teacher: Teacher | Any, feedback_stop: int = 10_000, agreement_window: int = 1000, verbose: int = 0
+        self,
+        teacher: Teacher | Any,
+        feedback_stop: int = paper.FEEDBACK_STOP,
+        agreement_window: int = 1000,
+        verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
-        self.agreement_window = _check_positive_int(agreement_window, "agreement_window")
+        self.agreement_window = check_positive_int(agreement_window, "agreement_window")
         self.teacher = as_teacher(teacher)
-        self.feedback_stop = _check_non_negative_int(feedback_stop, "feedback_stop")
+        self.feedback_stop = check_non_negative_int(feedback_stop, "feedback_stop")
 
     def _init_callback(self) -> None:
-        model = _feedback_model(self)
-        check_teacher_observation_space(self.teacher, model.observation_space)
+        super()._init_callback()
+        check_teacher_observation_space(self.teacher, self.learner.observation_space)
 
     def _on_step(self) -> bool:
         n_envs = self.training_env.num_envs
         first_step = self.num_timesteps - n_envs
         if first_step >= self.feedback_stop:
             return True
-        model = _feedback_model(self)
+        model = self.learner
         steps = first_step + np.arange(n_envs)
         selected = steps < self.feedback_stop
-        observations = model._last_original_obs if model._vec_normalize_env is not None else model._last_obs
+        observations = model.current_observations()
         actions = np.asarray(self.locals["actions"]).reshape(n_envs)
         if not selected.all():
             observations = (
@@ -91,7 +108,7 @@ class TeacherFeedbackCallback(BaseCallback):
         return True
 
 
-class FeedbackTrainingCallback(BaseCallback):
+class FeedbackTrainingCallback(FeedbackCallback):
     """
     Trains the model's feedback network every ``train_freq`` time steps from step 0 while feedback comes, and every
     ``train_freq_after_stop`` steps after ``feedback_stop`` (the paper: 10, then 50, after 10,000 steps).
@@ -109,8 +126,8 @@ class FeedbackTrainingCallback(BaseCallback):
 
     def __init__(
         self,
-        train_freq: int = 10,
-        train_freq_after_stop: int = 50,
+        train_freq: int = paper.FEEDBACK_TRAIN_FREQ,
+        train_freq_after_stop: int = paper.FEEDBACK_TRAIN_FREQ_AFTER_STOP,
         feedback_stop: int | None = None,
         gradient_steps: int | None = None,
         batch_size: int | None = None,
@@ -118,23 +135,20 @@ class FeedbackTrainingCallback(BaseCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
-        self.train_freq = _check_positive_int(train_freq, "train_freq")
-        self.train_freq_after_stop = _check_positive_int(train_freq_after_stop, "train_freq_after_stop")
-        self.feedback_stop = None if feedback_stop is None else _check_non_negative_int(feedback_stop, "feedback_stop")
-        self.gradient_steps = None if gradient_steps is None else _check_positive_int(gradient_steps, "gradient_steps")
+        self.train_freq = check_positive_int(train_freq, "train_freq")
+        self.train_freq_after_stop = check_positive_int(train_freq_after_stop, "train_freq_after_stop")
+        self.feedback_stop = None if feedback_stop is None else check_non_negative_int(feedback_stop, "feedback_stop")
+        self.gradient_steps = None if gradient_steps is None else check_positive_int(gradient_steps, "gradient_steps")
         self.gradient_steps_after_stop = (
             None
             if gradient_steps_after_stop is None
-            else _check_positive_int(gradient_steps_after_stop, "gradient_steps_after_stop")
+            else check_positive_int(gradient_steps_after_stop, "gradient_steps_after_stop")
         )
-        self.batch_size = None if batch_size is None else _check_positive_int(batch_size, "batch_size")
+        self.batch_size = None if batch_size is None else check_positive_int(batch_size, "batch_size")
         self.n_trainings = 0
         self._next_training = 0
         # Set by the model when a TeacherFeedbackCallback runs beside this one
         self.teacher_feedback_stop: int | None = None
-
-    def _init_callback(self) -> None:
-        _feedback_model(self)
 
     @property
     def stop(self) -> int:
@@ -146,7 +160,7 @@ class FeedbackTrainingCallback(BaseCallback):
             return self.feedback_stop
         if self.teacher_feedback_stop is not None:
             return self.teacher_feedback_stop
-        return _feedback_model(self).feedback_stop
+        return self.learner.feedback_stop
 
     def next_training(self, timestep: int) -> int:
         """The first time step after ``timestep`` at which the feedback network is trained."""
@@ -163,10 +177,10 @@ class FeedbackTrainingCallback(BaseCallback):
     def _on_step(self) -> bool:
         if self.num_timesteps < self._next_training:
             return True
-        model = _feedback_model(self)
+        model = self.learner
         gradient_steps = self.gradient_steps
         if self.num_timesteps > self.stop:
-            after_stop = self.gradient_steps_after_stop or getattr(model, "feedback_gradient_steps_after_stop", None)
+            after_stop = self.gradient_steps_after_stop or model.feedback_gradient_steps_after_stop
             gradient_steps = after_stop or gradient_steps
         if model.train_feedback(gradient_steps, self.batch_size) is not None:
             self.n_trainings += 1

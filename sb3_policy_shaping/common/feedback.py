@@ -2,25 +2,27 @@
 
 import io
 import pathlib
+import warnings
 from typing import Any
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
-from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file, save_to_pkl
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
-from sb3_policy_shaping.common.callbacks import (
-    FeedbackTrainingCallback,
-    TeacherFeedbackCallback,
-    _check_non_negative_int,
-    _check_positive_int,
-    find_callback,
-)
+from sb3_policy_shaping.common.callbacks import FeedbackTrainingCallback, TeacherFeedbackCallback, find_callback
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
-from sb3_policy_shaping.common.policies import set_training_flags
-from sb3_policy_shaping.common.shaping import check_attenuation, check_consistency, consistency_loss, shaping_beta
-from sb3_policy_shaping.common.utils import atomic_write, merge_policy_kwargs
+from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, Settings, ShapingSettings, merge_policy_kwargs
+from sb3_policy_shaping.common.files import atomic_write
+from sb3_policy_shaping.common.policies import (
+    FeedbackNetPolicyMixin,
+    PolicyShapingPolicyMixin,
+    check_policy_class,
+    set_training_flags,
+)
+from sb3_policy_shaping.common.shaping import consistency_loss, ensemble_mean, head_probabilities, shaping_beta
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
 
 
@@ -29,50 +31,50 @@ class FeedbackMixin:
     What an off-policy algorithm needs to learn from a teacher: a teacher, a ``FeedbackBuffer``, the two callbacks
     of the paper's protocol (attached by ``learn`` itself when a teacher is given), the training of the policy's
     ``feedback_net`` on the buffer, and the (atomic) saving and loading of the feedback buffer.
+    The settings are those of ``FeedbackSettings``, kept as attributes of the same names.
 
-    A subclass defines ``_feedback_loss(samples) -> (loss, scalars to log)``.
+    A subclass defines ``_feedback_loss(samples) -> (loss, scalars to log)``; its policy is a
+    ``FeedbackNetPolicyMixin`` policy (checked when the model is set up).
     """
 
     teacher: Teacher | None
     feedback_buffer: FeedbackBuffer
+    attenuation: float
+    feedback_stop: int
+    feedback_batch_size: int
+    feedback_gradient_steps: int
+    feedback_gradient_steps_after_stop: int | None
+    feedback_train_freq: int
+    feedback_train_freq_after_stop: int
 
-    def _init_feedback(
+    #: The groups of keyword arguments the algorithm takes on top of its parent's (see ``takes_settings``)
+    settings_classes: tuple[type[Settings], ...] = (FeedbackSettings,)
+
+    def __init__(
         self,
-        teacher: Teacher | Any | None,
-        feedback_stop: int,
-        feedback_batch_size: int,
-        feedback_gradient_steps: int,
-        feedback_train_freq: int,
-        feedback_train_freq_after_stop: int,
-        policy_kwargs: dict[str, Any] | None,
-        feedback_gradient_steps_after_stop: int | None = None,
-        **feedback_net_settings: Any,
-    ) -> dict[str, Any]:
-        """
-        Check and store the feedback settings; return the policy's keyword arguments with the feedback network's
-        settings (``feedback_learning_rate``, ``feedback_l2``, sizes) added.
-        """
-        check_feedback_net_settings(**feedback_net_settings)
+        policy: str | type[BasePolicy],
+        env: GymEnv | str,
+        teacher: Teacher | Any | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ) -> None:
+        # The settings are checked (and stored as attributes) before the parent builds anything
+        settings = [settings_class.pop_from(kwargs) for settings_class in self.settings_classes]
         self.teacher = None if teacher is None else as_teacher(teacher)
-        self.feedback_stop = _check_non_negative_int(feedback_stop, "feedback_stop")
-        self.feedback_batch_size = _check_positive_int(feedback_batch_size, "feedback_batch_size")
-        self.feedback_gradient_steps = _check_positive_int(feedback_gradient_steps, "feedback_gradient_steps")
-        self.feedback_gradient_steps_after_stop = (
-            None
-            if feedback_gradient_steps_after_stop is None
-            else _check_positive_int(feedback_gradient_steps_after_stop, "feedback_gradient_steps_after_stop")
-        )
-        self.feedback_train_freq = _check_positive_int(feedback_train_freq, "feedback_train_freq")
-        self.feedback_train_freq_after_stop = _check_positive_int(
-            feedback_train_freq_after_stop, "feedback_train_freq_after_stop"
-        )
+        policy_values: dict[str, Any] = {}
+        for group in settings:
+            for name, value in group.algorithm_values().items():
+                setattr(self, name, value)
+            policy_values.update(group.policy_values())
         self._logged_no_teacher = False
         self._statistics_size = -1  # labels behind the feedback network's observation statistics (-1: none yet)
-        return merge_policy_kwargs(policy_kwargs, type(self).__name__, **feedback_net_settings)
+        policy_kwargs = merge_policy_kwargs(policy_kwargs, type(self).__name__, **policy_values)
+        super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=_init_setup_model, **kwargs)  # type: ignore[call-arg]
 
     def _setup_model(self) -> None:
-        # A model saved before the feedback networks standardised observations has no such setting: it loads as it
-        # was saved (new models always have the setting in policy_kwargs)
+        check_policy_class(self, FeedbackNetPolicyMixin)
+        # Feedback networks of models saved without this setting did not standardise observations
         self.policy_kwargs.setdefault("feedback_normalize_observations", False)  # type: ignore[attr-defined]
         super()._setup_model()  # type: ignore[misc]
         # A buffer may already be there: loaded with save(include=["feedback_buffer"])
@@ -110,6 +112,15 @@ class FeedbackMixin:
             )
         return super()._init_callback([*callbacks, *extra], progress_bar)  # type: ignore[misc]
 
+    def current_observations(self) -> np.ndarray | dict[str, np.ndarray]:
+        """
+        The observations the actions of the current step were taken in (during a step's callbacks), as the
+        environment gave them (before ``VecNormalize``): what a teacher labels.
+        """
+        if self._vec_normalize_env is not None:  # type: ignore[attr-defined]
+            return self._last_original_obs  # type: ignore[attr-defined]
+        return self._last_obs  # type: ignore[attr-defined]
+
     def _feedback_loss(self, samples: FeedbackSamples, with_scalars: bool = False) -> tuple[th.Tensor, dict[str, float]]:
         """
         The loss of the feedback network on a batch of feedback.
@@ -135,7 +146,7 @@ class FeedbackMixin:
         policy = self.policy  # type: ignore[attr-defined]
         self._update_observation_statistics()
         optimizer = policy.feedback_optimizer
-        # (the cheap switch of the policy's own modes: nn.Module.train costs more than a gradient step's forward pass)
+        # (the cheap switch of modes: nn.Module.train costs more than a gradient step's forward pass here)
         set_training_flags(policy.feedback_net, True)
         losses = []
         scalars: dict[str, float] = {}
@@ -156,7 +167,7 @@ class FeedbackMixin:
         logger = getattr(self, "_logger", None)
         if logger is not None:
             logger.record("feedback/loss", mean_loss)
-            logger.record("feedback/n_updates", int(policy.feedback_updates.item()), exclude="tensorboard")
+            logger.record("feedback/n_updates", round(policy.feedback_updates.item()), exclude="tensorboard")
             for key, value in scalars.items():
                 logger.record(f"feedback/{key}", value)
         return mean_loss
@@ -195,6 +206,39 @@ class FeedbackMixin:
         self.feedback_buffer = buffer
         self._statistics_size = -1  # the observation statistics are taken again from this buffer
 
+    def set_parameters(
+        self,
+        load_path_or_dict: str | pathlib.Path | io.BufferedIOBase | dict[str, Any],
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        """
+        Load parameters as SB3 does; also from a file whose Q-network optimizer was made over all the policy's
+        parameters (SB3 < 2.4 made DQN's so: the online network's come first), keeping the online network's state.
+
+        :param load_path_or_dict: a saved model (zip file) or the dict of its state dicts
+        :param exact_match: whether the state dicts must match exactly
+        :param device: where to load the parameters
+        """
+        params = load_path_or_dict
+        if not isinstance(params, dict):
+            _, params, _ = load_from_zip_file(params, device=device, load_data=False)
+        try:
+            super().set_parameters(params, exact_match=exact_match, device=device)  # type: ignore[misc]
+        except ValueError as error:
+            saved = (params or {}).get("policy.optimizer", {}).get("param_groups", [{}])[0].get("params")
+            policy = self.policy  # type: ignore[attr-defined]
+            n_optimized = len(policy.optimizer.param_groups[0]["params"])
+            if saved is None or len(saved) != len(list(policy.parameters())) or len(saved) == n_optimized:
+                raise
+            params["policy.optimizer"]["param_groups"][0]["params"] = saved[:n_optimized]  # type: ignore[index]
+            super().set_parameters(params, exact_match=exact_match, device=device)  # type: ignore[misc]
+            warnings.warn(
+                f"{type(self).__name__}: the saved optimizer of the Q-network covered all the policy's parameters (as "
+                f"SB3 < 2.4 made it); its state was truncated to the online network's. Save the model again to keep "
+                f"it so. Original error: {error}"
+            )
+
     def _excluded_save_params(self) -> list[str]:
         # The teacher may be a person behind a GUI; the buffer is saved on its own, like the replay buffer
         # (_statistics_size describes the buffer, which a loaded model does not have)
@@ -209,12 +253,16 @@ class PolicyShapingMixin(FeedbackMixin):
     """
     Deep Policy Shaping on top of a Boltzmann-exploring algorithm: the feedback ensemble is trained with the
     consistency loss (eq. 2-3) and the policy samples from ``pi ∝ pi_R * clamp(pi_F, 0.5 - beta, 0.5 + beta)``,
-    ``beta(t) = 0.5 * attenuation ** t`` (eq. 5). Logs ``shaping/beta`` and ``feedback/ensemble_std``.
+    ``beta(t) = 0.5 * attenuation ** t`` (eq. 5). Takes the ``ShapingSettings`` on top of the ``FeedbackSettings``;
+    its policy is a ``PolicyShapingPolicyMixin`` policy. Logs ``shaping/beta`` and ``feedback/ensemble_std``.
     """
 
-    def _init_policy_shaping(self, consistency: float, attenuation: float) -> None:
-        self.consistency = check_consistency(consistency)
-        self.attenuation = check_attenuation(attenuation)
+    settings_classes: tuple[type[Settings], ...] = (ShapingSettings, FeedbackSettings)
+    consistency: float
+
+    def _setup_model(self) -> None:
+        check_policy_class(self, PolicyShapingPolicyMixin)
+        super()._setup_model()
 
     @property
     def beta(self) -> float:
@@ -239,30 +287,9 @@ class PolicyShapingMixin(FeedbackMixin):
         if not with_scalars:
             return loss, {}
         # In NumPy: a handful of small NumPy operations cost less than their torch twins on a CPU
-        probs = 1.0 / (1.0 + np.exp(-np.clip(logits.detach().cpu().numpy().astype(np.float64), -80.0, 80.0)))
-        ensemble_std = float(probs.std(axis=1, ddof=1).mean()) if n_heads > 1 else 0.0
+        head_probs = head_probabilities(logits.detach().cpu().numpy())
+        ensemble_std = float(head_probs.std(axis=1, ddof=1).mean()) if n_heads > 1 else 0.0
         actions = samples.actions.cpu().numpy().reshape(-1)
-        labelled_mean_prob = probs.mean(axis=1)[np.arange(len(actions)), actions]
-        accuracy = (labelled_mean_prob > 0.5) == (samples.labels.cpu().numpy().reshape(-1) > 0.5)
+        labelled_pi_f = ensemble_mean(head_probs)[np.arange(len(actions)), actions]
+        accuracy = (labelled_pi_f > 0.5) == (samples.labels.cpu().numpy().reshape(-1) > 0.5)
         return loss, {"ensemble_std": ensemble_std, "label_accuracy": float(accuracy.mean())}
-
-
-def check_feedback_net_settings(
-    feedback_learning_rate: float,
-    feedback_l2: float,
-    n_feedback_heads: int = 1,
-    feedback_normalize_observations: bool = True,
-    **sizes: list[int] | None,
-) -> None:
-    """Raise a ``ValueError`` naming the parameter if a feedback network setting is out of range."""
-    if not isinstance(feedback_normalize_observations, (bool, np.bool_)):
-        raise ValueError(f"feedback_normalize_observations must be True or False, got {feedback_normalize_observations!r}")
-    if int(n_feedback_heads) != n_feedback_heads or n_feedback_heads < 1:
-        raise ValueError(f"n_feedback_heads (the ensemble size) must be an integer >= 1, got {n_feedback_heads}")
-    if not feedback_learning_rate > 0.0:
-        raise ValueError(f"feedback_learning_rate must be > 0, got {feedback_learning_rate}")
-    if not feedback_l2 >= 0.0:
-        raise ValueError(f"feedback_l2 must be >= 0, got {feedback_l2}")
-    for name, layer_sizes in sizes.items():
-        if layer_sizes is not None and any(int(size) != size or size < 1 for size in layer_sizes):
-            raise ValueError(f"{name} must be a list of layer sizes >= 1, got {layer_sizes}")

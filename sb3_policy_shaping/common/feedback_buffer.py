@@ -12,10 +12,11 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 
 class FeedbackSamples(NamedTuple):
+    """A minibatch of labelled pairs, as tensors on the buffer's device."""
+
     observations: th.Tensor | TensorDict
     actions: th.Tensor
     labels: th.Tensor
-    timesteps: th.Tensor
 
 
 class FeedbackBuffer:
@@ -66,10 +67,6 @@ class FeedbackBuffer:
 
     def __len__(self) -> int:
         return self.size
-
-    @property
-    def n_positive(self) -> int:
-        return self._n_positive
 
     @property
     def positive_rate(self) -> float:
@@ -163,5 +160,4 @@ class FeedbackBuffer:
             observations=obs_tensor,
             actions=th.as_tensor(self.actions[indices], device=self.device),
             labels=th.as_tensor(self.labels[indices], device=self.device),
-            timesteps=th.as_tensor(self.timesteps[indices], device=self.device),
         )

@@ -1,8 +1,5 @@
 """The feedback networks: a shared base with several sigmoid heads (a "TreeNet" ensemble, section 3.2)."""
 
-import math
-from collections.abc import Callable
-
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -12,7 +9,8 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
-from sb3_policy_shaping.common.numpy_forward import MultiHeadLinear, ObservationNormalizer, has_numpy_twin, numpy_mlp
+from sb3_policy_shaping.common.torch_layers import MultiHeadLinear, ObservationNormalizer
+from sb3_policy_shaping.numpy_twin import NumpyTwin, TwinnableNetwork
 
 
 class FeedbackEnsemble(BaseModel):
@@ -81,7 +79,9 @@ class FeedbackEnsemble(BaseModel):
         # Called through .forward(): the module-call machinery costs more than these small layers on a CPU
         normalizer = [] if self.observation_normalizer is None else [self.observation_normalizer]
         self._layers = [*normalizer, *self.base, *self.heads]
-        self._numpy_forward: Callable[[np.ndarray], np.ndarray] | None = None
+        #: ``forward`` computed with NumPy, for acting: ``numpy_twin(observations)`` gives the logits (float32), or
+        #: ``None`` when the network has no twin (not a flat Box observation, or not on the CPU)
+        self.numpy_twin = NumpyTwin(self._twin_network)
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -93,11 +93,6 @@ class FeedbackEnsemble(BaseModel):
             x = layer.forward(x)
         return x
 
-    def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        # Moving or casting the parameters invalidates the NumPy views of them
-        self._numpy_forward = None
-        return super()._apply(*args, **kwargs)
-
     def set_observation_statistics(self, observations: np.ndarray) -> None:
         """
         Set the statistics of the observation standardisation (if any) from a batch of observations.
@@ -107,29 +102,8 @@ class FeedbackEnsemble(BaseModel):
         if self.observation_normalizer is not None:
             self.observation_normalizer.set_statistics(observations)
 
-    @property
-    def has_numpy_forward(self) -> bool:
-        """Whether ``numpy_forward`` can be used: a flat Box observation, an MLP with ReLU or Tanh, on the CPU."""
-        return has_numpy_twin(self.features_extractor, self.observation_space, self._layers)
-
-    def numpy_forward(self, obs: np.ndarray) -> np.ndarray:
-        """
-        ``forward`` computed with NumPy (see ``sb3_policy_shaping.common.numpy_forward``), for acting.
-        Only when ``has_numpy_forward``.
-
-        :param obs: a batch of observations, shape (batch, *observation_shape)
-        :return: the logits of every head, shape (batch, n_heads, n_actions), float32
-        """
-        if self._numpy_forward is None:
-            self._numpy_forward = numpy_mlp(self._layers)
-        return self._numpy_forward(obs)
-
-    def log_probs(self, obs: PyTorchObs) -> th.Tensor:
-        """
-        :param obs: a batch of observations
-        :return: log of the ensemble's mean probability that each action is optimal, shape (batch, n_actions)
-        """
-        return mean_log_sigmoid(self(obs))
+    def _twin_network(self) -> TwinnableNetwork:
+        return self.features_extractor, self.observation_space, self._layers
 
     def _get_constructor_parameters(self) -> dict:
         data = super()._get_constructor_parameters()
@@ -145,14 +119,3 @@ class FeedbackEnsemble(BaseModel):
             )
         )
         return data
-
-
-def mean_log_sigmoid(logits: th.Tensor) -> th.Tensor:
-    """
-    Log of the mean over heads of ``sigmoid(logits)``, computed stably.
-
-    :param logits: shape (batch, n_heads, n_actions)
-    :return: shape (batch, n_actions)
-    """
-    n_heads = logits.shape[1]
-    return th.logsumexp(nn.functional.logsigmoid(logits), dim=1) - math.log(n_heads)

@@ -1,44 +1,39 @@
 """Policy mixins: Boltzmann sampling over Q-values and the feedback ensemble that shapes it."""
 
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
-from sb3_policy_shaping.common.numpy_forward import has_numpy_twin, numpy_mlp
 from sb3_policy_shaping.common.shaping import (
     _log_softmax,
     boltzmann_logits_np,
-    mean_log_sigmoid_np,
+    feedback_log_probs,
     sample_from_logits,
     shaped_logits_np,
 )
+from sb3_policy_shaping.numpy_twin import NumpyTwin, TwinnableNetwork
 
 
-def image_and_dict_variants(base: type, module: str) -> tuple[type, type]:
-    """
-    The ``CnnPolicy`` and ``MultiInputPolicy`` of a policy class, as SB3 defines them: the same class with
-    ``NatureCNN`` (images) or ``CombinedExtractor`` (``Dict`` observations) as default features extractor.
+class NatureCnnDefault:
+    """Policy mixin: ``NatureCNN`` as the default features extractor (SB3's ``CnnPolicy``), for image observations."""
 
-    :param base: the policy class (its ``MlpPolicy``)
-    :param module: the module the variants are defined in (so that saved models find them again)
-    """
-    from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)  # type: ignore[call-arg]
 
-    def variant(name: str, extractor: type, what: str) -> type:
-        def __init__(self, *args: Any, features_extractor_class: type = extractor, **kwargs: Any) -> None:
-            base.__init__(self, *args, features_extractor_class=features_extractor_class, **kwargs)
 
-        doc = f"``{base.__name__}`` for {what} (``{extractor.__name__}`` features extractors)."
-        return type(name, (base,), {"__init__": __init__, "__doc__": doc, "__module__": module, "__qualname__": name})
+class CombinedExtractorDefault:
+    """Policy mixin: ``CombinedExtractor`` as the default features extractor (SB3's ``MultiInputPolicy``), for
+    ``Dict`` observations."""
 
-    return variant("CnnPolicy", NatureCNN, "image observations"), variant(
-        "MultiInputPolicy", CombinedExtractor, "Dict observations"
-    )
+    def __init__(
+        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any
+    ) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)  # type: ignore[call-arg]
 
 
 def make_adam(params: Iterable[th.nn.Parameter], learning_rate: float, **kwargs: Any) -> th.optim.Adam:
@@ -72,6 +67,24 @@ def set_training_flags(module: th.nn.Module, mode: bool) -> None:
             set_training_flags(child, mode)
 
 
+def check_policy_class(algorithm: Any, policy_mixin: type) -> None:
+    """
+    Raise a ``ValueError`` naming ``policy`` if the algorithm's policy class does not derive from ``policy_mixin``
+    (an algorithm mixin needs its policy partner: e.g. ``PolicyShapingMixin`` a ``PolicyShapingPolicyMixin``).
+
+    :param algorithm: the algorithm, after ``BaseAlgorithm.__init__`` (which sets ``policy_class``)
+    :param policy_mixin: the policy mixin the algorithm needs
+    """
+    policy_class = algorithm.policy_class
+    if not (isinstance(policy_class, type) and issubclass(policy_class, policy_mixin)):
+        aliases = ", ".join(getattr(algorithm, "policy_aliases", {})) or "its own policies"
+        name = getattr(policy_class, "__name__", repr(policy_class))
+        raise ValueError(
+            f"policy: {type(algorithm).__name__} needs a policy derived from {policy_mixin.__name__} ({aliases}, or a "
+            f"subclass of them), got {name}"
+        )
+
+
 class BoltzmannPolicyMixin:
     """
     Makes a Q-value policy (SB3's ``DQNPolicy``, sb3-contrib's ``QRDQNPolicy``) act by Boltzmann exploration:
@@ -82,16 +95,11 @@ class BoltzmannPolicyMixin:
     """
 
     temperature: th.Tensor
-    _q_numpy_forward: Callable[[np.ndarray], np.ndarray] | None = None
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)  # type: ignore[misc]
         self.register_buffer("temperature", th.tensor(1.0, device=self.device))  # type: ignore[attr-defined]
-        # SB3's default optimizer, Adam, takes its fused implementation unless the user chose one in optimizer_kwargs
-        optimizer_kwargs = self.optimizer_kwargs  # type: ignore[attr-defined]
-        if self.optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(optimizer_kwargs):  # type: ignore[attr-defined]
-            params = [param for group in self.optimizer.param_groups for param in group["params"]]  # type: ignore[has-type]
-            self.optimizer = make_adam(params, lr_schedule(1), **optimizer_kwargs)
+        self._q_twin = NumpyTwin(self._q_value_network)
 
     def set_training_mode(self, mode: bool) -> None:
         """
@@ -105,29 +113,19 @@ class BoltzmannPolicyMixin:
         """Q-values of every action, shape (batch, n_actions)."""
         raise NotImplementedError
 
-    def _q_value_layers(self) -> tuple[BaseFeaturesExtractor, list[th.nn.Module]] | None:
-        """The features extractor and the layers after it that give the Q-values, for a NumPy twin (None: none)."""
-        return None
+    def _q_value_network(self) -> TwinnableNetwork:
+        """The network of the Q-values, for their NumPy twin: features extractor, observation space, layers."""
+        raise NotImplementedError
 
     def _q_values_from_twin(self, outputs: np.ndarray) -> np.ndarray:
-        """Q-values from the outputs of the NumPy twin of ``_q_value_layers`` (the identity for a Q-network)."""
+        """Q-values from the outputs of the NumPy twin of ``_q_value_network`` (the identity for a Q-network)."""
         return outputs
-
-    def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        # Moving or casting the parameters invalidates the NumPy views of them
-        self._q_numpy_forward = None
-        self._q_numpy_checked = False
-        return super()._apply(*args, **kwargs)  # type: ignore[misc]
 
     def q_values_numpy(self, obs: PyTorchObs) -> np.ndarray:
         """``q_values`` as a float64 NumPy array, computed with NumPy when the Q-network is a CPU MLP."""
-        if not getattr(self, "_q_numpy_checked", False):
-            self._q_numpy_checked = True
-            network = self._q_value_layers()
-            if network is not None and has_numpy_twin(network[0], self.observation_space, network[1]):  # type: ignore[attr-defined]
-                self._q_numpy_forward = numpy_mlp(network[1])
-        if self._q_numpy_forward is not None and isinstance(obs, th.Tensor):
-            return self._q_values_from_twin(self._q_numpy_forward(obs.numpy()).astype(np.float64))
+        outputs = self._q_twin(obs.numpy()) if isinstance(obs, th.Tensor) and obs.device.type == "cpu" else None
+        if outputs is not None:
+            return self._q_values_from_twin(outputs.astype(np.float64))
         return self.q_values(obs).cpu().numpy().astype(np.float64)
 
     def action_logits(self, obs: PyTorchObs) -> np.ndarray:
@@ -154,13 +152,16 @@ class FeedbackNetPolicyMixin:
     of the same class as the policy's (a CNN for images, a combined extractor for ``Dict`` observations), but
     its own instance. ``feedback_updates`` counts the gradient steps it has had.
 
+    The algorithm fills these parameters in from its ``FeedbackSettings``:
+
     :param feedback_learning_rate: learning rate of the feedback network
     :param feedback_l2: L2 regularisation coefficient of its weights (the loss gets ``l2 * ||w||^2``)
     :param feedback_normalize_observations: whether the feedback network standardises flat observations with the
         statistics of the labelled ones (see ``FeedbackEnsemble``)
+    :param feedback_net_arch: layer sizes of the feedback network's base (default [64, 64])
     """
 
-    feedback_net: th.nn.Module
+    feedback_net: FeedbackEnsemble
     feedback_updates: th.Tensor
 
     def __init__(
@@ -169,15 +170,33 @@ class FeedbackNetPolicyMixin:
         feedback_learning_rate: float = 5e-3,
         feedback_l2: float = 1e-4,
         feedback_normalize_observations: bool = True,
+        feedback_net_arch: list[int] | None = None,
         **kwargs: Any,
     ) -> None:
         self.feedback_learning_rate = feedback_learning_rate
         self.feedback_l2 = feedback_l2
         self.feedback_normalize_observations = feedback_normalize_observations
+        self.feedback_net_arch = [64, 64] if feedback_net_arch is None else list(feedback_net_arch)
         super().__init__(*args, **kwargs)
 
-    def make_feedback_net(self) -> th.nn.Module:
+    def make_feedback_net(self) -> FeedbackEnsemble:
+        """The feedback network, on the policy's device."""
         raise NotImplementedError
+
+    def _make_feedback_ensemble(self, n_heads: int, head_arch: list[int]) -> FeedbackEnsemble:
+        features_extractor = self.make_features_extractor()  # type: ignore[attr-defined]
+        return FeedbackEnsemble(
+            self.observation_space,  # type: ignore[attr-defined]
+            self.action_space,  # type: ignore[attr-defined]
+            features_extractor=features_extractor,
+            features_dim=features_extractor.features_dim,
+            n_heads=n_heads,
+            net_arch=self.feedback_net_arch,
+            head_arch=head_arch,
+            activation_fn=self.activation_fn,  # type: ignore[attr-defined]
+            normalize_images=self.normalize_images,  # type: ignore[attr-defined]
+            normalize_observations=self.feedback_normalize_observations,
+        ).to(self.device)  # type: ignore[attr-defined]
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)  # type: ignore[misc]
@@ -186,21 +205,17 @@ class FeedbackNetPolicyMixin:
         self.feedback_optimizer = make_adam(
             self.feedback_net.parameters(), self.feedback_learning_rate, weight_decay=2.0 * self.feedback_l2
         )
-        self.register_buffer("feedback_updates", th.tensor(0, dtype=th.long, device=self.device))  # type: ignore[attr-defined]
-        self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
+        # A float buffer (exact up to 2^53 updates): every entry of a policy's state_dict may be a float, as in SB3
+        self.register_buffer("feedback_updates", th.tensor(0.0, dtype=th.float64, device=self.device))  # type: ignore[attr-defined]
         self.feedback_net.set_training_mode(False)
-
-    def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        result = super()._apply(*args, **kwargs)  # type: ignore[misc]
-        if hasattr(self, "feedback_net"):
-            self._feedback_numpy_forward = self.feedback_net.has_numpy_forward
-        return result
 
     def feedback_outputs_numpy(self, obs: PyTorchObs) -> np.ndarray:
         """The feedback network's outputs, shape (batch, n_heads, n_actions), float64; with NumPy when it can."""
-        if isinstance(obs, th.Tensor) and self._feedback_numpy_forward:
-            return self.feedback_net.numpy_forward(obs.numpy()).astype(np.float64)
-        return self.feedback_net(obs).cpu().numpy().astype(np.float64)
+        on_cpu = isinstance(obs, th.Tensor) and obs.device.type == "cpu"
+        outputs = self.feedback_net.numpy_twin(obs.numpy()) if on_cpu else None  # type: ignore[union-attr]
+        if outputs is None:
+            outputs = self.feedback_net(obs).detach().cpu().numpy()
+        return outputs.astype(np.float64)
 
     @property
     def has_feedback(self) -> bool:
@@ -213,6 +228,7 @@ class FeedbackNetPolicyMixin:
             feedback_learning_rate=self.feedback_learning_rate,
             feedback_l2=self.feedback_l2,
             feedback_normalize_observations=self.feedback_normalize_observations,
+            feedback_net_arch=self.feedback_net_arch,
         )
         return data
 
@@ -224,8 +240,8 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
     policy is the Boltzmann policy. ``beta`` is a buffer set by the algorithm from its schedule.
 
     :param n_feedback_heads: size of the ensemble (number of heads)
-    :param feedback_net_arch: layer sizes of the ensemble's shared base
     :param feedback_head_arch: hidden layer sizes of each head
+    :param kwargs: the parameters of ``FeedbackNetPolicyMixin`` and of the Q-value policy
     """
 
     beta: th.Tensor
@@ -235,29 +251,15 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
         self,
         *args: Any,
         n_feedback_heads: int = 5,
-        feedback_net_arch: list[int] | None = None,
         feedback_head_arch: list[int] | None = None,
         **kwargs: Any,
     ) -> None:
         self.n_feedback_heads = n_feedback_heads
-        self.feedback_net_arch = [64, 64] if feedback_net_arch is None else list(feedback_net_arch)
         self.feedback_head_arch = [] if feedback_head_arch is None else list(feedback_head_arch)
         super().__init__(*args, **kwargs)
 
     def make_feedback_net(self) -> FeedbackEnsemble:
-        features_extractor = self.make_features_extractor()  # type: ignore[attr-defined]
-        return FeedbackEnsemble(
-            self.observation_space,  # type: ignore[attr-defined]
-            self.action_space,  # type: ignore[attr-defined]
-            features_extractor=features_extractor,
-            features_dim=features_extractor.features_dim,
-            n_heads=self.n_feedback_heads,
-            net_arch=self.feedback_net_arch,
-            head_arch=self.feedback_head_arch,
-            activation_fn=self.activation_fn,  # type: ignore[attr-defined]
-            normalize_images=self.normalize_images,  # type: ignore[attr-defined]
-            normalize_observations=self.feedback_normalize_observations,
-        ).to(self.device)  # type: ignore[attr-defined]
+        return self._make_feedback_ensemble(self.n_feedback_heads, self.feedback_head_arch)
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
@@ -270,7 +272,7 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
         """
         if not self.has_feedback:
             return None
-        return mean_log_sigmoid_np(self.feedback_outputs_numpy(obs))
+        return feedback_log_probs(self.feedback_outputs_numpy(obs))
 
     def action_logits(self, obs: PyTorchObs) -> np.ndarray:
         return shaped_logits_np(
@@ -282,9 +284,5 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(
-            n_feedback_heads=self.n_feedback_heads,
-            feedback_net_arch=self.feedback_net_arch,
-            feedback_head_arch=self.feedback_head_arch,
-        )
+        data.update(n_feedback_heads=self.n_feedback_heads, feedback_head_arch=self.feedback_head_arch)
         return data

@@ -7,23 +7,19 @@ import numpy as np
 import torch as th
 from torch.nn import functional as F
 
+from sb3_policy_shaping import paper
+from sb3_policy_shaping.checks import check_attenuation, check_consistency
+
 # Probabilities of optimality are floored at this value before their log is taken (only reached when beta = 0.5)
 _PROBABILITY_FLOOR = 1e-30
 
 
-def check_consistency(consistency: float, name: str = "consistency") -> float:
-    if not 0.0 <= consistency <= 1.0:
-        raise ValueError(f"{name} must be in [0, 1] (the probability that a label is right), got {consistency}")
-    return float(consistency)
-
-
-def check_attenuation(attenuation: float, name: str = "attenuation") -> float:
-    if not 0.0 < attenuation < 1.0:
-        raise ValueError(f"{name} must be in the open interval (0, 1), got {attenuation}")
-    return float(attenuation)
-
-
-def boltzmann_temperature(t: float, t0: float = 100.0, t_min: float = 0.05, decay: float = 25_000.0) -> float:
+def boltzmann_temperature(
+    t: float,
+    t0: float = paper.TEMPERATURE_INITIAL,
+    t_min: float = paper.TEMPERATURE_FINAL,
+    decay: float = paper.TEMPERATURE_DECAY,
+) -> float:
     """
     Temperature of the Boltzmann exploration at time step ``t`` (eq. 4): ``T(t) = t_min + (t0 - t_min) exp(-t / decay)``.
 
@@ -38,6 +34,21 @@ def boltzmann_temperature(t: float, t0: float = 100.0, t_min: float = 0.05, deca
     return t_min + (t0 - t_min) * math.exp(-t / decay)
 
 
+def attenuation_weight(t: float, attenuation: float) -> float:
+    """
+    The weight of the feedback at time step ``t``, ``alpha ** t``: DPS clamps pi_F to ``0.5 +- 0.5 alpha^t``
+    (section 3.3) and DQN-TAMER weighs its human reward by ``alpha_h = alpha^t``.
+
+    :param t: the number of time steps done so far (>= 0)
+    :param attenuation: alpha, in (0, 1): how fast the feedback loses its influence
+    :return: ``alpha ** t``, in (0, 1]
+    """
+    if t < 0:
+        raise ValueError(f"t must be >= 0, got {t}")
+    check_attenuation(attenuation)
+    return math.exp(t * math.log(attenuation))
+
+
 def shaping_beta(t: float, attenuation: float) -> float:
     """
     Half-width of the interval the feedback probabilities are clamped to at time step ``t``:
@@ -47,10 +58,7 @@ def shaping_beta(t: float, attenuation: float) -> float:
     :param attenuation: alpha, in (0, 1): how fast the feedback loses its influence
     :return: beta, in (0, 0.5]
     """
-    if t < 0:
-        raise ValueError(f"t must be >= 0, got {t}")
-    check_attenuation(attenuation)
-    return 0.5 * math.exp(t * math.log(attenuation))
+    return 0.5 * attenuation_weight(t, attenuation)
 
 
 ArrayOrTensor = TypeVar("ArrayOrTensor", np.ndarray, th.Tensor)
@@ -94,19 +102,6 @@ def shaped_logits_np(
         return logits
     low = math.log(max(0.5 - beta, _PROBABILITY_FLOOR))
     return logits + np.clip(feedback_log_probs, low, math.log(0.5 + beta))
-
-
-def boltzmann_log_probs(q_values: ArrayOrTensor, temperature: float) -> ArrayOrTensor:
-    """
-    Log of the Boltzmann distribution ``softmax(Q / T)`` over the last dimension, without overflow for any finite Q.
-
-    :param q_values: Q-values, shape (..., n_actions), a NumPy array or a tensor
-    :param temperature: T > 0
-    :return: log-probabilities, same shape and type
-    """
-    if not temperature > 0.0:
-        raise ValueError(f"temperature must be > 0, got {temperature}")
-    return _like(_log_softmax(boltzmann_logits_np(_to_numpy(q_values), temperature)), q_values)
 
 
 def shaped_log_probs(
@@ -166,14 +161,23 @@ def sample_from_logits(logits: np.ndarray) -> np.ndarray:
     return (cumulative > uniform).argmax(axis=-1)
 
 
-def mean_log_sigmoid_np(logits: np.ndarray) -> np.ndarray:
+def head_probabilities(logits: np.ndarray) -> np.ndarray:
     """
-    Log of the mean over heads (axis 1) of ``sigmoid(logits)``, from logits of shape (batch, n_heads, n_actions).
-    Exact down to probabilities of about 1e-35 (logits clipped to [-80, 80]), far below the clamping floor of
-    ``shaped_logits_np``.
+    Each head's probability that each action is optimal, ``sigmoid(logits)`` in float64, from the feedback
+    network's logits (batch, n_heads, n_actions). Logits are clipped to [-80, 80]: probabilities stay exact down to
+    about 1e-35, far below the clamping floor of ``shaped_logits_np``.
     """
-    probs = 1.0 / (1.0 + np.exp(-np.clip(logits, -80.0, 80.0)))
-    return np.log(probs.mean(axis=1))
+    return 1.0 / (1.0 + np.exp(-np.clip(np.asarray(logits, dtype=np.float64), -80.0, 80.0)))
+
+
+def ensemble_mean(head_probs: np.ndarray) -> np.ndarray:
+    """pi_F (section 3.2): the mean over the heads (axis 1) of their probabilities of optimality."""
+    return head_probs.mean(axis=1)
+
+
+def feedback_log_probs(logits: np.ndarray) -> np.ndarray:
+    """log pi_F from the feedback network's logits (batch, n_heads, n_actions): shape (batch, n_actions)."""
+    return np.log(ensemble_mean(head_probabilities(logits)))
 
 
 def consistency_loss(logits: th.Tensor, labels: th.Tensor, consistency: float) -> th.Tensor:

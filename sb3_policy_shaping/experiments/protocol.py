@@ -18,14 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_policy_shaping import paper
 from sb3_policy_shaping.experiments.runs import RunSpec
-
-#: The paper's search ranges (section 3.4)
-PAPER_RANGES: dict[str, tuple[float, float]] = {
-    "feedback_learning_rate": (5e-5, 0.05),
-    "feedback_l2": (1e-5, 0.01),
-    "attenuation": (0.99997, 0.999997),
-}
 
 EXPERIMENTS = ("best", "average")
 
@@ -52,15 +46,15 @@ class Protocol:
 
     algorithms: tuple[str, ...] = ("dps", "tamer")
     baseline: str = "dqn"
-    correctness: tuple[float, ...] = (1.0, 0.75, 0.6)
-    steps: int = 100_000
-    feedback_stop: int = 10_000
-    best_settings: int = 10
-    best_runs: int = 10
-    average_settings: int = 100
-    ranges: tuple[tuple[str, tuple[float, float]], ...] = tuple(PAPER_RANGES.items())
-    dqn_learning_rate: float = 1e-4
-    target_update_interval: int = 2500
+    correctness: tuple[float, ...] = paper.CORRECTNESS
+    steps: int = paper.STEPS
+    feedback_stop: int = paper.FEEDBACK_STOP
+    best_settings: int = paper.BEST_SETTINGS
+    best_runs: int = paper.BEST_RUNS
+    average_settings: int = paper.AVERAGE_SETTINGS
+    ranges: tuple[tuple[str, tuple[float, float]], ...] = tuple(paper.SEARCH_RANGES.items())
+    dqn_learning_rate: float = paper.DQN_LEARNING_RATE
+    target_update_interval: int = paper.TARGET_UPDATE_INTERVAL
     seed: int = 0
     experiments: tuple[str, ...] = EXPERIMENTS
 
@@ -142,5 +136,11 @@ SCALES: dict[str, dict[str, Any]] = {
     # Minutes on a laptop: the README's main job
     "demo": dict(steps=6_000, feedback_stop=3_000, best_settings=2, best_runs=2, average_settings=3),
     # The paper: about 700 runs of 100k steps per experiment
-    "paper": dict(steps=100_000, feedback_stop=10_000, best_settings=10, best_runs=10, average_settings=100),
+    "paper": dict(
+        steps=paper.STEPS,
+        feedback_stop=paper.FEEDBACK_STOP,
+        best_settings=paper.BEST_SETTINGS,
+        best_runs=paper.BEST_RUNS,
+        average_settings=paper.AVERAGE_SETTINGS,
+    ),
 }

@@ -1,11 +1,14 @@
 """One training run of the paper's protocol: an algorithm, a seed, a teacher of correctness P, a budget."""
 
 import dataclasses
+import json
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from sb3_policy_shaping import paper
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,9 +30,9 @@ class RunSpec:
 
     algorithm: str
     seed: int
-    steps: int = 100_000
+    steps: int = paper.STEPS
     correctness: float = 1.0
-    feedback_stop: int = 10_000
+    feedback_stop: int = paper.FEEDBACK_STOP
     hyperparameters: tuple[tuple[str, Any], ...] = ()
     env_id: str = "DiscreteSparseReacher-v0"
     tensorboard_log: str | None = None
@@ -74,17 +77,40 @@ class RunResult:
 
 def algorithm_registry() -> dict[str, tuple[str, Callable[..., Any], bool]]:
     """``key -> (display name, class, uses feedback)`` for the algorithms runs can use."""
-    from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
+    from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
+    from sb3_policy_shaping.boltzmann_qrdqn import BoltzmannQRDQN
+    from sb3_policy_shaping.ps_dqn import PolicyShapingDQN
+    from sb3_policy_shaping.ps_qrdqn import PolicyShapingQRDQN
+    from sb3_policy_shaping.tamer_dqn import TamerDQN
 
     registry: dict[str, tuple[str, Callable[..., Any], bool]] = {
         "dqn": ("DQN (Boltzmann)", BoltzmannDQN, False),
         "dps": ("DPS", PolicyShapingDQN, True),
         "tamer": ("DQN-TAMER", TamerDQN, True),
-        # QR-DQN with Boltzmann exploration, without and with DPS (a PolicyShapingQRDQN with no teacher is the former)
-        "qrdqn": ("QR-DQN (Boltzmann)", PolicyShapingQRDQN, False),
+        "qrdqn": ("QR-DQN (Boltzmann)", BoltzmannQRDQN, False),
         "ps_qrdqn": ("DPS on QR-DQN", PolicyShapingQRDQN, True),
     }
     return registry
+
+
+def parse_hyperparameters(pairs: list[str], option: str = "--hp") -> dict[str, Any]:
+    """
+    ``NAME=VALUE`` pairs (the ``--hp`` options of the command line and the benchmarks) as a dict; a value is read
+    as JSON where it can be (numbers, lists, ``true``, ``null``, objects), else kept as a string.
+
+    :param pairs: the pairs
+    :param option: the option's name, for the error message
+    """
+    values: dict[str, Any] = {}
+    for pair in pairs:
+        name, separator, text = pair.partition("=")
+        if not separator or not name:
+            raise ValueError(f"{option}: expected NAME=VALUE, got {pair!r}")
+        try:
+            values[name] = json.loads(text)
+        except json.JSONDecodeError:
+            values[name] = text
+    return values
 
 
 def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_policy_shaping.common.utils import atomic_write
+from sb3_policy_shaping.common.files import atomic_write
 from sb3_policy_shaping.experiments.runs import RunSpec
 
 #: Points kept of each cumulative-reward curve (the AUC is computed on the full curve)

@@ -8,9 +8,11 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
+from torch import nn
 
-from sb3_policy_shaping.common.numpy_forward import has_numpy_twin, numpy_mlp
-from sb3_policy_shaping.common.shaping import check_consistency
+from sb3_policy_shaping import paper
+from sb3_policy_shaping.checks import check_consistency, check_non_negative
+from sb3_policy_shaping.numpy_twin import NumpyTwin, TwinnableNetwork
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher
 
 ORACLE_DIR = pathlib.Path(__file__).parent / "data"
@@ -48,28 +50,26 @@ class QValueOracle:
     :param tolerance: relative tolerance (>= 0); the paper uses 2.5%
     """
 
-    def __init__(self, model: BaseAlgorithm, tolerance: float = 0.025) -> None:
+    def __init__(self, model: BaseAlgorithm, tolerance: float = paper.ORACLE_TOLERANCE) -> None:
         if not isinstance(model.action_space, spaces.Discrete):
             raise ValueError(f"model: QValueOracle needs a Discrete action space, got {model.action_space}")
-        if not tolerance >= 0.0:
-            raise ValueError(f"tolerance must be >= 0, got {tolerance}")
         self.model = model
-        self.tolerance = float(tolerance)
+        self.tolerance = check_non_negative(tolerance, "tolerance")
         self.observation_space = model.observation_space
-        # An MLP DQN on the CPU (the bundled oracle) answers through its NumPy twin: a label per step stays cheap
+        # A DQN's MLP Q-network on the CPU (the bundled oracle) answers through its NumPy twin: cheap labels
         q_net = getattr(model.policy, "q_net", None)
-        layers = list(getattr(q_net, "q_net", []))
-        self._numpy_q_values = (
-            numpy_mlp(layers)
-            if q_net is not None and layers and has_numpy_twin(q_net.features_extractor, model.observation_space, layers)
-            else None
-        )
+        self._q_twin = NumpyTwin(self._q_network) if isinstance(getattr(q_net, "q_net", None), nn.Sequential) else None
+
+    def _q_network(self) -> TwinnableNetwork:
+        q_net = self.model.policy.q_net
+        return q_net.features_extractor, self.observation_space, list(q_net.q_net)
 
     def q_values(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
         """Q-values of the oracle's model, shape (batch, n_actions)."""
-        if self._numpy_q_values is not None and isinstance(observations, np.ndarray):
-            shape = self.observation_space.shape
-            return self._numpy_q_values(observations.reshape(-1, *shape)).astype(np.float64)
+        if self._q_twin is not None and isinstance(observations, np.ndarray):
+            q_values = self._q_twin(observations.reshape(-1, *self.observation_space.shape))
+            if q_values is not None:
+                return q_values.astype(np.float64)
         return model_q_values(self.model, observations).cpu().numpy()
 
     def optimal_actions(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
@@ -120,7 +120,7 @@ def reacher_oracle_card() -> dict[str, Any]:
     return json.loads(REACHER_ORACLE_CARD.read_text())
 
 
-def load_reacher_oracle(tolerance: float = 0.025, device: th.device | str = "cpu") -> QValueOracle:
+def load_reacher_oracle(tolerance: float = paper.ORACLE_TOLERANCE, device: th.device | str = "cpu") -> QValueOracle:
     """
     The oracle that ships with the package: a DQN trained on ``DiscreteSparseReacher-v0``
     (see ``python -m sb3_policy_shaping.teachers.train_oracle``), as a ``QValueOracle``.

@@ -2,7 +2,7 @@
     python -m sb3_policy_shaping.zoo train --algo ps_dqn --env DiscreteSparseReacher-v0 [rl-zoo3 train options]
     python -m sb3_policy_shaping.zoo enjoy --algo ps_dqn --env DiscreteSparseReacher-v0 -f logs/ [enjoy options]
 
-Registers the package's algorithms (ps_dqn, ps_qrdqn, tamer_dqn, boltzmann_dqn) with rl-zoo3, then runs rl-zoo3's
+Registers the package's algorithms (``ZOO_NAMES``: ps_dqn, ps_qrdqn, tamer_dqn, boltzmann_dqn, boltzmann_qrdqn) with
 own ``train`` or ``enjoy`` with the given options. For the package's algorithms ``train`` reads
 ``zoo_configs/<algo>.yml`` from the current folder (a user override) or else the configs shipped with the package
 (``sb3_policy_shaping.zoo.configs``, built from the top-level ``zoo_configs/`` folder), unless ``-conf`` is given.
@@ -12,7 +12,8 @@ import importlib.resources
 import pathlib
 import sys
 
-from sb3_policy_shaping.zoo import ZOO_NAMES, register_algorithms
+from sb3_policy_shaping.envs import register_envs
+from sb3_policy_shaping.zoo.algorithms import ZOO_NAMES, register_algorithms
 
 
 def _shipped_config(name: str) -> pathlib.Path | None:
@@ -55,8 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         return 0 if argv[:1] in (["-h"], ["--help"]) else 2
     command, options = argv[0], argv[1:]
-    import sb3_policy_shaping  # noqa: F401  (registers DiscreteSparseReacher-v0)
-
+    register_envs()
     register_algorithms()
     algo = _option(options, "--algo")
     if command == "train" and algo in ZOO_NAMES and _option(options, "-conf", "--conf-file") is None:

@@ -3,14 +3,16 @@
 import pathlib
 from typing import Any
 
+from sb3_policy_shaping import paper
 from sb3_policy_shaping.common.callbacks import TeacherFeedbackCallback
 from sb3_policy_shaping.teachers import NoisyTeacher, QValueOracle, load_reacher_oracle
+from sb3_policy_shaping.zoo.algorithms import zoo_algorithms
 
 #: Oracles known by name
 NAMED_ORACLES = ("reacher_oracle",)
 
 
-def make_oracle(oracle: str, algo: str = "dqn", tolerance: float = 0.025) -> QValueOracle:
+def make_oracle(oracle: str, algo: str = "dqn", tolerance: float = paper.ORACLE_TOLERANCE) -> QValueOracle:
     """
     An oracle from its name (``reacher_oracle``: the bundled one) or the path of a saved SB3 model.
 
@@ -25,8 +27,6 @@ def make_oracle(oracle: str, algo: str = "dqn", tolerance: float = 0.025) -> QVa
         raise ValueError(
             f"oracle: {oracle!r} is neither a known oracle ({', '.join(NAMED_ORACLES)}) nor the path of a saved model"
         )
-    from sb3_policy_shaping.zoo import zoo_algorithms
-
     algorithms = zoo_algorithms()
     if algo not in algorithms:
         raise ValueError(f"oracle_algo: {algo!r} is not one of {sorted(algorithms)}")
@@ -57,8 +57,8 @@ class OracleFeedbackCallback(TeacherFeedbackCallback):
         oracle: str = "reacher_oracle",
         correctness: float = 1.0,
         seed: int | None = None,
-        feedback_stop: int = 10_000,
-        tolerance: float = 0.025,
+        feedback_stop: int = paper.FEEDBACK_STOP,
+        tolerance: float = paper.ORACLE_TOLERANCE,
         oracle_algo: str = "dqn",
         verbose: int = 0,
         **unknown: Any,

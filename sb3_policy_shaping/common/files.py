@@ -1,4 +1,4 @@
-"""Small helpers shared by the algorithms."""
+"""Files written so that a crash or a Ctrl-C never leaves them half written."""
 
 import io
 import os
@@ -37,19 +37,3 @@ def atomic_write(
         if os.path.exists(tmp_name):
             os.unlink(tmp_name)
         raise
-
-
-def merge_policy_kwargs(policy_kwargs: dict[str, Any] | None, owner: str, **values: Any) -> dict[str, Any]:
-    """
-    Add an algorithm's settings to the policy's keyword arguments, refusing a key given in both places.
-
-    :param policy_kwargs: the user's ``policy_kwargs``
-    :param owner: name of the algorithm (for the error message)
-    :param values: the settings the algorithm passes on to its policy
-    """
-    merged = dict(policy_kwargs or {})
-    for key, value in values.items():
-        if key in merged and merged[key] != value:
-            raise ValueError(f"{key}: give it as an argument of {owner}, not in policy_kwargs")
-        merged[key] = value
-    return merged

@@ -1,0 +1,211 @@
+"""
+The settings of learning from feedback, defined once: the keyword arguments that ``PolicyShapingDQN``,
+``PolicyShapingQRDQN`` and ``TamerDQN`` share (``FeedbackSettings``) and those of the feedback ensemble of the
+policy-shaping algorithms (``ShapingSettings``). A new setting is a new field here: the algorithms take it, check
+it, store it, document it and show it in their signature through ``takes_settings``.
+"""
+
+import dataclasses
+import inspect
+from typing import Any, ClassVar, TypeVar
+
+from sb3_policy_shaping import paper
+from sb3_policy_shaping.checks import (
+    check_attenuation,
+    check_bool,
+    check_consistency,
+    check_layer_sizes,
+    check_non_negative,
+    check_non_negative_int,
+    check_positive,
+    check_positive_int,
+)
+
+SettingsT = TypeVar("SettingsT", bound="Settings")
+
+
+class Settings:
+    """A group of keyword arguments of an algorithm: a frozen dataclass whose docstring documents every field."""
+
+    #: The fields that the policy receives (through ``policy_kwargs``); the others stay with the algorithm
+    policy_fields: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(field.name for field in dataclasses.fields(cls))  # type: ignore[arg-type]
+
+    @classmethod
+    def pop_from(cls: type[SettingsT], kwargs: dict[str, Any]) -> SettingsT:
+        """The settings among ``kwargs`` (removed from it), checked; defaults for the others."""
+        return cls(**{name: kwargs.pop(name) for name in cls.names() if name in kwargs})
+
+    def algorithm_values(self) -> dict[str, Any]:
+        """The values the algorithm keeps as attributes of the same names."""
+        return {name: getattr(self, name) for name in self.names() if name not in self.policy_fields}
+
+    def policy_values(self) -> dict[str, Any]:
+        """The values the policy receives as keyword arguments."""
+        return {name: getattr(self, name) for name in self.policy_fields}
+
+    @classmethod
+    def parameter_docs(cls) -> list[str]:
+        """The ``:param ...:`` lines of the class docstring (with their continuation lines)."""
+        lines = inspect.cleandoc(cls.__doc__ or "").splitlines()
+        start = next(index for index, line in enumerate(lines) if line.startswith(":param"))
+        return lines[start:]
+
+
+@dataclasses.dataclass(frozen=True)
+class FeedbackSettings(Settings):
+    """
+    How an algorithm learns from feedback (the paper's schedule by default: labels for the first 10,000 steps,
+    the feedback network trained every 10 steps, then every 50).
+
+    :param attenuation: alpha in (0, 1): the feedback's influence decays as ``alpha^t`` (DPS clamps pi_F to
+        ``0.5 +- 0.5 alpha^t``, DQN-TAMER weighs its human reward by ``alpha^t``)
+    :param feedback_stop: number of steps during which the teacher gives feedback (>= 0)
+    :param feedback_learning_rate: learning rate of the feedback network (Adam, fused where torch can)
+    :param feedback_l2: L2 regularisation of the feedback network's weights (>= 0): the loss gets ``l2 * ||w||^2``
+    :param feedback_normalize_observations: whether the feedback network standardises flat (``Box``) observations
+        feature by feature, with the mean and standard deviation of the labelled observations (the paper does not)
+    :param feedback_net_arch: layer sizes of the feedback network's base (default [64, 64])
+    :param feedback_batch_size: minibatch size of the feedback network's training (>= 1)
+    :param feedback_gradient_steps: gradient steps each time the feedback network is trained (>= 1)
+    :param feedback_gradient_steps_after_stop: gradient steps per training after ``feedback_stop``
+        (default: ``feedback_gradient_steps``; fewer make the long tail of a run cheaper)
+    :param feedback_train_freq: train the feedback network every this many steps while feedback comes (>= 1)
+    :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop`` (>= 1)
+    """
+
+    attenuation: float = 0.99999
+    feedback_stop: int = paper.FEEDBACK_STOP
+    feedback_learning_rate: float = 5e-3
+    feedback_l2: float = 1e-4
+    feedback_normalize_observations: bool = True
+    feedback_net_arch: list[int] | None = None
+    feedback_batch_size: int = 256
+    feedback_gradient_steps: int = 4
+    feedback_gradient_steps_after_stop: int | None = None
+    feedback_train_freq: int = paper.FEEDBACK_TRAIN_FREQ
+    feedback_train_freq_after_stop: int = paper.FEEDBACK_TRAIN_FREQ_AFTER_STOP
+
+    policy_fields: ClassVar[tuple[str, ...]] = (
+        "feedback_learning_rate",
+        "feedback_l2",
+        "feedback_normalize_observations",
+        "feedback_net_arch",
+    )
+
+    def __post_init__(self) -> None:
+        checked = {
+            "attenuation": check_attenuation(self.attenuation),
+            "feedback_stop": check_non_negative_int(self.feedback_stop, "feedback_stop"),
+            "feedback_learning_rate": check_positive(self.feedback_learning_rate, "feedback_learning_rate"),
+            "feedback_l2": check_non_negative(self.feedback_l2, "feedback_l2"),
+            "feedback_normalize_observations": check_bool(
+                self.feedback_normalize_observations, "feedback_normalize_observations"
+            ),
+            "feedback_net_arch": check_layer_sizes(self.feedback_net_arch, "feedback_net_arch"),
+            "feedback_batch_size": check_positive_int(self.feedback_batch_size, "feedback_batch_size"),
+            "feedback_gradient_steps": check_positive_int(self.feedback_gradient_steps, "feedback_gradient_steps"),
+            "feedback_gradient_steps_after_stop": None
+            if self.feedback_gradient_steps_after_stop is None
+            else check_positive_int(self.feedback_gradient_steps_after_stop, "feedback_gradient_steps_after_stop"),
+            "feedback_train_freq": check_positive_int(self.feedback_train_freq, "feedback_train_freq"),
+            "feedback_train_freq_after_stop": check_positive_int(
+                self.feedback_train_freq_after_stop, "feedback_train_freq_after_stop"
+            ),
+        }
+        _set_checked(self, checked)
+
+
+@dataclasses.dataclass(frozen=True)
+class ShapingSettings(Settings):
+    """
+    The noise model and the ensemble of Deep Policy Shaping.
+
+    :param consistency: C in [0, 1], the assumed probability that a label is right (the paper sets C = P)
+    :param n_feedback_heads: size of the feedback ensemble (>= 1)
+    :param feedback_head_arch: hidden layer sizes of each head (default none: linear heads)
+    """
+
+    consistency: float = 1.0
+    n_feedback_heads: int = 5
+    feedback_head_arch: list[int] | None = None
+
+    policy_fields: ClassVar[tuple[str, ...]] = ("n_feedback_heads", "feedback_head_arch")
+
+    def __post_init__(self) -> None:
+        _set_checked(
+            self,
+            {
+                "consistency": check_consistency(self.consistency),
+                "n_feedback_heads": check_positive_int(self.n_feedback_heads, "n_feedback_heads (the ensemble size)"),
+                "feedback_head_arch": check_layer_sizes(self.feedback_head_arch, "feedback_head_arch"),
+            },
+        )
+
+
+def _set_checked(settings: Settings, values: dict[str, Any]) -> None:
+    for name, value in values.items():
+        object.__setattr__(settings, name, value)
+
+
+AlgorithmT = TypeVar("AlgorithmT", bound=type)
+
+
+def takes_settings(cls: AlgorithmT) -> AlgorithmT:
+    """
+    Class decorator of an algorithm whose ``__init__`` takes the fields of its ``settings_classes`` through its
+    ``**kwargs``: the class gets an ``__init__`` of its own whose signature (``inspect.signature``, IDEs, rl-zoo3)
+    lists them as keyword-only parameters with their defaults, and its docstring gets their ``:param:`` lines
+    (before its ``:param kwargs:`` line).
+    """
+    settings_classes: tuple[type[Settings], ...] = cls.settings_classes  # type: ignore[attr-defined]
+    base_init = cls.__init__  # type: ignore[misc]
+
+    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
+        base_init(self, *args, **kwargs)
+
+    parameters = list(inspect.signature(base_init).parameters.values())
+    explicit = [p for p in parameters if p.kind not in (inspect.Parameter.VAR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)]
+    keyword_only = [p for p in parameters if p.kind is inspect.Parameter.KEYWORD_ONLY]
+    var_keyword = [p for p in parameters if p.kind is inspect.Parameter.VAR_KEYWORD]
+    added = [
+        inspect.Parameter(field.name, inspect.Parameter.KEYWORD_ONLY, default=field.default, annotation=field.type)
+        for settings_class in settings_classes
+        for field in dataclasses.fields(settings_class)  # type: ignore[arg-type]
+    ]
+    __init__.__signature__ = inspect.Signature([*explicit, *added, *keyword_only, *var_keyword])  # type: ignore[attr-defined]
+    __init__.__qualname__ = f"{cls.__qualname__}.__init__"
+    __init__.__doc__ = base_init.__doc__
+    cls.__init__ = __init__  # type: ignore[misc]
+    docs = [line for settings_class in settings_classes for line in settings_class.parameter_docs()]
+    cls.__doc__ = _insert_parameter_docs(cls.__doc__ or "", docs)
+    return cls
+
+
+def _insert_parameter_docs(docstring: str, docs: list[str]) -> str:
+    lines = docstring.splitlines()
+    indent = "    "
+    for index, line in enumerate(lines):
+        if line.strip().startswith(":param kwargs:"):
+            indent = line[: len(line) - len(line.lstrip())]
+            return "\n".join([*lines[:index], *(indent + doc for doc in docs), *lines[index:]])
+    return "\n".join([*lines, *(indent + doc for doc in docs)]) + "\n"
+
+
+def merge_policy_kwargs(policy_kwargs: dict[str, Any] | None, owner: str, **values: Any) -> dict[str, Any]:
+    """
+    Add an algorithm's settings to the policy's keyword arguments, refusing a key given in both places.
+
+    :param policy_kwargs: the user's ``policy_kwargs``
+    :param owner: name of the algorithm (for the error message)
+    :param values: the settings the algorithm passes on to its policy
+    """
+    merged = dict(policy_kwargs or {})
+    for key, value in values.items():
+        if key in merged and merged[key] != value:
+            raise ValueError(f"{key}: give it as an argument of {owner}, not in policy_kwargs")
+        merged[key] = value
+    return merged

@@ -1,0 +1,120 @@
+"""
+NumPy twins of small flat-input networks, for acting on a CPU.
+
+Choosing an action runs one tiny network on one observation per environment: on a CPU torch's overhead per
+operation (tens of microseconds) costs more than the arithmetic, and a few NumPy matrix products cost far less.
+A twin reads the parameters through NumPy views of the (CPU) tensors, so it sees every in-place update
+(optimizer steps, ``load_state_dict``); ``NumpyTwin`` rebuilds it when a tensor has moved (``.to()``, a cast).
+"""
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from torch import nn
+
+NumpyLayer = Callable[[np.ndarray], np.ndarray]
+
+#: A network with a possible twin: its features extractor, its observation space and the layers after the extractor
+TwinnableNetwork = tuple[BaseFeaturesExtractor, spaces.Space, Sequence[nn.Module]]
+
+_ACTIVATIONS: dict[type[nn.Module], NumpyLayer] = {
+    nn.ReLU: lambda x: np.maximum(x, 0.0),
+    nn.Tanh: np.tanh,
+}
+
+
+def layer_twin(layer: nn.Module) -> NumpyLayer | None:
+    """
+    The NumPy twin of one layer: ``Linear``, ``Flatten``, ``Unflatten``, ReLU, Tanh, or any layer with a
+    ``numpy_twin()`` method (``None`` for other layers).
+    """
+    own_twin = getattr(layer, "numpy_twin", None)
+    if callable(own_twin):
+        return own_twin()
+    if isinstance(layer, nn.Linear):
+        weight_t = layer.weight.detach().numpy().T
+        if layer.bias is None:
+            return lambda x: x @ weight_t
+        bias = layer.bias.detach().numpy()
+        return lambda x: x @ weight_t + bias
+    if isinstance(layer, nn.Unflatten):
+        sizes = tuple(layer.unflattened_size)
+        return lambda x: x.reshape(len(x), *sizes)
+    if isinstance(layer, nn.Flatten):
+        return lambda x: x.reshape(len(x), -1)
+    return _ACTIVATIONS.get(type(layer))
+
+
+def _tensors(layers: Sequence[nn.Module]) -> list:
+    return [tensor for layer in layers for tensor in (*layer.parameters(), *layer.buffers())]
+
+
+class NumpyTwin:
+    """
+    The NumPy twin of a network, built on first use and rebuilt when one of its tensors has moved.
+
+    A network has a twin when its input is a flat ``Box`` observation read by a ``FlattenExtractor``, every
+    layer has a ``layer_twin`` and every tensor lives on the CPU. Calling the twin of a network that has none
+    returns ``None`` (the caller then uses the torch network).
+
+    :param network: returns the network: (features extractor, observation space, layers after the extractor)
+    """
+
+    def __init__(self, network: Callable[[], TwinnableNetwork]) -> None:
+        self.network = network
+        self._forward: Callable[[np.ndarray], np.ndarray] | None = None
+        self._tensors: list = []
+        self._pointers: list[int] | None = None
+
+    def _stale(self) -> bool:
+        return self._pointers is None or [tensor.data_ptr() for tensor in self._tensors] != self._pointers
+
+    def _build(self) -> None:
+        features_extractor, observation_space, layers = self.network()
+        layers = list(layers)
+        self._tensors = _tensors(layers)
+        self._pointers = [tensor.data_ptr() for tensor in self._tensors]
+        twins = [layer_twin(layer) for layer in layers]
+        eligible = (
+            isinstance(features_extractor, FlattenExtractor)
+            and isinstance(observation_space, spaces.Box)
+            and all(twin is not None for twin in twins)
+            and all(tensor.device.type == "cpu" for tensor in self._tensors)
+        )
+        self._forward = _chain(twins) if eligible else None  # type: ignore[arg-type]
+
+    @property
+    def available(self) -> bool:
+        """Whether the network has a twin now."""
+        if self._stale():
+            self._build()
+        return self._forward is not None
+
+    def __call__(self, observations: np.ndarray) -> np.ndarray | None:
+        """
+        The network's output for a batch of observations (float32), or ``None`` if it has no twin.
+
+        :param observations: shape (batch, *observation_shape)
+        """
+        if self._stale():
+            self._build()
+        return None if self._forward is None else self._forward(observations)
+
+    # The views of the tensors are not copied or pickled: a copy builds its own twin on first use
+    def __getstate__(self) -> dict:
+        return {"network": self.network}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["network"])  # type: ignore[misc]
+
+
+def _chain(twins: list[NumpyLayer]) -> Callable[[np.ndarray], np.ndarray]:
+    def forward(observations: np.ndarray) -> np.ndarray:
+        x = np.asarray(observations, dtype=np.float32).reshape(len(observations), -1)
+        for twin in twins:
+            x = twin(x)
+        return x
+
+    return forward
