@@ -9,34 +9,36 @@ feedback: its runs (one per seed) serve every P. The metric is the area under th
 the sum over time steps of the cumulative reward). It prints, per P, the mean AUC of each algorithm, its ratio to
 the Boltzmann DQN's (the targets: DPS >= 3x at P = 1, 2x at 0.75 and 1.3x at 0.6) and a one-sided Welch t-test
 p-value of the difference. It then compares DPS on QR-DQN with a QR-DQN with the same Boltzmann exploration
-at P = 1 (``--qrdqn-*`` options; by default 3 seeds of 50,000 steps with 50 quantiles). Runs go in parallel
-(one process per core) and are appended to ``--results`` (JSON lines) as they end, so an interrupted benchmark
-resumes where it stopped.
+(``BoltzmannQRDQN``) at P = 1 (``--qrdqn-*`` options; by default 3 seeds of 50,000 steps with 50 quantiles).
+
+The runs are those of the experiments command (``sb3_policy_shaping.experiments``): run in parallel (one process
+per core), recorded one file per run in ``--output`` as each ends, so an interrupted benchmark resumes where it
+stopped. A run's id carries a digest of its hyper-parameters and of the algorithm's defaults, so that runs made
+with other defaults (an older version of the package) are never reused. ``--results`` gets one JSON line per run.
 """
 
 import argparse
+import hashlib
 import inspect
 import json
 import os
 import pathlib
-import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 from scipy import stats
 
-from sb3_policy_shaping import __version__
-from sb3_policy_shaping.experiments import RunSpec, algorithm_registry, train_run
+from sb3_policy_shaping.common.files import atomic_write
+from sb3_policy_shaping.experiments import RunSpec, algorithm_registry, parse_hyperparameters
+from sb3_policy_shaping.experiments.store import ResultStore
+from sb3_policy_shaping.experiments.sweep import run_sweep
 
 TARGETS = {("dps", 1.0): 3.0, ("dps", 0.75): 2.0, ("dps", 0.6): 1.3}
 
 
 def constructor_defaults(algorithm: str) -> dict:
-    """The default values of the algorithm's constructor (numbers, strings, ...): a record made with other defaults
-    (an older version of the package) is not reused."""
+    """The default values (numbers, strings, ...) of the algorithm's constructor, along its class hierarchy."""
     simple = (bool, int, float, str, type(None))
     defaults: dict = {}
-    # Along the class hierarchy: a subclass that passes **kwargs on keeps its parents' defaults
     for cls in algorithm_registry()[algorithm][1].__mro__:
         if "__init__" in vars(cls):
             for name, parameter in inspect.signature(cls.__init__).parameters.items():
@@ -45,24 +47,10 @@ def constructor_defaults(algorithm: str) -> dict:
     return defaults
 
 
-def run_record(spec: RunSpec) -> dict:
-    result = train_run(spec)
-    return {
-        "algorithm": spec.algorithm,
-        "correctness": spec.correctness,
-        "seed": spec.seed,
-        "steps": spec.steps,
-        "hyperparameters": dict(spec.hyperparameters),
-        "defaults": constructor_defaults(spec.algorithm),
-        "version": __version__,
-        "auc": result.auc,
-        "final_reward": result.final_reward,
-        "wall_time": result.wall_time,
-    }
-
-
-def parse_hyperparameters(pairs: list[str]) -> tuple:
-    return tuple(sorted((name, json.loads(value)) for name, value in (pair.split("=", 1) for pair in pairs)))
+def run_tag(algorithm: str, hyperparameters: dict) -> str:
+    """``learning-<digest>``: the same for the same hyper-parameters and defaults of the algorithm, else another."""
+    content = json.dumps({"defaults": constructor_defaults(algorithm), "hp": hyperparameters}, sort_keys=True)
+    return "learning-" + hashlib.sha1(content.encode()).hexdigest()[:10]
 
 
 def compare(
@@ -71,70 +59,39 @@ def compare(
     correctness: list[float],
     steps: int,
     seeds: int,
-    hyperparameters: tuple,
-    results: pathlib.Path,
+    hyperparameters: dict,
+    store: ResultStore,
     workers: int,
-) -> None:
-    """Run what ``results`` lacks of one comparison (``algorithms`` against ``baseline``), then print its table."""
+) -> list[dict]:
+    """Run what ``store`` lacks of one comparison (``algorithms`` against ``baseline``), print its table, return its
+    records."""
     registry = algorithm_registry()
-    specs = [RunSpec(baseline, seed, steps, hyperparameters=hyperparameters) for seed in range(seeds)]
-    specs += [
-        RunSpec(algorithm, seed, steps, p, hyperparameters=hyperparameters)
-        for p in correctness
-        for algorithm in algorithms
-        for seed in range(seeds)
-    ]
-    records = [json.loads(line) for line in results.read_text().splitlines()] if results.exists() else []
+    hp = tuple(sorted(hyperparameters.items()))
 
-    # Only records made with the same defaults count (a record from before a change of defaults is not reused)
-    current = {algorithm: json.loads(json.dumps(constructor_defaults(algorithm))) for algorithm in registry}
-    records = [r for r in records if r["algorithm"] in current and r.get("defaults") == current[r["algorithm"]]]
+    def spec(algorithm: str, seed: int, p: float = 1.0) -> RunSpec:
+        return RunSpec(algorithm, seed, steps, p, hyperparameters=hp, experiment=run_tag(algorithm, hyperparameters))
 
-    def key(algorithm: str, p: float, seed: int, run_steps: int, hp: dict) -> tuple:
-        return (algorithm, 1.0 if algorithm == baseline else p, seed, run_steps, json.dumps(hp, sort_keys=True))
+    baseline_specs = [spec(baseline, seed) for seed in range(seeds)]
+    feedback_specs = {(a, p): [spec(a, seed, p) for seed in range(seeds)] for p in correctness for a in algorithms}
+    specs = baseline_specs + [s for group in feedback_specs.values() for s in group]
+    counts = run_sweep(specs, store, workers=workers)
+    done = f"{counts['skipped']} already in {store.root}, {counts['ok']} done, {counts['error']} crashed"
+    print(f"{counts['total']} runs: {done}")
 
-    done = {key(r["algorithm"], r["correctness"], r["seed"], r["steps"], r.get("hyperparameters", {})) for r in records}
-    todo = [s for s in specs if key(s.algorithm, s.correctness, s.seed, s.steps, dict(s.hyperparameters)) not in done]
-    print(f"{len(specs)} runs, {len(specs) - len(todo)} already in {results}, {len(todo)} to do", flush=True)
-    start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=workers) as pool, results.open("a") as output:
-        futures = {pool.submit(run_record, spec): spec for spec in todo}
-        for count, future in enumerate(as_completed(futures), 1):
-            record = future.result()
-            output.write(json.dumps(record) + "\n")
-            output.flush()
-            records.append(record)
-            print(
-                f"[{count}/{len(todo)} {time.perf_counter() - start:.0f}s] {record['algorithm']} P={record['correctness']} "
-                f"seed {record['seed']}: AUC {record['auc']:.3g}, cumulative reward {record['final_reward']:.0f}",
-                flush=True,
-            )
-
-    wanted = json.dumps(dict(hyperparameters), sort_keys=True)
-
-    def aucs(algorithm: str, p: float) -> np.ndarray:
-        return np.array(
-            [
-                r["auc"]
-                for r in records
-                if r["algorithm"] == algorithm
-                and r["steps"] == steps
-                and r["seed"] < seeds
-                and json.dumps(r.get("hyperparameters", {}), sort_keys=True) == wanted
-                and (algorithm == baseline or r["correctness"] == p)
-            ]
-        )
+    def aucs(group: list[RunSpec]) -> np.ndarray:
+        records = [store.read(s) for s in group]
+        return np.array([r["auc"] for r in records if r is not None and r.get("status") == "ok"])
 
     baseline_name = registry[baseline][0]
-    extra = f", {dict(hyperparameters)}" if hyperparameters else ""
+    extra = f", {hyperparameters}" if hyperparameters else ""
     print(f"\n{steps} steps, {seeds} seeds, C = P, default hyper-parameters{extra}; AUC ratio to {baseline_name}")
     print(f"| P | algorithm | mean AUC (sd) | AUC / {baseline_name} | one-sided Welch p | target |")
     print("|---|---|---:|---:|---:|---:|")
-    reference = aucs(baseline, 1.0)
+    reference = aucs(baseline_specs)
     for p in correctness:
         print(f"| {p} | {baseline_name} | {reference.mean():.4g} ({reference.std(ddof=1):.2g}) | 1.00 | | |")
         for algorithm in algorithms:
-            values = aucs(algorithm, p)
+            values = aucs(feedback_specs[(algorithm, p)])
             test = stats.ttest_ind(values, reference, equal_var=False, alternative="greater")
             target = TARGETS.get((algorithm, p))
             print(
@@ -142,6 +99,26 @@ def compare(
                 f"{values.mean() / reference.mean():.2f} | {test.pvalue:.2g} | {'>= ' + str(target) if target else ''} |"
             )
     print(flush=True)
+    return [record for record in (store.read(s) for s in specs) if record is not None]
+
+
+def summary_line(record: dict) -> dict:
+    """A run's record without its curve, with the defaults its algorithm had."""
+    spec = record["spec"]
+    return {
+        "run_id": record["run_id"],
+        "algorithm": spec["algorithm"],
+        "correctness": spec["correctness"],
+        "seed": spec["seed"],
+        "steps": spec["steps"],
+        "hyperparameters": spec["hyperparameters"],
+        "defaults": constructor_defaults(spec["algorithm"]),
+        "versions": record.get("versions"),
+        "status": record["status"],
+        "auc": record.get("auc"),
+        "final_reward": record.get("final_reward"),
+        "wall_time": record.get("wall_time"),
+    }
 
 
 def main() -> None:
@@ -162,31 +139,26 @@ def main() -> None:
         help="hyper-parameters of the QR-DQN runs (default: 50 quantiles)",
     )
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes")
-    parser.add_argument("--results", type=pathlib.Path, default=pathlib.Path("benchmark_runs/learning.jsonl"))
+    parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("benchmark_runs/learning"), help="run records")
+    parser.add_argument("--results", type=pathlib.Path, default=None, help="also write one JSON line per run there")
     args = parser.parse_args()
-    algorithm_registry()  # imports every algorithm before the workers fork
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    compare(
-        args.baseline,
-        args.algorithms,
-        args.correctness,
-        args.steps,
-        args.seeds,
-        parse_hyperparameters(args.hp),
-        args.results,
-        args.workers,
+    try:
+        hyperparameters = parse_hyperparameters(args.hp)
+        qrdqn_hyperparameters = parse_hyperparameters(args.qrdqn_hp, "--qrdqn-hp")
+    except ValueError as error:
+        parser.error(str(error))
+    store = ResultStore(args.output)
+    records = compare(
+        args.baseline, args.algorithms, args.correctness, args.steps, args.seeds, hyperparameters, store, args.workers
     )
     if args.qrdqn_seeds > 0:
-        compare(
-            "qrdqn",
-            ["ps_qrdqn"],
-            [1.0],
-            args.qrdqn_steps,
-            args.qrdqn_seeds,
-            parse_hyperparameters(args.qrdqn_hp),
-            args.results,
-            args.workers,
+        records += compare(
+            "qrdqn", ["ps_qrdqn"], [1.0], args.qrdqn_steps, args.qrdqn_seeds, qrdqn_hyperparameters, store, args.workers
         )
+    if args.results is not None:
+        content = "".join(json.dumps(summary_line(record)) + "\n" for record in records).encode()
+        atomic_write(args.results, lambda file: file.write(content))
+        print(f"{len(records)} runs written to {args.results}")
 
 
 if __name__ == "__main__":

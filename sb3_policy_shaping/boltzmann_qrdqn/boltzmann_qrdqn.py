@@ -52,6 +52,8 @@ class BoltzmannQRDQN(BoltzmannExplorationMixin, QRDQN):
         **kwargs: Any,
     ) -> None:
         self._init_boltzmann(temperature_initial, temperature_final, temperature_decay, kwargs.get("policy_kwargs"))
+        if kwargs.get("policy_kwargs") is not None:  # QRDQN adds its optimizer to policy_kwargs: not to the user's dict
+            kwargs["policy_kwargs"] = dict(kwargs["policy_kwargs"])
         super().__init__(
             policy,
             make_discrete_env(env, verbose),

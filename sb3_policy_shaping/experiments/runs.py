@@ -1,5 +1,6 @@
 """One training run of the paper's protocol: an algorithm, a seed, a teacher of correctness P, a budget."""
 
+import copy
 import dataclasses
 import json
 import time
@@ -127,7 +128,7 @@ def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:
 
     th.set_num_threads(1)
     _, algorithm, uses_feedback = algorithm_registry()[spec.algorithm]
-    kwargs: dict[str, Any] = dict(spec.hyperparameters)
+    kwargs: dict[str, Any] = copy.deepcopy(dict(spec.hyperparameters))  # an algorithm may change what it is given
     if uses_feedback:
         kwargs["teacher"] = NoisyTeacher(load_reacher_oracle(), correctness=spec.correctness, seed=spec.seed)
         kwargs["feedback_stop"] = spec.feedback_stop
