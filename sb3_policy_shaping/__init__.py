@@ -1,7 +1,5 @@
 """Deep Policy Shaping and its baselines for Stable-Baselines3."""
 
-from importlib.metadata import PackageNotFoundError, version
-
 from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
 from sb3_policy_shaping.boltzmann_qrdqn import BoltzmannQRDQN
 from sb3_policy_shaping.common.callbacks import FeedbackTrainingCallback, TeacherFeedbackCallback
@@ -9,11 +7,7 @@ from sb3_policy_shaping.envs import SPARSE_REACHER_ID, DiscreteSparseReacherEnv,
 from sb3_policy_shaping.ps_dqn import PolicyShapingDQN
 from sb3_policy_shaping.ps_qrdqn import PolicyShapingQRDQN
 from sb3_policy_shaping.tamer_dqn import TamerDQN
-
-try:
-    __version__ = version("sb3-policy-shaping")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0"
+from sb3_policy_shaping.version import __version__
 
 register_envs()
 

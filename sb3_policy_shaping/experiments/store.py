@@ -19,7 +19,7 @@ def versions() -> dict[str, str]:
     import stable_baselines3
     import torch
 
-    from sb3_policy_shaping import __version__
+    from sb3_policy_shaping.version import __version__
 
     return {
         "python": platform.python_version(),
