@@ -1,4 +1,7 @@
-"""Bad input gets a ValueError that names the parameter and its range, before any training."""
+"""
+Bad input gets a ValueError that names the parameter and its range, before any training; a parameter an algorithm
+does not take, a TypeError that names it.
+"""
 
 import gymnasium as gym
 import pytest
@@ -34,9 +37,13 @@ from .conftest import first_action_teacher
 @pytest.mark.parametrize("algo", [PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN])
 def test_feedback_algorithms_bad_parameters(algo, kwargs, message):
     given = set(kwargs) | set(kwargs.get("policy_kwargs", {}))
-    if algo is TamerDQN and {"consistency", "n_feedback_heads"} & given:
-        pytest.skip("DQN-TAMER has no consistency and no ensemble")
-    with pytest.raises(ValueError, match=message):
+    error = ValueError
+    not_tamer = {"consistency", "n_feedback_heads"} & given
+    if algo is TamerDQN and not_tamer:
+        # DQN-TAMER has no consistency and no ensemble: it refuses them as any unexpected keyword argument
+        (name,) = not_tamer
+        error, message = TypeError, rf"unexpected keyword argument '{name}'"
+    with pytest.raises(error, match=message):
         algo("MlpPolicy", "CartPole-v1", **kwargs)
 
 

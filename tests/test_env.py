@@ -33,18 +33,29 @@ def test_episode_lasts_50_steps_with_sparse_reward_and_distance():
     assert set(rewards) <= {0.0, 1.0}
 
 
-def test_reward_is_one_at_the_goal_and_no_control_cost():
+@pytest.mark.parametrize("action", range(5))
+def test_reward_is_one_at_the_goal_and_no_control_cost(action):
+    """A step that ends at the goal pays exactly 1, whatever torque it applied: no control cost."""
     env = DiscreteSparseReacherEnv()
     env.reset(seed=0)
-    # Put the target under the fingertip: every step that stays there pays 1, whatever the torque
-    fingertip = env.get_body_com("fingertip")[:2].copy()
     qpos, qvel = env.data.qpos.copy(), np.zeros_like(env.data.qvel)
-    qpos[-2:] = fingertip
+    # Where this action takes the fingertip from (qpos, qvel) ...
     env.set_state(qpos, qvel)
-    _, reward, *_ = env.step(0)
-    assert reward == 1.0
-    _, reward, _, _, info = env.step(1)  # a torque step moves the arm away, but costs nothing
-    assert reward in (0.0, 1.0) and info["reward_dist"] == -info["distance"]
+    env.step(action)
+    qpos[-2:] = env.get_body_com("fingertip")[:2]
+    # ... is where the target goes; the same step again (the target has no contacts: the arm moves the same)
+    env.set_state(qpos, qvel)
+    _, reward, _, _, info = env.step(action)
+    assert info["distance"] < 1e-6 and info["is_success"]
+    assert reward == 1.0  # less if a control cost (Reacher-v5's: weight * |torque|^2) were subtracted
+    # Reacher-v5 itself, from the same state with the same torque, charges that cost
+    reacher = gym.make("Reacher-v5").unwrapped
+    reacher.reset(seed=0)
+    reacher.set_state(qpos, qvel)
+    torque = env.torque * ACTION_DIRECTIONS[action]
+    _, dense_reward, _, _, dense_info = reacher.step(torque)
+    assert dense_reward == pytest.approx(dense_info["reward_dist"] + dense_info["reward_ctrl"])
+    assert (dense_info["reward_ctrl"] < 0) == (action != 0)
 
 
 @pytest.mark.parametrize("action", range(5))

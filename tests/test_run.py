@@ -4,9 +4,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.buffers import NStepReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import FakeImageEnv, SimpleMultiObsEnv
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecFrameStack, VecNormalize
 
 from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
@@ -17,6 +20,10 @@ from .conftest import first_action_teacher
 ALGORITHMS = [BoltzmannDQN, PolicyShapingDQN, TamerDQN, PolicyShapingQRDQN]
 FEEDBACK_ALGORITHMS = [PolicyShapingDQN, TamerDQN, PolicyShapingQRDQN]
 SMALL = dict(learning_starts=20, buffer_size=1000, batch_size=16, target_update_interval=50, seed=0)
+
+
+def q_network(model):
+    return model.policy.quantile_net if isinstance(model, PolicyShapingQRDQN) else model.policy.q_net
 
 
 def algo_kwargs(algo, teacher=first_action_teacher, **kwargs):
@@ -46,6 +53,9 @@ def test_image_observations(algo):
     env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1, discrete=True)
     model = algo("CnnPolicy", env, **algo_kwargs(algo, buffer_size=200))
     model.learn(60)
+    # The Q-network sees the (channel-first) images through a CNN; the replay buffer holds the 60 of them
+    assert type(q_network(model).features_extractor).__name__ == "NatureCNN"
+    assert model.replay_buffer.pos == 60 and model.replay_buffer.observations.shape[1:] == (1, 1, 36, 36)
     if issubclass(algo, FeedbackMixin):
         # The feedback network learns from pixels with its own CNN
         extractor = model.policy.feedback_net.features_extractor
@@ -56,8 +66,12 @@ def test_image_observations(algo):
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_dict_observations(algo):
-    model = algo("MultiInputPolicy", SimpleMultiObsEnv(random_start=True), **algo_kwargs(algo, buffer_size=200))
+    env = SimpleMultiObsEnv(random_start=True)
+    model = algo("MultiInputPolicy", env, **algo_kwargs(algo, buffer_size=200))
     model.learn(60)
+    # One extractor per key for the Q-network, and a dict replay buffer with every key
+    assert type(q_network(model).features_extractor).__name__ == "CombinedExtractor"
+    assert set(model.replay_buffer.observations) == set(env.observation_space.spaces) and model.replay_buffer.pos == 60
     if issubclass(algo, FeedbackMixin):
         assert type(model.policy.feedback_net.features_extractor).__name__ == "CombinedExtractor"
         assert len(model.feedback_buffer) == 60
@@ -67,12 +81,24 @@ def test_dict_observations(algo):
 def test_vec_normalize_and_n_steps(algo):
     env = VecNormalize(make_vec_env("CartPole-v1", n_envs=2, seed=0))
     model = algo("MlpPolicy", env, **algo_kwargs(algo, n_steps=3))
-    model.learn(120)
+    raw = []
+
+    class RawObs(BaseCallback):
+        def _on_step(self) -> bool:
+            raw.append(self.model._last_original_obs.copy())  # the observation the action was taken in
+            return True
+
+    model.learn(120, callback=RawObs())
+    # n-step returns: the replay buffer computes 3-step targets
+    assert isinstance(model.replay_buffer, NStepReplayBuffer) and model.replay_buffer.n_steps == 3
+    # The replay buffer keeps the raw observations, which are not the normalised ones the policy sees
+    raw = np.stack(raw)
+    assert np.array_equal(model.replay_buffer.observations[:60], raw)
+    assert not np.allclose(env.normalize_obs(raw), raw, atol=0.1)
     if issubclass(algo, FeedbackMixin):
-        # The buffer keeps the raw observations, as the replay buffer does
-        stored = model.feedback_buffer.observations[: len(model.feedback_buffer)]
-        assert np.abs(stored).max() < 5.0  # CartPole's raw range, not normalised
-        model.train_feedback()
+        # So does the feedback buffer
+        assert np.array_equal(model.feedback_buffer.observations[: len(model.feedback_buffer)], raw.reshape(120, 4))
+        assert model.train_feedback() is not None
 
 
 @pytest.mark.parametrize("algo", FEEDBACK_ALGORITHMS)
@@ -95,10 +121,23 @@ def test_frame_stack():
 def test_set_env_and_evaluate_policy():
     model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", **algo_kwargs(PolicyShapingDQN))
     model.learn(50)
-    model.set_env(DummyVecEnv([lambda: gym.make("CartPole-v1")]))
+    before = model.num_timesteps
+    env = DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"))])
+    model.set_env(env)
     model.learn(50, reset_num_timesteps=False)
-    mean_reward, _ = evaluate_policy(model, model.get_env(), n_eval_episodes=3)
-    assert mean_reward > 0
+    # Learning went on in the new environment (to a multiple of train_freq = 4)
+    assert model.get_env() is env and env.envs[0].get_total_steps() == model.num_timesteps - before >= 50
+    # evaluate_policy plays the greedy policy: the episodes of a greedy rollout by hand from the same seed
+    env.seed(7)
+    episode_rewards, _ = evaluate_policy(model, env, n_eval_episodes=3, return_episode_rewards=True)
+    env.seed(7)
+    obs, by_hand, episode_reward = env.reset(), [], 0.0
+    while len(by_hand) < 3:
+        obs, reward, done, _ = env.step(model.predict(obs, deterministic=True)[0])
+        episode_reward += float(reward[0])
+        if done[0]:
+            by_hand, episode_reward = [*by_hand, episode_reward], 0.0
+    assert episode_rewards == by_hand
 
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
