@@ -11,6 +11,7 @@ from sb3_policy_shaping import paper
 from sb3_policy_shaping.boltzmann_dqn.policies import BoltzmannDQNPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_policy_shaping.checks import check_positive_int
 from sb3_policy_shaping.common.boltzmann import NO_EPSILON_GREEDY, BoltzmannExplorationMixin, make_discrete_env
+from sb3_policy_shaping.common.policies import policy_aliases_of
 
 
 class DoubleQTarget:
@@ -79,11 +80,7 @@ class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": MlpPolicy,
-        "CnnPolicy": CnnPolicy,
-        "MultiInputPolicy": MultiInputPolicy,
-    }
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = policy_aliases_of(MlpPolicy, CnnPolicy, MultiInputPolicy)
     policy: BoltzmannDQNPolicy
 
     def __init__(

@@ -7,6 +7,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.boltzmann_qrdqn.policies import BoltzmannQRDQNPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_policy_shaping.common.boltzmann import NO_EPSILON_GREEDY, BoltzmannExplorationMixin, make_discrete_env
+from sb3_policy_shaping.common.policies import policy_aliases_of
 
 
 class BoltzmannQRDQN(BoltzmannExplorationMixin, QRDQN):
@@ -31,11 +32,7 @@ class BoltzmannQRDQN(BoltzmannExplorationMixin, QRDQN):
         epsilon-greedy ones
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": MlpPolicy,
-        "CnnPolicy": CnnPolicy,
-        "MultiInputPolicy": MultiInputPolicy,
-    }
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = policy_aliases_of(MlpPolicy, CnnPolicy, MultiInputPolicy)
     policy: BoltzmannQRDQNPolicy
 
     def __init__(
@@ -57,10 +54,10 @@ class BoltzmannQRDQN(BoltzmannExplorationMixin, QRDQN):
         super().__init__(
             policy,
             make_discrete_env(env, verbose),
+            **NO_EPSILON_GREEDY,
             learning_rate=learning_rate,
             target_update_interval=target_update_interval,
             verbose=verbose,
             _init_setup_model=_init_setup_model,
-            **NO_EPSILON_GREEDY,
             **kwargs,
         )

@@ -14,7 +14,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_policy_shaping.checks import check_positive
 from sb3_policy_shaping.common.files import atomic_write
-from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, check_policy_class
+from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, check_policy_partners
 from sb3_policy_shaping.common.shaping import boltzmann_temperature
 
 SelfBoltzmann = TypeVar("SelfBoltzmann", bound="BoltzmannExplorationMixin")
@@ -78,6 +78,8 @@ class BoltzmannExplorationMixin:
     given (``optimizer_kwargs={}`` for SB3's plain Adam).
     """
 
+    #: The policy mixin the algorithm's policy needs (``check_policy_partners`` checks every class's)
+    policy_partner: type = BoltzmannPolicyMixin
     temperature_initial: float
     temperature_final: float
     temperature_decay: float
@@ -113,7 +115,7 @@ class BoltzmannExplorationMixin:
         self.logger.record("shaping/temperature", self.policy.temperature.item())  # type: ignore[attr-defined]
 
     def _setup_model(self) -> None:
-        check_policy_class(self, BoltzmannPolicyMixin)
+        check_policy_partners(self)
         self._default_to_fused_adam()
         super()._setup_model()  # type: ignore[misc]
         self._update_schedules()

@@ -19,7 +19,6 @@ from sb3_policy_shaping.common.files import atomic_write
 from sb3_policy_shaping.common.policies import (
     FeedbackNetPolicyMixin,
     PolicyShapingPolicyMixin,
-    check_policy_class,
     set_training_flags,
 )
 from sb3_policy_shaping.common.shaping import consistency_loss, ensemble_mean, head_probabilities, shaping_beta
@@ -49,6 +48,13 @@ class FeedbackMixin:
 
     #: The groups of keyword arguments the algorithm takes on top of its parent's (see ``takes_settings``)
     settings_classes: tuple[type[Settings], ...] = (FeedbackSettings,)
+    policy_partner: type = FeedbackNetPolicyMixin
+    #: The documentation of the parameters of ``__init__`` below, for the algorithms' docstrings (``takes_settings``)
+    init_parameter_docs: tuple[str, ...] = (
+        ":param policy_kwargs: additional arguments to be passed to the policy on creation (the feedback network's",
+        "    settings are given as the algorithm's own)",
+        ":param _init_setup_model: Whether or not to build the network at the creation of the instance",
+    )
 
     def __init__(
         self,
@@ -73,7 +79,6 @@ class FeedbackMixin:
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=_init_setup_model, **kwargs)  # type: ignore[call-arg]
 
     def _setup_model(self) -> None:
-        check_policy_class(self, FeedbackNetPolicyMixin)
         # Feedback networks of models saved without this setting did not standardise observations
         self.policy_kwargs.setdefault("feedback_normalize_observations", False)  # type: ignore[attr-defined]
         super()._setup_model()  # type: ignore[misc]
@@ -258,11 +263,8 @@ class PolicyShapingMixin(FeedbackMixin):
     """
 
     settings_classes: tuple[type[Settings], ...] = (ShapingSettings, FeedbackSettings)
+    policy_partner: type = PolicyShapingPolicyMixin
     consistency: float
-
-    def _setup_model(self) -> None:
-        check_policy_class(self, PolicyShapingPolicyMixin)
-        super()._setup_model()
 
     @property
     def beta(self) -> float:

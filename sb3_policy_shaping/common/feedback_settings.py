@@ -159,9 +159,10 @@ def takes_settings(cls: AlgorithmT) -> AlgorithmT:
     Class decorator of an algorithm whose ``__init__`` takes the fields of its ``settings_classes`` through its
     ``**kwargs``: the class gets an ``__init__`` of its own whose signature (``inspect.signature``, IDEs, rl-zoo3)
     lists them as keyword-only parameters with their defaults, and its docstring gets their ``:param:`` lines
-    (before its ``:param kwargs:`` line).
+    (before its ``:param kwargs:`` line), after those of the class's ``init_parameter_docs``.
     """
     settings_classes: tuple[type[Settings], ...] = cls.settings_classes  # type: ignore[attr-defined]
+    own_docs: list[str] = list(getattr(cls, "init_parameter_docs", ()))
     base_init = cls.__init__  # type: ignore[misc]
 
     def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
@@ -180,7 +181,7 @@ def takes_settings(cls: AlgorithmT) -> AlgorithmT:
     __init__.__qualname__ = f"{cls.__qualname__}.__init__"
     __init__.__doc__ = base_init.__doc__
     cls.__init__ = __init__  # type: ignore[misc]
-    docs = [line for settings_class in settings_classes for line in settings_class.parameter_docs()]
+    docs = own_docs + [line for settings_class in settings_classes for line in settings_class.parameter_docs()]
     cls.__doc__ = _insert_parameter_docs(cls.__doc__ or "", docs)
     return cls
 

@@ -67,22 +67,30 @@ def set_training_flags(module: th.nn.Module, mode: bool) -> None:
             set_training_flags(child, mode)
 
 
-def check_policy_class(algorithm: Any, policy_mixin: type) -> None:
+def check_policy_partners(algorithm: Any) -> None:
     """
-    Raise a ``ValueError`` naming ``policy`` if the algorithm's policy class does not derive from ``policy_mixin``
-    (an algorithm mixin needs its policy partner: e.g. ``PolicyShapingMixin`` a ``PolicyShapingPolicyMixin``).
+    Raise a ``ValueError`` naming ``policy`` if the algorithm's policy class lacks a policy mixin that one of the
+    algorithm's classes needs (its ``policy_partner``: e.g. ``PolicyShapingMixin`` needs a
+    ``PolicyShapingPolicyMixin``). The most specific need is named first.
 
     :param algorithm: the algorithm, after ``BaseAlgorithm.__init__`` (which sets ``policy_class``)
-    :param policy_mixin: the policy mixin the algorithm needs
     """
     policy_class = algorithm.policy_class
-    if not (isinstance(policy_class, type) and issubclass(policy_class, policy_mixin)):
+    for klass in type(algorithm).__mro__:
+        partner = vars(klass).get("policy_partner")
+        if partner is None or (isinstance(policy_class, type) and issubclass(policy_class, partner)):
+            continue
         aliases = ", ".join(getattr(algorithm, "policy_aliases", {})) or "its own policies"
         name = getattr(policy_class, "__name__", repr(policy_class))
         raise ValueError(
-            f"policy: {type(algorithm).__name__} needs a policy derived from {policy_mixin.__name__} ({aliases}, or a "
+            f"policy: {type(algorithm).__name__} needs a policy derived from {partner.__name__} ({aliases}, or a "
             f"subclass of them), got {name}"
         )
+
+
+def policy_aliases_of(mlp_policy: type, cnn_policy: type, multi_input_policy: type) -> dict[str, type]:
+    """An algorithm's ``policy_aliases``: the policies it knows by SB3's names."""
+    return {"MlpPolicy": mlp_policy, "CnnPolicy": cnn_policy, "MultiInputPolicy": multi_input_policy}
 
 
 class BoltzmannPolicyMixin:

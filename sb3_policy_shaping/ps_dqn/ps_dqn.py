@@ -5,6 +5,7 @@ from stable_baselines3.common.policies import BasePolicy
 from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
 from sb3_policy_shaping.common.feedback import PolicyShapingMixin
 from sb3_policy_shaping.common.feedback_settings import takes_settings
+from sb3_policy_shaping.common.policies import policy_aliases_of
 from sb3_policy_shaping.ps_dqn.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, PolicyShapingDQNPolicy
 
 
@@ -27,15 +28,9 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param teacher: the source of feedback (a ``Teacher`` or a callable ``(observations, actions) -> labels``),
         e.g. ``NoisyTeacher(load_reacher_oracle(), correctness=0.75)``; not saved with the model
-    :param policy_kwargs: additional arguments to be passed to the policy on creation
-    :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param kwargs: the parameters of ``BoltzmannDQN`` (``learning_rate``, ``buffer_size``, ``temperature_initial``,
         ``double_q``, ``tensorboard_log``, ``seed``, ...)
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": MlpPolicy,
-        "CnnPolicy": CnnPolicy,
-        "MultiInputPolicy": MultiInputPolicy,
-    }
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = policy_aliases_of(MlpPolicy, CnnPolicy, MultiInputPolicy)
     policy: PolicyShapingDQNPolicy

@@ -5,6 +5,7 @@ from stable_baselines3.common.policies import BasePolicy
 from sb3_policy_shaping.boltzmann_qrdqn import BoltzmannQRDQN
 from sb3_policy_shaping.common.feedback import PolicyShapingMixin
 from sb3_policy_shaping.common.feedback_settings import takes_settings
+from sb3_policy_shaping.common.policies import policy_aliases_of
 from sb3_policy_shaping.ps_qrdqn.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, PolicyShapingQRDQNPolicy
 
 
@@ -19,15 +20,9 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannQRDQN):
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param teacher: the source of feedback (see ``PolicyShapingDQN``)
-    :param policy_kwargs: additional arguments to be passed to the policy on creation
-    :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param kwargs: the parameters of ``BoltzmannQRDQN`` (``temperature_initial``, ``learning_rate``,
         ``target_update_interval``, ``buffer_size``, ``seed``, ...)
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": MlpPolicy,
-        "CnnPolicy": CnnPolicy,
-        "MultiInputPolicy": MultiInputPolicy,
-    }
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = policy_aliases_of(MlpPolicy, CnnPolicy, MultiInputPolicy)
     policy: PolicyShapingQRDQNPolicy

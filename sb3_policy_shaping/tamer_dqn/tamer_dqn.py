@@ -8,7 +8,7 @@ from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
 from sb3_policy_shaping.common.feedback import FeedbackMixin
 from sb3_policy_shaping.common.feedback_buffer import FeedbackSamples
 from sb3_policy_shaping.common.feedback_settings import takes_settings
-from sb3_policy_shaping.common.policies import check_policy_class
+from sb3_policy_shaping.common.policies import policy_aliases_of
 from sb3_policy_shaping.common.shaping import attenuation_weight
 from sb3_policy_shaping.tamer_dqn.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TamerDQNPolicy
 
@@ -29,22 +29,13 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param teacher: the source of feedback (a ``Teacher`` or a callable ``(observations, actions) -> labels``);
         labels are 0 or 1, and 0 becomes -1 for H
-    :param policy_kwargs: additional arguments to be passed to the policy on creation
-    :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param kwargs: the parameters of ``BoltzmannDQN`` (``learning_rate``, ``temperature_initial``, ``double_q``,
         ``tensorboard_log``, ``seed``, ...)
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": MlpPolicy,
-        "CnnPolicy": CnnPolicy,
-        "MultiInputPolicy": MultiInputPolicy,
-    }
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = policy_aliases_of(MlpPolicy, CnnPolicy, MultiInputPolicy)
     policy: TamerDQNPolicy
-
-    def _setup_model(self) -> None:
-        check_policy_class(self, TamerDQNPolicy)
-        super()._setup_model()
+    policy_partner: type = TamerDQNPolicy
 
     @property
     def alpha_h(self) -> float:
