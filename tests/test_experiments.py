@@ -239,7 +239,8 @@ def test_sweep_end_to_end_and_resume_after_a_kill(tmp_path):
 
 
 def test_ray_backend_gives_the_same_aucs_as_local(tmp_path):
-    ray = pytest.importorskip("ray")
+    import ray  # a test extra: installed wherever the tests run
+
     specs = [
         RunSpec("dps", seed=1, steps=100, correctness=0.75, feedback_stop=60, experiment="best"),
         RunSpec("dqn", seed=0, steps=100, experiment="best"),

@@ -12,24 +12,24 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecFrameStack, VecNormalize
 
-from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
+from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, BoltzmannQRDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
 from sb3_policy_shaping.common.feedback import FeedbackMixin
 
 from .conftest import first_action_teacher
 
-ALGORITHMS = [BoltzmannDQN, PolicyShapingDQN, TamerDQN, PolicyShapingQRDQN]
+ALGORITHMS = [BoltzmannDQN, PolicyShapingDQN, TamerDQN, BoltzmannQRDQN, PolicyShapingQRDQN]
 FEEDBACK_ALGORITHMS = [PolicyShapingDQN, TamerDQN, PolicyShapingQRDQN]
 SMALL = dict(learning_starts=20, buffer_size=1000, batch_size=16, target_update_interval=50, seed=0)
 
 
 def q_network(model):
-    return model.policy.quantile_net if isinstance(model, PolicyShapingQRDQN) else model.policy.q_net
+    return model.policy.quantile_net if isinstance(model, BoltzmannQRDQN) else model.policy.q_net
 
 
 def algo_kwargs(algo, teacher=first_action_teacher, **kwargs):
     if issubclass(algo, FeedbackMixin):
         kwargs.update(teacher=teacher, feedback_batch_size=16)
-    if algo is PolicyShapingQRDQN:
+    if issubclass(algo, BoltzmannQRDQN):
         kwargs.setdefault("policy_kwargs", dict(n_quantiles=10))
     return {**SMALL, **kwargs}
 
@@ -263,17 +263,17 @@ def test_default_adam_is_fused_unless_chosen(algo):
     assert bool(optimizer.defaults["fused"]) == _fused_adam_supported()
     # The optimizer still covers exactly the online network's parameters, with the learning rate
     q_params = {id(p) for group in optimizer.param_groups for p in group["params"]}
-    online = model.policy.quantile_net if algo is PolicyShapingQRDQN else model.policy.q_net
+    online = model.policy.quantile_net if issubclass(algo, BoltzmannQRDQN) else model.policy.q_net
     assert q_params == {id(p) for p in online.parameters()}
     assert optimizer.param_groups[0]["lr"] == pytest.approx(model.learning_rate)
     # A choice in optimizer_kwargs (or another optimizer class) is left alone
     # (QR-DQN replaces optimizer_kwargs by its own unless optimizer_class is given too)
     policy_kwargs = dict(optimizer_class=th.optim.Adam, optimizer_kwargs=dict(foreach=False, weight_decay=0.1))
-    if algo is PolicyShapingQRDQN:
+    if issubclass(algo, BoltzmannQRDQN):
         policy_kwargs["n_quantiles"] = 10
     chosen = algo("MlpPolicy", "CartPole-v1", **{**algo_kwargs(algo), "policy_kwargs": policy_kwargs}).policy.optimizer
     assert not chosen.defaults["fused"] and chosen.defaults["foreach"] is False and chosen.defaults["weight_decay"] == 0.1
-    policy_kwargs = dict(optimizer_class=th.optim.SGD, **(dict(n_quantiles=10) if algo is PolicyShapingQRDQN else {}))
+    policy_kwargs = dict(optimizer_class=th.optim.SGD, **(dict(n_quantiles=10) if issubclass(algo, BoltzmannQRDQN) else {}))
     sgd = algo("MlpPolicy", "CartPole-v1", **{**algo_kwargs(algo), "policy_kwargs": policy_kwargs}).policy.optimizer
     assert isinstance(sgd, th.optim.SGD)
 

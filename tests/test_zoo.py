@@ -4,8 +4,6 @@ import pathlib
 
 import pytest
 
-pytest.importorskip("rl_zoo3")
-
 from sb3_policy_shaping.zoo import ZOO_NAMES, OracleFeedbackCallback, zoo_algorithms
 from sb3_policy_shaping.zoo.__main__ import main as zoo_main
 
