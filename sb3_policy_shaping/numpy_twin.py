@@ -59,10 +59,11 @@ class NumpyTwin:
     layer has a ``layer_twin`` and every tensor lives on the CPU. Calling the twin of a network that has none
     returns ``None`` (the caller then uses the torch network).
 
-    :param network: returns the network: (features extractor, observation space, layers after the extractor)
+    :param network: returns the network: (features extractor, observation space, layers after the extractor), or
+        ``None`` for a network without a twin
     """
 
-    def __init__(self, network: Callable[[], TwinnableNetwork]) -> None:
+    def __init__(self, network: Callable[[], TwinnableNetwork | None]) -> None:
         self.network = network
         self._forward: Callable[[np.ndarray], np.ndarray] | None = None
         self._tensors: list = []
@@ -72,7 +73,11 @@ class NumpyTwin:
         return self._pointers is None or [tensor.data_ptr() for tensor in self._tensors] != self._pointers
 
     def _build(self) -> None:
-        features_extractor, observation_space, layers = self.network()
+        network = self.network()
+        if network is None:
+            self._tensors, self._pointers, self._forward = [], [], None
+            return
+        features_extractor, observation_space, layers = network
         layers = list(layers)
         self._tensors = _tensors(layers)
         self._pointers = [tensor.data_ptr() for tensor in self._tensors]

@@ -160,6 +160,7 @@ def test_no_twin_for_images_or_unknown_layers():
     flat = FlattenExtractor(OBS_SPACE)
     assert not NumpyTwin(lambda: (flat, OBS_SPACE, [nn.Linear(6, 3), nn.GELU()])).available
     assert NumpyTwin(lambda: (flat, OBS_SPACE, [nn.Linear(6, 3), nn.ReLU()])).available
+    assert not NumpyTwin(lambda: None).available and NumpyTwin(lambda: None)(np.zeros((1, 6))) is None
     assert layer_twin(nn.GELU()) is None
     # The layers of the feedback networks bring their own twins
     assert layer_twin(MultiHeadLinear(2, 3, 4)) is not None and layer_twin(ObservationNormalizer(3)) is not None

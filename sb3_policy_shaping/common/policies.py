@@ -121,9 +121,12 @@ class BoltzmannPolicyMixin:
         """Q-values of every action, shape (batch, n_actions)."""
         raise NotImplementedError
 
-    def _q_value_network(self) -> TwinnableNetwork:
-        """The network of the Q-values, for their NumPy twin: features extractor, observation space, layers."""
-        raise NotImplementedError
+    def _q_value_network(self) -> TwinnableNetwork | None:
+        """
+        The network of the Q-values, for their NumPy twin: features extractor, observation space, layers after the
+        extractor (``None``: no twin, ``q_values`` is always used).
+        """
+        return None
 
     def _q_values_from_twin(self, outputs: np.ndarray) -> np.ndarray:
         """Q-values from the outputs of the NumPy twin of ``_q_value_network`` (the identity for a Q-network)."""
