@@ -1,17 +1,19 @@
 """
-Speed: steps per second of SB3's DQN, BoltzmannDQN and PolicyShapingDQN (with the bundled oracle as teacher)
-on DiscreteSparseReacher-v0, measured one after the other in this process, printed as ratios to DQN; and
-PolicyShapingDQN with ``feedback_gradient_steps_after_stop=1`` (one gradient step per training once feedback
-has stopped, instead of the default 4).
+Speed: steps per second of SB3's DQN, BoltzmannDQN and PolicyShapingDQN (with the bundled oracle as teacher) on
+DiscreteSparseReacher-v0, and PolicyShapingDQN with ``feedback_gradient_steps_after_stop=1`` (one gradient step per
+training once feedback has stopped, instead of the default 4).
 
-    python benchmarks/speed.py [--steps 100000] [--repeats 1]
+    python benchmarks/speed.py [--steps 100000] [--rounds 3]
 
-The default budget is the paper's protocol: 100,000 steps, feedback during the first 10,000. Every algorithm
-gets the same settings (learning rate 1e-4, target update every 2,500 steps, SB3's defaults otherwise) and one
-torch thread. Targets: BoltzmannDQN / DQN time <= 1.05 and PolicyShapingDQN / DQN time <= 1.25.
+The default budget is the paper's protocol: 100,000 steps, feedback during the first 10,000. Every algorithm gets
+the same settings (learning rate 1e-4, target update every 2,500 steps, SB3's defaults otherwise) and one torch
+thread. The algorithms are interleaved: each round runs every one of them once, in an order that rotates from round
+to round, and each round gives its own time ratios to DQN; the table shows their median, so that a load that comes
+and goes on the machine flatters none of them.
 """
 
 import argparse
+import statistics
 import time
 
 import torch as th
@@ -19,6 +21,8 @@ from stable_baselines3 import DQN
 
 from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
 from sb3_policy_shaping.teachers import load_reacher_oracle
+
+NAMES = ["DQN", "BoltzmannDQN", "PolicyShapingDQN", "PolicyShapingDQN (1 step after stop)"]
 
 
 def time_run(name: str, steps: int, seed: int) -> float:
@@ -29,7 +33,7 @@ def time_run(name: str, steps: int, seed: int) -> float:
         model = BoltzmannDQN("MlpPolicy", SPARSE_REACHER_ID, **common)
     elif name == "PolicyShapingDQN":
         model = PolicyShapingDQN("MlpPolicy", SPARSE_REACHER_ID, teacher=load_reacher_oracle(), **common)
-    else:  # the lighter variant: one gradient step per training once feedback has stopped
+    else:
         model = PolicyShapingDQN(
             "MlpPolicy", SPARSE_REACHER_ID, teacher=load_reacher_oracle(), feedback_gradient_steps_after_stop=1, **common
         )
@@ -41,27 +45,32 @@ def time_run(name: str, steps: int, seed: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=100_000, help="steps per run (default: 100000)")
-    parser.add_argument("--repeats", type=int, default=1, help="rounds of the three runs (default: 1)")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of the four runs (default: 3)")
     args = parser.parse_args()
+    if args.steps < 1 or args.rounds < 1:
+        parser.error("--steps and --rounds must be >= 1")
     th.set_num_threads(1)
-    names = ["DQN", "BoltzmannDQN", "PolicyShapingDQN", "PolicyShapingDQN (1 step after stop)"]
-    times: dict[str, list[float]] = {name: [] for name in names}
-    for repeat in range(args.repeats):
-        for name in names:
-            times[name].append(time_run(name, args.steps, seed=repeat))
-            print(f"round {repeat + 1}: {name}: {args.steps / times[name][-1]:.0f} steps/s", flush=True)
-    baseline = sum(times["DQN"])
-    boltzmann = sum(times["BoltzmannDQN"])
-    print(f"\n{args.steps} steps x {args.repeats} round(s) on {SPARSE_REACHER_ID}, torch {th.__version__}, 1 thread")
-    print("| algorithm | steps/s | time / DQN time | target | time / BoltzmannDQN time |")
-    print("|---|---:|---:|---:|---:|")
-    targets = {"DQN": "", "BoltzmannDQN": "<= 1.05", "PolicyShapingDQN": "<= 1.25", names[3]: "<= 1.25"}
-    for name in names:
-        total = sum(times[name])
+    times: dict[str, list[float]] = {name: [] for name in NAMES}
+    for round_index in range(args.rounds):
+        shift = round_index % len(NAMES)
+        for name in NAMES[shift:] + NAMES[:shift]:
+            times[name].append(time_run(name, args.steps, seed=round_index))
+            print(f"round {round_index + 1}: {name}: {args.steps / times[name][-1]:.0f} steps/s", flush=True)
+
+    def median_ratio(name: str, reference: str) -> float:
+        return statistics.median(t / r for t, r in zip(times[name], times[reference]))
+
+    setup = f"{args.steps} steps x {args.rounds} interleaved round(s) on {SPARSE_REACHER_ID}, torch {th.__version__}"
+    print(f"\n{setup}, 1 thread")
+    print("| algorithm | steps/s (median) | time / DQN time (median of rounds) | time / BoltzmannDQN time (median) |")
+    print("|---|---:|---:|---:|")
+    for name in NAMES:
         # The cost of the feedback alone: PolicyShapingDQN is a BoltzmannDQN with a teacher and an ensemble
-        over_boltzmann = f"{total / boltzmann:.3f}" if name.startswith("PolicyShaping") else ""
-        steps_per_second = args.steps * args.repeats / total
-        print(f"| {name} | {steps_per_second:.0f} | {total / baseline:.3f} | {targets[name]} | {over_boltzmann} |")
+        over_boltzmann = f"{median_ratio(name, 'BoltzmannDQN'):.3f}" if name.startswith("PolicyShaping") else ""
+        steps_per_second = args.steps / statistics.median(times[name])
+        print(f"| {name} | {steps_per_second:.0f} | {median_ratio(name, 'DQN'):.3f} | {over_boltzmann} |")
+    spread = {name: f"{min(t) / statistics.median(t):.2f}-{max(t) / statistics.median(t):.2f}" for name, t in times.items()}
+    print(f"(each algorithm's run times across rounds, relative to its median: {spread})")
 
 
 if __name__ == "__main__":
