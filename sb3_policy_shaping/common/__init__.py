@@ -1,7 +1,13 @@
-from sb3_policy_shaping.common.callbacks import FeedbackLearner, FeedbackTrainingCallback, TeacherFeedbackCallback
+from sb3_policy_shaping.common.callbacks import (
+    FeedbackLearner,
+    FeedbackTrainingCallback,
+    LabelingCallback,
+    TeacherFeedbackCallback,
+)
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
 from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, ShapingSettings
+from sb3_policy_shaping.common.recent_steps import RecentSteps
 from sb3_policy_shaping.common.shaping import (
     attenuation_weight,
     boltzmann_temperature,
@@ -18,6 +24,8 @@ __all__ = [
     "FeedbackSamples",
     "FeedbackSettings",
     "FeedbackTrainingCallback",
+    "LabelingCallback",
+    "RecentSteps",
     "ShapingSettings",
     "TeacherFeedbackCallback",
     "attenuation_weight",

@@ -9,6 +9,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import check_non_negative_int, check_positive_int
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer
+from sb3_policy_shaping.common.recent_steps import RecentSteps
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
 
 
@@ -47,10 +48,67 @@ class FeedbackCallback(BaseCallback):
         self.learner = self.model
 
 
-class TeacherFeedbackCallback(FeedbackCallback):
+class LabelingCallback(FeedbackCallback):
+    """
+    A source of labels: it keeps the most recent steps (``recent_steps``: ``history`` steps of every environment)
+    and hands its labels to the model through ``deliver_labels``, whenever they come: for the step they are about,
+    or later. Every source (a simulated teacher, a person in a browser, a recorded log) goes through it, so the
+    feedback buffer and the training of the feedback network never need to know where a label came from.
+
+    :param history: how many of the most recent steps of each environment are kept for late labels (>= 1)
+    :param verbose: verbosity level
+    """
+
+    recent_steps: RecentSteps
+
+    def __init__(self, history: int = 1, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.history = check_positive_int(history, "history")
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        self.recent_steps = RecentSteps(self.learner.observation_space, self.history * self.training_env.num_envs)
+
+    def record_current_step(self) -> np.ndarray:
+        """Keep the step that just happened (to call in ``_on_step``); return its time steps, one per environment."""
+        n_envs = self.training_env.num_envs
+        actions = np.asarray(self.locals["actions"]).reshape(n_envs)
+        return self.recent_steps.record(self.num_timesteps - n_envs, self.learner.current_observations(), actions)
+
+    def deliver_labels(
+        self, timesteps: np.ndarray, actions: np.ndarray, labels: np.ndarray, trainer: str = "teacher"
+    ) -> np.ndarray:
+        """
+        Store labels about recent steps in the model's feedback buffer, each with the observation of its own step.
+
+        :param timesteps: the time step each label is about
+        :param actions: the action each label is about (the one taken, or another one: advice)
+        :param labels: 1 (optimal), 0 (not optimal) or NaN (no label: skipped)
+        :param trainer: who gave the labels
+        :return: which labels were stored: not those without a label, about a step no longer kept (see ``history``)
+            or about an action outside the action space
+        """
+        timesteps = np.asarray(timesteps, dtype=np.int64).reshape(-1)
+        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        labels = np.asarray(labels, dtype=np.float32).reshape(-1)
+        if not len(timesteps) == len(actions) == len(labels):
+            raise ValueError(f"got {len(timesteps)} time steps, {len(actions)} actions and {len(labels)} labels")
+        given = ~np.isnan(labels)
+        if not np.isin(labels[given], (0.0, 1.0)).all():
+            raise ValueError(f"labels must be 0, 1 or NaN (no label), got {np.unique(labels[given]).tolist()}")
+        n_actions = int(self.learner.feedback_buffer.action_space.n)
+        stored = given & self.recent_steps.contains(timesteps) & (actions >= 0) & (actions < n_actions)
+        if stored.any():
+            observations, _, _ = self.recent_steps.get(timesteps[stored])
+            self.learner.feedback_buffer.add(observations, actions[stored], labels[stored], timesteps[stored], trainer)
+        return stored
+
+
+class TeacherFeedbackCallback(LabelingCallback):
     """
     Asks a teacher about the (observation, action) of every environment step from step 0 until ``feedback_stop``
-    and stores the labels in the model's feedback buffer.
+    and stores its labels in the model's feedback buffer (``deliver_labels``); a teacher may abstain on a step
+    (a NaN label: nothing is stored).
 
     The teacher sees the observation the action was taken in, as the environment gave it (before
     ``VecNormalize``). With several environments every environment's step is labelled.
@@ -71,10 +129,12 @@ class TeacherFeedbackCallback(FeedbackCallback):
         agreement_window: int = 1000,
         verbose: int = 0,
     ) -> None:
-        super().__init__(verbose)
+        super().__init__(history=1, verbose=verbose)
         self.agreement_window = check_positive_int(agreement_window, "agreement_window")
         self.teacher = as_teacher(teacher)
         self.feedback_stop = check_non_negative_int(feedback_stop, "feedback_stop")
+        #: The name its labels are recorded under: the teacher's ``name`` if it has one, else its class name
+        self.trainer_name = str(getattr(self.teacher, "name", None) or type(self.teacher).__name__)
 
     def _init_callback(self) -> None:
         super()._init_callback()
@@ -86,19 +146,11 @@ class TeacherFeedbackCallback(FeedbackCallback):
         if first_step >= self.feedback_stop:
             return True
         model = self.learner
-        steps = first_step + np.arange(n_envs)
+        steps = self.record_current_step()
         selected = steps < self.feedback_stop
-        observations = model.current_observations()
-        actions = np.asarray(self.locals["actions"]).reshape(n_envs)
-        if not selected.all():
-            observations = (
-                {key: value[selected] for key, value in observations.items()}  # type: ignore[union-attr]
-                if isinstance(observations, dict)
-                else observations[selected]  # type: ignore[index]
-            )
-            actions, steps = actions[selected], steps[selected]
+        observations, actions, _ = self.recent_steps.get(steps[selected])
         labels = np.asarray(self.teacher.label(observations, actions), dtype=np.float32).reshape(-1)
-        model.feedback_buffer.add(observations, actions, labels, steps)
+        self.deliver_labels(steps[selected], actions, labels, trainer=self.trainer_name)
         buffer = model.feedback_buffer
         self.logger.record("feedback/labels", len(buffer))
         self.logger.record("feedback/positive_rate", buffer.positive_rate)

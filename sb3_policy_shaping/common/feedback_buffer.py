@@ -60,6 +60,22 @@ class FeedbackBuffer:
         self.actions = np.zeros(capacity, dtype=np.int64)
         self.labels = np.zeros(capacity, dtype=np.float32)
         self.timesteps = np.zeros(capacity, dtype=np.int64)
+        #: Who gave each label: an index into ``trainer_names``
+        self.trainers = np.zeros(capacity, dtype=np.int32)
+        self.trainer_names: list[str] = []
+
+    def __setstate__(self, state: dict) -> None:
+        # Buffers saved before labels recorded their trainer: every label is an unnamed teacher's
+        if "trainers" not in state:
+            state["trainers"] = np.zeros(len(state["actions"]), dtype=np.int32)
+            state["trainer_names"] = ["teacher"]
+        self.__dict__.update(state)
+
+    def trainer_of(self, index: int) -> str:
+        """The trainer who gave label ``index``."""
+        if not 0 <= index < self.size:
+            raise IndexError(f"index must be in [0, {self.size - 1}], got {index}")
+        return self.trainer_names[self.trainers[index]]
 
     @property
     def capacity(self) -> int:
@@ -93,6 +109,7 @@ class FeedbackBuffer:
         else:
             self.observations = grown(self.observations)
         self.actions, self.labels, self.timesteps = grown(self.actions), grown(self.labels), grown(self.timesteps)
+        self.trainers = grown(self.trainers)
 
     def add(
         self,
@@ -100,6 +117,7 @@ class FeedbackBuffer:
         actions: np.ndarray,
         labels: np.ndarray,
         timesteps: np.ndarray | int,
+        trainer: str = "teacher",
     ) -> None:
         """
         Store a batch of labelled pairs.
@@ -107,7 +125,8 @@ class FeedbackBuffer:
         :param observations: batch of observations (as given to the teacher)
         :param actions: the actions that were labelled, shape (n,)
         :param labels: the labels in {0, 1}, shape (n,)
-        :param timesteps: the time step of each pair
+        :param timesteps: the time step each pair is about
+        :param trainer: who gave the labels
         """
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         labels = np.asarray(labels, dtype=np.float32).reshape(-1)
@@ -130,6 +149,9 @@ class FeedbackBuffer:
         self.actions[self.size : end] = actions
         self.labels[self.size : end] = labels
         self.timesteps[self.size : end] = np.broadcast_to(np.asarray(timesteps, dtype=np.int64), (n,))
+        if trainer not in self.trainer_names:
+            self.trainer_names.append(str(trainer))
+        self.trainers[self.size : end] = self.trainer_names.index(trainer)
         self.size = end
         self._n_positive += int(labels.sum())
 
