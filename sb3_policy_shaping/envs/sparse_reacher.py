@@ -48,6 +48,8 @@ class DiscreteSparseReacherEnv(ReacherEnv):
         self.goal_radius = float(goal_radius)
         self._controls = ACTION_DIRECTIONS * self.torque
         self.action_space = spaces.Discrete(len(ACTION_DIRECTIONS))
+        #: The name of each action (shown to a person who teaches the agent)
+        self.action_names = ACTION_NAMES
         self.observation_space = spaces.Box(low=-np.inf, high=np.inf, shape=(10,), dtype=np.float32)
 
     def _fingertip_distance(self) -> float:

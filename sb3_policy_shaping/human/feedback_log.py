@@ -1,0 +1,196 @@
+"""
+Recorded teaching: every label a person (or any source) gives, one JSON line each, appended and flushed as it
+comes, so that a crash loses nothing already given; read back into a ``FeedbackBuffer`` to pre-train another
+agent's feedback network or to go on teaching another day.
+"""
+
+import json
+import math
+import os
+import pathlib
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer
+
+#: The kinds of label: a critique of the action taken, or advice ("action k was the right one")
+KINDS = ("critique", "advice")
+
+#: The fields of a record, in the order they are written
+FIELDS = (
+    "timestep",
+    "env_index",
+    "action",
+    "label",
+    "kind",
+    "trainer",
+    "shown_at",
+    "pressed_at",
+    "observation",
+)
+
+
+def make_record(
+    timestep: int,
+    action: int,
+    label: int,
+    observation: np.ndarray | dict[str, np.ndarray],
+    kind: str = "critique",
+    trainer: str = "anonymous",
+    env_index: int = 0,
+    shown_at: float | None = None,
+    pressed_at: float | None = None,
+) -> dict[str, Any]:
+    """
+    One label as a record of the log (checked).
+
+    :param timestep: the time step the label is about
+    :param action: the action it is about
+    :param label: 1 (optimal) or 0 (not optimal)
+    :param observation: the observation of that step
+    :param kind: "critique" or "advice"
+    :param trainer: who gave it
+    :param env_index: the environment of the step
+    :param shown_at: wall-clock time (seconds since the epoch) the step's frame was shown
+    :param pressed_at: wall-clock time the key was pressed
+    """
+    if label not in (0, 1):
+        raise ValueError(f"label must be 0 or 1, got {label!r}")
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    if isinstance(observation, dict):
+        obs: Any = {key: np.asarray(value).tolist() for key, value in observation.items()}
+    else:
+        obs = np.asarray(observation).tolist()
+    return {
+        "timestep": int(timestep),
+        "env_index": int(env_index),
+        "action": int(action),
+        "label": int(label),
+        "kind": kind,
+        "trainer": str(trainer),
+        "shown_at": None if shown_at is None else float(shown_at),
+        "pressed_at": None if pressed_at is None else float(pressed_at),
+        "observation": obs,
+    }
+
+
+class FeedbackLogWriter:
+    """
+    Appends records to a JSON-lines file, one line per label, each flushed and synced to disk as it is written
+    (a crash or a Ctrl-C loses no label already written; an existing log is continued, never truncated).
+    Safe to call from several threads.
+
+    :param path: the log file (its folder is created)
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = pathlib.Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._file = self.path.open("a", encoding="utf-8")
+        self.n_written = 0
+
+    def write(self, record: dict[str, Any]) -> None:
+        """Append one record (as made by ``make_record``)."""
+        line = json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n"
+        with self._lock:
+            self._file.write(line)
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self.n_written += 1
+
+    def close(self) -> None:
+        with self._lock:
+            if not self._file.closed:
+                self._file.close()
+
+    def __enter__(self) -> "FeedbackLogWriter":
+        return self
+
+    def __exit__(self, *args: Any) -> None:
+        self.close()
+
+
+class FeedbackLog:
+    """
+    A recorded log of labels (see ``FeedbackLogWriter``), read back.
+
+    :param path: the log file
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = pathlib.Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"path: no feedback log at {self.path}")
+
+    def records(self) -> Iterator[dict[str, Any]]:
+        """Every record, in order. A last line cut short by a crash is skipped; any other bad line is an error."""
+        lines = self.path.read_text(encoding="utf-8").splitlines()
+        for number, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError as error:
+                if number == len(lines):  # written when the process died
+                    return
+                raise ValueError(f"{self.path}:{number}: not a JSON line ({error})") from error
+            missing = [field for field in FIELDS if field not in record]
+            if missing:
+                raise ValueError(f"{self.path}:{number}: a record lacks {missing}")
+            yield record
+
+    def to_buffer(
+        self, observation_space: spaces.Space, action_space: spaces.Discrete, device: str = "auto"
+    ) -> FeedbackBuffer:
+        """
+        The labels as a ``FeedbackBuffer`` (each with its time step and trainer), e.g. for
+        ``model.feedback_buffer = log.to_buffer(model.observation_space, model.action_space)`` then
+        ``model.train_feedback()``.
+
+        :param observation_space: the observation space of the agent that learns from them
+        :param action_space: its action space
+        :param device: where the buffer's samples go
+        """
+        buffer = FeedbackBuffer(observation_space, action_space, device)
+        for record in self.records():
+            observation = record["observation"]
+            if isinstance(observation_space, spaces.Dict):
+                obs: Any = {key: np.asarray([value]) for key, value in observation.items()}
+            else:
+                obs = np.asarray([observation], dtype=observation_space.dtype)
+                if obs.shape[1:] != observation_space.shape:
+                    raise ValueError(
+                        f"observation_space: the log's observations have shape {obs.shape[1:]}, "
+                        f"the space {observation_space.shape}"
+                    )
+            if not 0 <= record["action"] < action_space.n:
+                raise ValueError(f"action_space: the log has action {record['action']}, outside {action_space}")
+            buffer.add(obs, [record["action"]], [record["label"]], [record["timestep"]], trainer=record["trainer"])
+        return buffer
+
+    def summary(self) -> dict[str, Any]:
+        """Labels, positive rate, labels per minute, reaction times (pressed_at - shown_at, seconds), per trainer."""
+        records = list(self.records())
+        pressed = [r["pressed_at"] for r in records if r["pressed_at"] is not None]
+        reaction = [
+            r["pressed_at"] - r["shown_at"] for r in records if r["pressed_at"] is not None and r["shown_at"] is not None
+        ]
+        minutes = (max(pressed) - min(pressed)) / 60.0 if len(pressed) >= 2 else 0.0
+        trainers: dict[str, int] = {}
+        for record in records:
+            trainers[record["trainer"]] = trainers.get(record["trainer"], 0) + 1
+        return {
+            "labels": len(records),
+            "positive_rate": float(np.mean([r["label"] for r in records])) if records else math.nan,
+            "advice": sum(r["kind"] == "advice" for r in records),
+            "labels_per_minute": len(pressed) / minutes if minutes > 0 else math.nan,
+            "reaction_times": reaction,
+            "trainers": trainers,
+            "timesteps": (min(r["timestep"] for r in records), max(r["timestep"] for r in records)) if records else None,
+        }
