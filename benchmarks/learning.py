@@ -77,6 +77,11 @@ def compare(
     counts = run_sweep(specs, store, workers=workers)
     done = f"{counts['skipped']} already in {store.root}, {counts['ok']} done, {counts['error']} crashed"
     print(f"{counts['total']} runs: {done}")
+    if counts["error"]:
+        failed = [s.run_id for s in specs if (store.read(s) or {}).get("status") != "ok"]
+        raise SystemExit(
+            f"{len(failed)} runs crashed (their errors are in {store.root}/runs): {failed[:5]}; run again to retry"
+        )
 
     def aucs(group: list[RunSpec]) -> np.ndarray:
         records = [store.read(s) for s in group]

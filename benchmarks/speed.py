@@ -19,14 +19,14 @@ import time
 import torch as th
 from stable_baselines3 import DQN
 
-from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
+from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN, paper
 from sb3_policy_shaping.teachers import load_reacher_oracle
 
 NAMES = ["DQN", "BoltzmannDQN", "PolicyShapingDQN", "PolicyShapingDQN (1 step after stop)"]
 
 
 def time_run(name: str, steps: int, seed: int) -> float:
-    common = dict(learning_rate=1e-4, target_update_interval=2500, seed=seed, verbose=0)
+    common = dict(learning_rate=paper.DQN_LEARNING_RATE, target_update_interval=paper.TARGET_UPDATE_INTERVAL, seed=seed)
     if name == "DQN":
         model = DQN("MlpPolicy", SPARSE_REACHER_ID, **common)
     elif name == "BoltzmannDQN":

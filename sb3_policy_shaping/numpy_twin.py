@@ -4,7 +4,9 @@ NumPy twins of small flat-input networks, for acting on a CPU.
 Choosing an action runs one tiny network on one observation per environment: on a CPU torch's overhead per
 operation (tens of microseconds) costs more than the arithmetic, and a few NumPy matrix products cost far less.
 A twin reads the parameters through NumPy views of the (CPU) tensors, so it sees every in-place update
-(optimizer steps, ``load_state_dict``); ``NumpyTwin`` rebuilds it when a tensor has moved (``.to()``, a cast).
+(optimizer steps, ``load_state_dict``); ``NumpyTwin`` rebuilds it when a tensor has moved (``.to()``, a cast) or
+been replaced (``load_state_dict(assign=True)``). Replacing a whole layer of the network is not seen: build a new
+twin then.
 """
 
 from collections.abc import Callable, Sequence
@@ -47,8 +49,16 @@ def layer_twin(layer: nn.Module) -> NumpyLayer | None:
     return _ACTIVATIONS.get(type(layer))
 
 
-def _tensors(layers: Sequence[nn.Module]) -> list:
-    return [tensor for layer in layers for tensor in (*layer.parameters(), *layer.buffers())]
+def _tensor_slots(layers: Sequence[nn.Module]) -> list[tuple[dict, str]]:
+    """Where each tensor of the layers lives: (the layer's ``_parameters`` or ``_buffers``, its name)."""
+    return [
+        (tensors, name)
+        for layer in layers
+        for module in layer.modules()
+        for tensors in (module._parameters, module._buffers)
+        for name, tensor in tensors.items()
+        if tensor is not None
+    ]
 
 
 class NumpyTwin:
@@ -66,20 +76,27 @@ class NumpyTwin:
     def __init__(self, network: Callable[[], TwinnableNetwork | None]) -> None:
         self.network = network
         self._forward: Callable[[np.ndarray], np.ndarray] | None = None
+        self._slots: list[tuple[dict, str]] = []
         self._tensors: list = []
         self._pointers: list[int] | None = None
 
     def _stale(self) -> bool:
-        return self._pointers is None or [tensor.data_ptr() for tensor in self._tensors] != self._pointers
+        if self._pointers is None:
+            return True
+        for (tensors, name), tensor, pointer in zip(self._slots, self._tensors, self._pointers):
+            if tensors.get(name) is not tensor or tensor.data_ptr() != pointer:
+                return True
+        return False
 
     def _build(self) -> None:
         network = self.network()
         if network is None:
-            self._tensors, self._pointers, self._forward = [], [], None
+            self._slots, self._tensors, self._pointers, self._forward = [], [], [], None
             return
         features_extractor, observation_space, layers = network
         layers = list(layers)
-        self._tensors = _tensors(layers)
+        self._slots = _tensor_slots(layers)
+        self._tensors = [tensors[name] for tensors, name in self._slots]
         self._pointers = [tensor.data_ptr() for tensor in self._tensors]
         twins = [layer_twin(layer) for layer in layers]
         eligible = (

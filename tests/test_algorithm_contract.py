@@ -4,6 +4,7 @@ import dataclasses
 import inspect
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.logger import configure
@@ -97,7 +98,7 @@ def test_bad_settings_are_refused_before_anything_is_built(name, value, message,
 @pytest.mark.parametrize(
     "algo,policy,needed",
     [
-        (BoltzmannDQN, DQNPolicy, "BoltzmannPolicyMixin"),
+        (BoltzmannDQN, DQNPolicy, "BoltzmannDQNPolicy"),
         (PolicyShapingDQN, BoltzmannDQNPolicy, "PolicyShapingPolicyMixin"),
         (TamerDQN, PolicyShapingDQNPolicy, "TamerDQNPolicy"),
     ],
@@ -105,6 +106,49 @@ def test_bad_settings_are_refused_before_anything_is_built(name, value, message,
 def test_an_algorithm_needs_its_policy_partner(algo, policy, needed):
     with pytest.raises(ValueError, match=f"policy: {algo.__name__} needs a policy derived from {needed}"):
         algo(policy, "CartPole-v1")
+
+
+@pytest.mark.parametrize(
+    "algo,policy",
+    [(BoltzmannQRDQN, BoltzmannDQNPolicy), (PolicyShapingQRDQN, PolicyShapingDQNPolicy), (PolicyShapingDQN, None)],
+)
+def test_dqn_and_qrdqn_policies_are_not_mixed_up(algo, policy):
+    from sb3_policy_shaping.ps_qrdqn import PolicyShapingQRDQNPolicy
+
+    policy = PolicyShapingQRDQNPolicy if policy is None else policy
+    with pytest.raises(ValueError, match=f"policy: {algo.__name__} needs a policy derived from"):
+        algo(policy, "CartPole-v1")
+
+
+def test_a_subclass_of_an_algorithm_keeps_its_settings():
+    from sb3_policy_shaping.common.feedback_settings import takes_settings
+
+    @takes_settings
+    class MyDPS(PolicyShapingDQN):
+        """My DPS.
+
+        :param kwargs: as PolicyShapingDQN
+        """
+
+    parameters = inspect.signature(MyDPS).parameters
+    assert list(parameters).count("consistency") == 1 and parameters["feedback_stop"].default == 10_000
+    assert MyDPS.__doc__.count(":param feedback_stop:") == 1
+    assert MyDPS("MlpPolicy", "CartPole-v1", consistency=0.7).consistency == 0.7
+
+
+def test_unknown_keywords_name_the_algorithm():
+    with pytest.raises(TypeError, match="PolicyShapingDQN got an unexpected keyword argument 'feedback_stpo'"):
+        PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_stpo=5)
+    with pytest.raises(TypeError, match="positional"):
+        PolicyShapingDQN("MlpPolicy", "CartPole-v1", None, 0.5)
+
+
+def test_the_feedback_callbacks_need_a_feedback_algorithm():
+    from sb3_policy_shaping.common import FeedbackTrainingCallback, TeacherFeedbackCallback
+
+    for callback in (TeacherFeedbackCallback(lambda obs, actions: np.ones(len(actions))), FeedbackTrainingCallback()):
+        with pytest.raises(TypeError, match="needs an algorithm that learns from feedback"):
+            BoltzmannDQN("MlpPolicy", "CartPole-v1").learn(10, callback=callback)
 
 
 def test_policy_shaping_needs_a_shaping_policy():
@@ -143,27 +187,55 @@ def test_exploration_rate_is_not_logged_the_temperature_is(tmp_path):
     assert "rollout/exploration_rate" not in (tmp_path / "progress.json").read_text()
 
 
+def fused_supported() -> bool:
+    try:
+        th.optim.Adam([th.nn.Parameter(th.zeros(1))], fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return False
+    return True
+
+
 @pytest.mark.parametrize("algo", [BoltzmannDQN, BoltzmannQRDQN, PolicyShapingDQN])
 def test_the_optimizer_stays_in_the_users_hands(algo):
     extra = dict(n_quantiles=5) if issubclass(algo, BoltzmannQRDQN) else {}
-    plain = algo("MlpPolicy", "CartPole-v1", policy_kwargs=dict(optimizer_kwargs={}, **extra)).policy.optimizer
-    assert not plain.defaults["fused"]
-    sgd = algo("MlpPolicy", "CartPole-v1", policy_kwargs=dict(optimizer_class=th.optim.SGD, **extra)).policy.optimizer
-    assert isinstance(sgd, th.optim.SGD)
-    given = dict(n_quantiles=5) if extra else {}
-    algo("MlpPolicy", "CartPole-v1", policy_kwargs=given)
-    assert given == (dict(n_quantiles=5) if extra else {}), "the user's policy_kwargs are not changed"
-    default = algo("MlpPolicy", "CartPole-v1", policy_kwargs=extra or None)
+    default = algo("MlpPolicy", "CartPole-v1", policy_kwargs=dict(extra) or None)
+    assert bool(default.policy.optimizer.defaults["fused"]) == fused_supported()
+    assert default.policy_kwargs["optimizer_kwargs"].get("fused") == (True if fused_supported() else None)
     if issubclass(algo, BoltzmannQRDQN):  # QR-DQN's own Adam (its eps) is kept, and fused
         assert default.policy.optimizer.defaults["eps"] == pytest.approx(0.01 / default.batch_size)
+    plain = algo("MlpPolicy", "CartPole-v1", policy_kwargs=dict(optimizer_kwargs={}, **extra)).policy.optimizer
+    assert not plain.defaults["fused"]
+    # (QR-DQN puts its own optimizer_kwargs in place of the user's unless optimizer_class is given too: sb3-contrib's rule)
+    adam = dict(optimizer_class=th.optim.Adam) if extra else {}
+    eps = algo(
+        "MlpPolicy", "CartPole-v1", policy_kwargs=dict(optimizer_kwargs=dict(eps=1e-3), **adam, **extra)
+    ).policy.optimizer
+    assert not eps.defaults["fused"] and eps.defaults["eps"] == 1e-3
+    sgd = algo("MlpPolicy", "CartPole-v1", policy_kwargs=dict(optimizer_class=th.optim.SGD, **extra)).policy.optimizer
+    assert isinstance(sgd, th.optim.SGD)
+    given = dict(extra)
+    algo("MlpPolicy", "CartPole-v1", policy_kwargs=given)
+    assert given == extra, "the user's policy_kwargs are not changed"
 
 
 def test_fused_adam_is_said_once(capsys):
     BoltzmannDQN("MlpPolicy", "CartPole-v1", verbose=1)
-    said = capsys.readouterr().out
-    assert said.count("fused=True") == (
-        1 if BoltzmannDQN("MlpPolicy", "CartPole-v1").policy.optimizer.defaults["fused"] else 0
-    )
+    assert capsys.readouterr().out.count("fused=True") == (1 if fused_supported() else 0)
+    BoltzmannDQN("MlpPolicy", "CartPole-v1", verbose=1, policy_kwargs=dict(optimizer_kwargs={}))
+    assert "fused=True" not in capsys.readouterr().out
+
+
+def test_a_model_saved_with_fused_adam_loads_where_there_is_none(tmp_path, monkeypatch):
+    from sb3_policy_shaping.common import boltzmann
+
+    model = BoltzmannDQN("MlpPolicy", "CartPole-v1")
+    model.policy_kwargs["optimizer_kwargs"] = {"fused": True}  # as saved where torch had a fused Adam
+    model.save(tmp_path / "model")
+    monkeypatch.setattr(boltzmann, "fused_adam_supported", lambda device: False)
+    with pytest.warns(UserWarning, match="no fused Adam"):
+        loaded = BoltzmannDQN.load(tmp_path / "model", env=gym.make("CartPole-v1"))
+    assert not loaded.policy.optimizer.defaults["fused"]
+    loaded.learn(50)
 
 
 def double_dqn_loss(model, batch) -> float:

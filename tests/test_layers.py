@@ -14,12 +14,12 @@ NAME = "sb3_policy_shaping"
 
 #: Each layer may import only from its own layer and those before it
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("foundation", ("paper", "checks", "numpy_twin", "version")),
+    ("foundation", ("paper", "checks", "numpy_twin", "version", "rendering")),
     ("envs", ("envs",)),
     ("teachers", ("teachers",)),
     ("common", ("common",)),
     ("algorithms", ("boltzmann_dqn", "boltzmann_qrdqn", "ps_dqn", "ps_qrdqn", "tamer_dqn")),
-    ("applications", ("experiments", "zoo", "cli", "__main__")),
+    ("applications", ("experiments", "zoo", "human", "cli", "__main__")),
     ("package", ("",)),  # sb3_policy_shaping/__init__.py: the public API, imported by nobody inside
 ]
 
@@ -65,6 +65,16 @@ def layer_of(module: str) -> int:
 def import_graph() -> dict[str, set[str]]:
     modules = package_modules()
     return {name: imports_of(path, modules) - {name} for name, path in modules.items()}
+
+
+def test_the_graph_holds_the_known_imports():
+    # If the import finder found nothing, the tests below would pass trivially
+    graph = import_graph()
+    assert {f"{NAME}.boltzmann_dqn", f"{NAME}.common.feedback"} <= graph[f"{NAME}.ps_dqn.ps_dqn"]
+    assert f"{NAME}.experiments.runs" in graph[f"{NAME}.experiments.protocol"]
+    assert f"{NAME}.paper" in graph[f"{NAME}.common.shaping"]
+    # A function-level import counts too (experiments.runs imports the algorithms inside algorithm_registry)
+    assert f"{NAME}.ps_dqn" in graph[f"{NAME}.experiments.runs"]
 
 
 def test_no_relative_imports():

@@ -42,7 +42,7 @@ def policy_q_case(algo, **kwargs):
         model.policy,
         model.policy,
         lambda policy, obs: policy.q_values(th.as_tensor(obs)).numpy(),
-        lambda policy, obs: policy._q_twin(obs) if algo in (BoltzmannDQN, PolicyShapingDQN, TamerDQN) else None,
+        lambda policy, obs: policy._q_twin(obs),
         (4,),
     )
 
@@ -129,6 +129,11 @@ def test_twin_computes_the_torch_network(name):
         state = {key: value + 0.25 * th.randn_like(value) for key, value in case.module.state_dict().items()}
     case.module.load_state_dict(state)
     assert_twin_is_torch(case)
+    # load_state_dict(assign=True) replaces the tensors themselves
+    with th.no_grad():
+        state = {key: value + 0.25 for key, value in case.module.state_dict().items()}
+    case.module.load_state_dict(state, assign=True)
+    assert_twin_is_torch(case)
     # Casts replace every tensor: the twin is rebuilt on the new ones
     pointers = [parameter.data_ptr() for parameter in case.module.parameters()]
     case.module.double().float()
@@ -147,8 +152,14 @@ def test_twin_computes_the_torch_network(name):
 
 def test_twin_pickles_without_its_views():
     case = CASES["ensemble"]()
+    case.twin_out(case.obj, observations(case))  # the twin is built
     restored = pickle.loads(pickle.dumps(case.obj))
+    # The restored twin reads the restored network's own tensors (not copies of the views of the original's)
+    with th.no_grad():
+        for parameter in restored.parameters():
+            parameter.mul_(0.5)
     assert_twin_is_torch(case, restored)
+    assert not np.allclose(case.twin_out(case.obj, observations(case)), case.twin_out(restored, observations(case)))
 
 
 def test_no_twin_for_images_or_unknown_layers():

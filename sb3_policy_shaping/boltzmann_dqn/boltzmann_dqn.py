@@ -82,6 +82,7 @@ class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = policy_aliases_of(MlpPolicy, CnnPolicy, MultiInputPolicy)
     policy: BoltzmannDQNPolicy
+    policy_partner: type = BoltzmannDQNPolicy
 
     def __init__(
         self,

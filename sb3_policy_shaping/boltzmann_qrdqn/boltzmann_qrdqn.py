@@ -6,6 +6,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.boltzmann_qrdqn.policies import BoltzmannQRDQNPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
+from sb3_policy_shaping.checks import check_positive_int
 from sb3_policy_shaping.common.boltzmann import NO_EPSILON_GREEDY, BoltzmannExplorationMixin, make_discrete_env
 from sb3_policy_shaping.common.policies import policy_aliases_of
 
@@ -34,6 +35,7 @@ class BoltzmannQRDQN(BoltzmannExplorationMixin, QRDQN):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = policy_aliases_of(MlpPolicy, CnnPolicy, MultiInputPolicy)
     policy: BoltzmannQRDQNPolicy
+    policy_partner: type = BoltzmannQRDQNPolicy
 
     def __init__(
         self,
@@ -49,6 +51,7 @@ class BoltzmannQRDQN(BoltzmannExplorationMixin, QRDQN):
         **kwargs: Any,
     ) -> None:
         self._init_boltzmann(temperature_initial, temperature_final, temperature_decay, kwargs.get("policy_kwargs"))
+        check_positive_int(target_update_interval, "target_update_interval")
         if kwargs.get("policy_kwargs") is not None:  # QRDQN adds its optimizer to policy_kwargs: not to the user's dict
             kwargs["policy_kwargs"] = dict(kwargs["policy_kwargs"])
         super().__init__(

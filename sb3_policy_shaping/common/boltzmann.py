@@ -2,6 +2,7 @@
 
 import io
 import pathlib
+import warnings
 from collections.abc import Iterable
 from typing import Any, TypeVar
 
@@ -73,9 +74,10 @@ class BoltzmannExplorationMixin:
     Logs ``shaping/temperature`` (and not SB3's ``rollout/exploration_rate``, always 0 here).
 
     The optimizer of the Q-network: SB3's default, Adam, with ``fused=True`` where torch has a fused Adam for the
-    device (on a CPU it makes a gradient step of a small network much cheaper, with the same arithmetic). Said once
-    at ``verbose >= 1``; a ``policy_kwargs`` with its own ``optimizer_class`` or ``optimizer_kwargs`` is used as
-    given (``optimizer_kwargs={}`` for SB3's plain Adam).
+    device (on a CPU it makes a gradient step of a small network much cheaper: the same algorithm, rounded
+    differently). Said once at ``verbose >= 1``; a ``policy_kwargs`` with its own ``optimizer_class`` or
+    ``optimizer_kwargs`` is used as given (``optimizer_kwargs={}`` for SB3's plain Adam). A model saved with the
+    fused Adam and loaded where torch has none gets the plain Adam, with a warning.
     """
 
     #: The policy mixin the algorithm's policy needs (``check_policy_partners`` checks every class's)
@@ -124,17 +126,25 @@ class BoltzmannExplorationMixin:
         """Add ``fused=True`` to the default optimizer's keyword arguments (QR-DQN's own ``eps`` kept), if torch can."""
         policy_kwargs = self.policy_kwargs = dict(self.policy_kwargs)  # type: ignore[attr-defined]  # (not the user's dict)
         optimizer_kwargs = dict(policy_kwargs.get("optimizer_kwargs") or {})
+        supported = fused_adam_supported(self.device)  # type: ignore[attr-defined]
+        if self._default_optimizer and optimizer_kwargs.get("fused") and not supported:
+            # A model saved where torch had a fused Adam, loaded where it has none: the plain Adam, same algorithm
+            del optimizer_kwargs["fused"]
+            policy_kwargs["optimizer_kwargs"] = optimizer_kwargs
+            warnings.warn(f"{type(self).__name__}: no fused Adam on {self.device} here: the Q-network uses the plain Adam")  # type: ignore[attr-defined]
+            return
         if (
-            not getattr(self, "_default_optimizer", True)
+            not self._default_optimizer
             or policy_kwargs.get("optimizer_class", th.optim.Adam) is not th.optim.Adam
             or {"fused", "foreach"} & set(optimizer_kwargs)
-            or not fused_adam_supported(self.device)  # type: ignore[attr-defined]
+            or not supported
         ):
             return
         policy_kwargs["optimizer_kwargs"] = {**optimizer_kwargs, "fused": True}
         if self.verbose >= 1:  # type: ignore[attr-defined]
             print(
-                f"{type(self).__name__}: the Q-network's optimizer is Adam with fused=True (faster, the same arithmetic); "
+                f"{type(self).__name__}: the Q-network's optimizer is Adam with fused=True (faster: the same algorithm, "
+                "rounded differently); "
                 "policy_kwargs=dict(optimizer_kwargs={}) gives SB3's plain Adam"
             )
 

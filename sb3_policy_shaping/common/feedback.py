@@ -1,5 +1,6 @@
 """Learning from teacher feedback, shared by every algorithm of the package that uses it."""
 
+import inspect
 import io
 import pathlib
 import warnings
@@ -12,7 +13,12 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
-from sb3_policy_shaping.common.callbacks import FeedbackTrainingCallback, TeacherFeedbackCallback, find_callback
+from sb3_policy_shaping.common.callbacks import (
+    FeedbackTrainingCallback,
+    LabelingCallback,
+    TeacherFeedbackCallback,
+    find_callback,
+)
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
 from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, Settings, ShapingSettings, merge_policy_kwargs
 from sb3_policy_shaping.common.files import atomic_write
@@ -23,6 +29,23 @@ from sb3_policy_shaping.common.policies import (
 )
 from sb3_policy_shaping.common.shaping import consistency_loss, ensemble_mean, head_probabilities, shaping_beta
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
+
+
+def accepted_keywords(cls: type, after: type) -> set[str]:
+    """
+    The keyword arguments that the constructors after ``after`` in ``cls``'s MRO accept, following ``**kwargs``
+    from one constructor to the next (as ``super().__init__(**kwargs)`` does).
+    """
+    mro = cls.__mro__
+    names: set[str] = set()
+    for klass in mro[mro.index(after) + 1 :]:
+        if "__init__" not in vars(klass):
+            continue
+        parameters = inspect.signature(vars(klass)["__init__"]).parameters
+        names |= {name for name, p in parameters.items() if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
+        if not any(p.kind is p.VAR_KEYWORD for p in parameters.values()):
+            break
+    return names
 
 
 class FeedbackMixin:
@@ -61,12 +84,16 @@ class FeedbackMixin:
         policy: str | type[BasePolicy],
         env: GymEnv | str,
         teacher: Teacher | Any | None = None,
+        *,
         policy_kwargs: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
         # The settings are checked (and stored as attributes) before the parent builds anything
         settings = [settings_class.pop_from(kwargs) for settings_class in self.settings_classes]
+        unknown = sorted(set(kwargs) - accepted_keywords(type(self), FeedbackMixin))
+        if unknown:
+            raise TypeError(f"{type(self).__name__} got an unexpected keyword argument {unknown[0]!r}")
         self.teacher = None if teacher is None else as_teacher(teacher)
         policy_values: dict[str, Any] = {}
         for group in settings:
@@ -98,7 +125,8 @@ class FeedbackMixin:
         callbacks = list(callback) if isinstance(callback, list) else ([] if callback is None else [callback])
         given = CallbackList([item for item in callbacks if isinstance(item, BaseCallback)])
         extra: list[BaseCallback] = []
-        teacher_callback = find_callback(given, TeacherFeedbackCallback)
+        # A TeacherFeedbackCallback, else any other source of labels (e.g. a person: HumanFeedbackCallback)
+        teacher_callback = find_callback(given, TeacherFeedbackCallback) or find_callback(given, LabelingCallback)
         if self.teacher is not None and teacher_callback is None:
             teacher_callback = TeacherFeedbackCallback(self.teacher, self.feedback_stop, verbose=self.verbose)  # type: ignore[attr-defined]
             extra.append(teacher_callback)
@@ -107,8 +135,8 @@ class FeedbackMixin:
         if training_callback is None and (has_teacher or len(self.feedback_buffer) > 0):
             training_callback = FeedbackTrainingCallback(self.feedback_train_freq, self.feedback_train_freq_after_stop)
             extra.append(training_callback)
-        if isinstance(training_callback, FeedbackTrainingCallback) and isinstance(teacher_callback, TeacherFeedbackCallback):
-            training_callback.teacher_feedback_stop = teacher_callback.feedback_stop
+        if isinstance(training_callback, FeedbackTrainingCallback) and teacher_callback is not None:
+            training_callback.teacher_feedback_stop = getattr(teacher_callback, "feedback_stop", None)
         if not has_teacher and not self._logged_no_teacher:
             self._logged_no_teacher = True
             self.logger.log(  # type: ignore[attr-defined]
@@ -163,7 +191,8 @@ class FeedbackMixin:
             loss.backward()
             optimizer.step()
             losses.append(loss.item())
-        # Drop the gradients so that nothing else (e.g. a gradient clipping over all parameters) sees them
+        # Drop the gradients so that nothing else sees them: DQN.train clips the gradient norm over all the policy's
+        # parameters, and must find only the Q-network's
         optimizer.zero_grad(set_to_none=True)
         set_training_flags(policy.feedback_net, False)
         policy.feedback_updates += gradient_steps
@@ -219,7 +248,8 @@ class FeedbackMixin:
     ) -> None:
         """
         Load parameters as SB3 does; also from a file whose Q-network optimizer was made over all the policy's
-        parameters (SB3 < 2.4 made DQN's so: the online network's come first), keeping the online network's state.
+        parameters (SB3 < 2.4 made DQN's so, the online network's first: SB3's own ``test_save_load_no_target_params``
+        makes such a file), keeping the online network's state as SB3's ``load`` does for DQN.
 
         :param load_path_or_dict: a saved model (zip file) or the dict of its state dicts
         :param exact_match: whether the state dicts must match exactly
@@ -236,7 +266,10 @@ class FeedbackMixin:
             n_optimized = len(policy.optimizer.param_groups[0]["params"])
             if saved is None or len(saved) != len(list(policy.parameters())) or len(saved) == n_optimized:
                 raise
-            params["policy.optimizer"]["param_groups"][0]["params"] = saved[:n_optimized]  # type: ignore[index]
+            params = {**params, "policy.optimizer": dict(params["policy.optimizer"])}  # (not the caller's dict)  # type: ignore[index]
+            groups = [dict(group) for group in params["policy.optimizer"]["param_groups"]]
+            groups[0]["params"] = saved[:n_optimized]
+            params["policy.optimizer"]["param_groups"] = groups
             super().set_parameters(params, exact_match=exact_match, device=device)  # type: ignore[misc]
             warnings.warn(
                 f"{type(self).__name__}: the saved optimizer of the Q-network covered all the policy's parameters (as "

@@ -157,7 +157,7 @@ AlgorithmT = TypeVar("AlgorithmT", bound=type)
 def takes_settings(cls: AlgorithmT) -> AlgorithmT:
     """
     Class decorator of an algorithm whose ``__init__`` takes the fields of its ``settings_classes`` through its
-    ``**kwargs``: the class gets an ``__init__`` of its own whose signature (``inspect.signature``, IDEs, rl-zoo3)
+    ``**kwargs``: the class gets an ``__init__`` of its own whose signature (``inspect.signature``, IDEs, documentation tools)
     lists them as keyword-only parameters with their defaults, and its docstring gets their ``:param:`` lines
     (before its ``:param kwargs:`` line), after those of the class's ``init_parameter_docs``.
     """
@@ -172,17 +172,20 @@ def takes_settings(cls: AlgorithmT) -> AlgorithmT:
     explicit = [p for p in parameters if p.kind not in (inspect.Parameter.VAR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)]
     keyword_only = [p for p in parameters if p.kind is inspect.Parameter.KEYWORD_ONLY]
     var_keyword = [p for p in parameters if p.kind is inspect.Parameter.VAR_KEYWORD]
+    present = {p.name for p in parameters}  # (a subclass of a decorated algorithm has them already)
     added = [
         inspect.Parameter(field.name, inspect.Parameter.KEYWORD_ONLY, default=field.default, annotation=field.type)
         for settings_class in settings_classes
         for field in dataclasses.fields(settings_class)  # type: ignore[arg-type]
+        if field.name not in present
     ]
     __init__.__signature__ = inspect.Signature([*explicit, *added, *keyword_only, *var_keyword])  # type: ignore[attr-defined]
     __init__.__qualname__ = f"{cls.__qualname__}.__init__"
     __init__.__doc__ = base_init.__doc__
     cls.__init__ = __init__  # type: ignore[misc]
     docs = own_docs + [line for settings_class in settings_classes for line in settings_class.parameter_docs()]
-    cls.__doc__ = _insert_parameter_docs(cls.__doc__ or "", docs)
+    if ":param feedback_stop:" not in (cls.__doc__ or ""):
+        cls.__doc__ = _insert_parameter_docs(cls.__doc__ or "", docs)
     return cls
 
 

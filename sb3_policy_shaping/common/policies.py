@@ -9,6 +9,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Combine
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
+from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, ShapingSettings
 from sb3_policy_shaping.common.shaping import (
     _log_softmax,
     boltzmann_logits_np,
@@ -178,10 +179,10 @@ class FeedbackNetPolicyMixin:
     def __init__(
         self,
         *args: Any,
-        feedback_learning_rate: float = 5e-3,
-        feedback_l2: float = 1e-4,
-        feedback_normalize_observations: bool = True,
-        feedback_net_arch: list[int] | None = None,
+        feedback_learning_rate: float = FeedbackSettings.feedback_learning_rate,
+        feedback_l2: float = FeedbackSettings.feedback_l2,
+        feedback_normalize_observations: bool = FeedbackSettings.feedback_normalize_observations,
+        feedback_net_arch: list[int] | None = FeedbackSettings.feedback_net_arch,
         **kwargs: Any,
     ) -> None:
         self.feedback_learning_rate = feedback_learning_rate
@@ -216,8 +217,8 @@ class FeedbackNetPolicyMixin:
         self.feedback_optimizer = make_adam(
             self.feedback_net.parameters(), self.feedback_learning_rate, weight_decay=2.0 * self.feedback_l2
         )
-        # A float buffer (exact up to 2^53 updates): every entry of a policy's state_dict may be a float, as in SB3
-        self.register_buffer("feedback_updates", th.tensor(0.0, dtype=th.float64, device=self.device))  # type: ignore[attr-defined]
+        # A float buffer, as every entry of an SB3 policy's state_dict (exact to 2^24 updates; MPS has no float64)
+        self.register_buffer("feedback_updates", th.tensor(0.0, dtype=th.float32, device=self.device))  # type: ignore[attr-defined]
         self.feedback_net.set_training_mode(False)
 
     def feedback_outputs_numpy(self, obs: PyTorchObs) -> np.ndarray:
@@ -261,8 +262,8 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
     def __init__(
         self,
         *args: Any,
-        n_feedback_heads: int = 5,
-        feedback_head_arch: list[int] | None = None,
+        n_feedback_heads: int = ShapingSettings.n_feedback_heads,
+        feedback_head_arch: list[int] | None = ShapingSettings.feedback_head_arch,
         **kwargs: Any,
     ) -> None:
         self.n_feedback_heads = n_feedback_heads
