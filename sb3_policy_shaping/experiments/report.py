@@ -8,13 +8,15 @@ from typing import Any
 
 import numpy as np
 
+from sb3_policy_shaping import paper
 from sb3_policy_shaping.common.files import atomic_write
 from sb3_policy_shaping.experiments.protocol import Protocol
 from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry
 from sb3_policy_shaping.experiments.statistics import anova_and_tukey, format_p
 from sb3_policy_shaping.experiments.store import ResultStore
 
-SEARCHED = ("feedback_learning_rate", "feedback_l2", "attenuation")
+#: The hyper-parameters of the random search, shown in the best-settings table
+SEARCHED = tuple(paper.SEARCH_RANGES)
 # Table 1's p-value columns say which test gave them: "p (Tukey HSD) DPS vs DQN", ..., "p (one-way ANOVA)"
 TUKEY = "p (Tukey HSD)"
 ANOVA = "p (one-way ANOVA)"
