@@ -1,0 +1,464 @@
+"""A person teaches the agent from a web browser: ``HumanFeedbackCallback``."""
+
+import math
+import os
+import queue
+import sys
+import threading
+import time
+import types
+import warnings
+from typing import Any
+
+import numpy as np
+
+from sb3_policy_shaping import paper
+from sb3_policy_shaping.checks import check_non_negative, check_non_negative_int, check_positive, check_positive_int
+from sb3_policy_shaping.common.callbacks import LabelingCallback
+from sb3_policy_shaping.human.feedback_log import FeedbackLogWriter, make_record
+from sb3_policy_shaping.human.rendering import check_frame, jpeg_data_url
+from sb3_policy_shaping.human.server import ControlEvent, FeedbackServer, LabelEvent, action_labels
+from sb3_policy_shaping.rendering import default_offscreen_rendering
+
+#: Hosts that only this machine reaches
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+#: ``+`` and ``-`` change the pace by this factor, within [fps / MAX_SLOWDOWN, fps * MAX_SPEEDUP]
+SPEED_STEP = 1.5
+MAX_SPEEDUP = 4.0
+MAX_SLOWDOWN = 8.0
+#: The ring of recent steps holds at least this many seconds of frames (at the fastest pace)
+HISTORY_SECONDS = 10.0
+
+
+def _jsonable(observation: Any) -> Any:
+    """An observation as JSON (lists of numbers; a non-finite number as null)."""
+    if isinstance(observation, dict):
+        return {key: _jsonable(value) for key, value in observation.items()}
+    values = np.asarray(observation, dtype=np.float64).reshape(-1)
+    return [float(value) if math.isfinite(value) else None for value in values.tolist()]
+
+
+def _finite_or_none(value: Any) -> float | None:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    return number if math.isfinite(number) else None
+
+
+class HumanFeedbackCallback(LabelingCallback):
+    """
+    A person teaches the agent from a web browser. On training start it serves a page (``url``, with its access
+    token, printed once); while feedback is on (the first ``feedback_stop`` steps) it streams the frames of
+    environment 0 to the page at ``fps`` frames a second (the training waits between frames so that a person can
+    follow) and turns the person's key presses into labels in the model's feedback buffer, through
+    ``deliver_labels`` (as ``TeacherFeedbackCallback`` does for a simulated teacher). After ``feedback_stop`` the
+    training runs at full speed and the page shows progress about once every ``progress_interval`` seconds. The
+    server stops when training ends or fails.
+
+    On the page: ``ArrowRight``/``g``: the action shown was right (label 1); ``ArrowLeft``/``b``: it was wrong
+    (label 0); digit ``k``: advice, action ``k`` was the right one (label 1 for action ``k``, and label 0 for the
+    action taken if it differs); ``Space``: pause/resume training; ``+``/``-``: faster/slower.
+    A key press labels the step whose frame was on screen ``reaction_time`` seconds before it, by the page's clock.
+
+    Each frame shows the state right after the step's action; the labels are about (the observation the action was
+    taken in, the action). The environment must be made with ``render_mode="rgb_array"``. Frames are rendered only
+    while a page is connected. Logs ``feedback/labels``, ``feedback/human_labels``, ``feedback/refused_labels`` and
+    ``feedback/rejected_messages`` (messages from pages that were refused: malformed, too many, wrong origin).
+
+    Security: the server listens on ``host`` (this machine only, by default); every request needs the random token
+    of ``url``, and the websocket an ``Origin`` of the server's own address.
+
+    :param host: the address to listen on; another than ``127.0.0.1``/``localhost`` gives a warning (anyone who
+        reaches it with the token can label)
+    :param port: the port (0: a free one)
+    :param fps: frames a second while feedback is on (the pace of training then)
+    :param feedback_stop: number of time steps after which the person's feedback stops (>= 0)
+    :param reaction_time: a key press labels the step shown this many seconds before it (0: the one on screen)
+    :param wait_for_viewer: whether the feedback period waits for a page to be connected (training blocks until
+        then, and while no page is connected); otherwise training runs on, unseen, without a page
+    :param feedback_log: a JSON-lines file every label is appended to (``FeedbackLogWriter``), or ``None``
+    :param trainer: the name labels are recorded under (a page may give another with ``&trainer=<name>``)
+    :param history: how many of the most recent steps are kept for late labels; at least 10 seconds of frames at
+        the fastest pace are kept whatever the value
+    :param max_presses_per_second: key presses a page may send a second (twice as many at once); more are refused
+    :param progress_interval: seconds between the frames shown after ``feedback_stop``
+    :param jpeg_quality: JPEG quality of the frames (1 to 95)
+    :param verbose: verbosity level (1: say when the feedback starts, pauses and stops)
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        fps: float = 10.0,
+        feedback_stop: int = paper.FEEDBACK_STOP,
+        reaction_time: float = 0.2,
+        wait_for_viewer: bool = True,
+        feedback_log: str | os.PathLike | None = None,
+        trainer: str = "anonymous",
+        history: int = 1,
+        max_presses_per_second: float = 20.0,
+        progress_interval: float = 1.0,
+        jpeg_quality: int = 80,
+        verbose: int = 0,
+    ) -> None:
+        fps = check_positive(fps, "fps")
+        history = max(check_positive_int(history, "history"), math.ceil(HISTORY_SECONDS * fps * MAX_SPEEDUP))
+        super().__init__(history=history, verbose=verbose)
+        self.host = str(host)
+        self.port = check_non_negative_int(port, "port")
+        self.fps = fps
+        self.feedback_stop = check_non_negative_int(feedback_stop, "feedback_stop")
+        self.reaction_time = check_non_negative(reaction_time, "reaction_time")
+        self.wait_for_viewer = bool(wait_for_viewer)
+        self.feedback_log = None if feedback_log is None else os.fspath(feedback_log)
+        self.trainer = str(trainer)
+        self.max_presses_per_second = check_positive(max_presses_per_second, "max_presses_per_second")
+        self.progress_interval = check_positive(progress_interval, "progress_interval")
+        if not 1 <= int(jpeg_quality) <= 95:
+            raise ValueError(f"jpeg_quality must be in [1, 95], got {jpeg_quality}")
+        self.jpeg_quality = int(jpeg_quality)
+        if self.host not in LOOPBACK_HOSTS:
+            warnings.warn(
+                f"HumanFeedbackCallback listens on {self.host!r}, not only on this machine: anyone who can reach it "
+                "and has the address with its token can label the agent's actions (and pause its training)",
+                stacklevel=2,
+            )
+        default_offscreen_rendering()  # (in time only if MuJoCo has not rendered yet)
+        self.server: FeedbackServer | None = None
+        self.log_writer: FeedbackLogWriter | None = None
+        self.action_names: list[str] = []
+        #: Labels stored from the pages (this ``learn``), refused ones, and the current pace
+        self.labels_given = 0
+        self.refused_labels = 0
+        self.current_fps = fps
+        self.paused = False
+        self.episode_returns: list[float] = []
+        self._reset_run_state()
+
+    def _reset_run_state(self) -> None:
+        self.labels_given = 0
+        self.refused_labels = 0
+        self.current_fps = self.fps
+        self.paused = False
+        self.episode_returns = []
+        self._episode_return = 0.0
+        self._next_frame = 0.0
+        self._last_progress = -math.inf
+        self._last_frame: dict[str, Any] | None = None
+        self._announced_wait = False
+        self._announced_finish = False
+        self._learn_frame: types.FrameType | None = None
+        self._training_thread: int | None = None
+
+    @property
+    def url(self) -> str | None:
+        """The page's address with its access token (``None`` while no server runs)."""
+        return None if self.server is None else self.server.url
+
+    @property
+    def feedback_on(self) -> bool:
+        """Whether the current step is in the feedback period."""
+        return self.num_timesteps - self.training_env.num_envs < self.feedback_stop
+
+    # --- setting up and stopping ------------------------------------------------------------------------------
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        env = self.training_env
+        try:
+            render_mode = env.get_attr("render_mode", indices=0)[0]
+        except AttributeError:
+            render_mode = getattr(env, "render_mode", None)
+        if render_mode != "rgb_array":
+            raise ValueError(
+                f"HumanFeedbackCallback shows the frames of environment 0, which needs render_mode='rgb_array' "
+                f"(it has render_mode={render_mode!r}): make it with gym.make(env_id, render_mode='rgb_array') or "
+                f"make_vec_env(env_id, env_kwargs={{'render_mode': 'rgb_array'}})"
+            )
+        try:
+            check_frame(self._render())
+        except Exception as error:
+            raise ValueError(
+                f"HumanFeedbackCallback: environment 0 (render_mode='rgb_array') cannot render: {error} "
+                "(MuJoCo without a display needs MUJOCO_GL=egl or osmesa)"
+            ) from error
+        n_actions = int(self.learner.feedback_buffer.action_space.n)
+        try:
+            names = env.get_attr("action_names", indices=0)[0]
+        except AttributeError:
+            names = None
+        self.action_names = action_labels(names, n_actions)
+
+    def _render(self) -> Any:
+        return self.training_env.env_method("render", indices=0)[0]
+
+    def _on_training_start(self) -> None:
+        self._shutdown()  # a server left by an earlier learn() that failed
+        self._reset_run_state()
+        if self.feedback_log is not None:
+            self.log_writer = FeedbackLogWriter(self.feedback_log)
+        self._find_learn_frame()
+        server = FeedbackServer(
+            n_actions=len(self.action_names),
+            host=self.host,
+            port=self.port,
+            trainer=self.trainer,
+            hello={
+                "action_names": self.action_names,
+                "reaction_time": self.reaction_time,
+                "fps": self.fps,
+                "feedback_stop": self.feedback_stop,
+                "schedule_name": self._schedule()[0],
+            },
+            max_presses_per_second=self.max_presses_per_second,
+            sent_history=2 * self.history,  # more than the ring: a step gone from it is refused by the ring
+            keep_alive=self._training_goes_on,
+        )
+        server.start()
+        self.server = server
+        print(f"HumanFeedbackCallback: open {server.url} in a browser to teach the agent", flush=True)
+
+    def _find_learn_frame(self) -> None:
+        """Note the frame of the ``learn()`` that runs this callback: when it is gone, the server stops."""
+        frame: types.FrameType | None = sys._getframe()
+        found = None
+        while frame is not None:
+            if frame.f_code.co_name == "learn" and frame.f_locals.get("self") is self.model:
+                found = frame  # the outermost learn() of the model
+            frame = frame.f_back
+        self._learn_frame = found
+        self._training_thread = threading.get_ident()
+
+    def _training_goes_on(self) -> bool:
+        """(In the server thread) whether the ``learn()`` of the training is still running."""
+        learn_frame, thread = self._learn_frame, self._training_thread
+        if learn_frame is None or thread is None:
+            return True
+        frame = sys._current_frames().get(thread)
+        while frame is not None:
+            if frame is learn_frame:
+                return True
+            frame = frame.f_back
+        writer = self.log_writer
+        if writer is not None:
+            writer.close()
+        return False
+
+    def _on_training_end(self) -> None:
+        self._shutdown()
+
+    def _shutdown(self) -> None:
+        server, self.server = self.server, None
+        if server is not None:
+            server.broadcast({"type": "end", **self._state()})  # sent before the server closes
+            server.stop()
+            self.logger.record("feedback/rejected_messages", server.rejected_messages)
+        writer, self.log_writer = self.log_writer, None
+        if writer is not None:
+            writer.close()
+        self._learn_frame = None
+
+    def close(self) -> None:
+        """Stop the server now (``learn()`` does it by itself when it ends or fails)."""
+        self._shutdown()
+
+    # --- every step ---------------------------------------------------------------------------------------------
+
+    def _on_step(self) -> bool:
+        server = self.server
+        if server is None:
+            return True
+        rewards, dones = self.locals.get("rewards"), self.locals.get("dones")
+        if rewards is not None and dones is not None:
+            self._episode_return += float(np.asarray(rewards).reshape(-1)[0])
+            if bool(np.asarray(dones).reshape(-1)[0]):
+                self.episode_returns.append(self._episode_return)
+                self._episode_return = 0.0
+        if not server.events.empty():
+            self._drain()
+        if self.feedback_on:
+            steps = self.record_current_step()
+            if self.wait_for_viewer and server.n_viewers == 0:
+                self._wait()
+            if server.n_viewers > 0:
+                self._wait(until=self._next_frame)  # the pace (and a pause)
+                self._send_frame(int(steps[0]), feedback=True)
+                self._next_frame = max(time.perf_counter(), self._next_frame) + 1.0 / self.current_fps
+        else:
+            if not self._announced_finish:
+                self._announced_finish = True
+                self.paused = False
+                server.broadcast({"type": "state", **self._state()})
+                if self.verbose >= 1:
+                    print(f"HumanFeedbackCallback: feedback stopped at {self.feedback_stop} steps, {self.labels_given} labels")
+            if server.n_viewers > 0 and time.perf_counter() - self._last_progress >= self.progress_interval:
+                self._last_progress = time.perf_counter()
+                self._send_frame(self.num_timesteps - self.training_env.num_envs, feedback=False)
+        self.logger.record("feedback/rejected_messages", server.rejected_messages)
+        return True
+
+    def _wait(self, until: float | None = None) -> None:
+        """Wait (handling the pages' events) while paused, while no page watches (``wait_for_viewer``), and until
+        ``until`` (a ``time.perf_counter`` time)."""
+        server = self.server
+        assert server is not None
+        while True:
+            server.wake.clear()
+            self._drain()
+            if self.paused and server.n_viewers == 0 and not self.wait_for_viewer:
+                self.paused = False  # nobody is left to resume it
+            no_viewer = self.wait_for_viewer and server.n_viewers == 0 and self.feedback_on
+            if no_viewer and not self._announced_wait:
+                self._announced_wait = True
+                print(f"HumanFeedbackCallback: training waits for a page at {server.url}", flush=True)
+            if self.paused or no_viewer:
+                server.wake.wait(0.1)
+                continue
+            remaining = 0.0 if until is None else until - time.perf_counter()
+            if remaining <= 0:
+                return
+            server.wake.wait(min(remaining, 0.05))
+
+    def _drain(self) -> None:
+        server = self.server
+        assert server is not None
+        while True:
+            try:
+                event = server.events.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                if isinstance(event, LabelEvent):
+                    self._handle_label(event)
+                else:
+                    self._handle_control(event)
+            except Exception as error:  # (a page's event never stops training)
+                server.count_rejected()
+                server.send(event.connection, {"type": "error", "message": f"refused: {type(error).__name__}: {error}"})
+
+    def _refuse(self, event: LabelEvent, message: str) -> None:
+        assert self.server is not None
+        self.refused_labels += 1
+        self.logger.record("feedback/refused_labels", self.refused_labels)
+        self.server.send(event.connection, {"type": "error", "message": message, "step": event.timestep})
+
+    def _handle_label(self, event: LabelEvent) -> None:
+        assert self.server is not None
+        step = event.timestep
+        if step >= self.feedback_stop:
+            self._refuse(event, f"step {step}: feedback finished at step {self.feedback_stop}, label refused")
+            return
+        if not self.recent_steps.contains(np.array([step]))[0]:
+            self._refuse(event, f"step {step} is no longer kept (only the last {self.history} steps are): label refused")
+            return
+        observations, taken_actions, env_indices = self.recent_steps.get(np.array([step]))
+        taken = int(taken_actions[0])
+        if event.kind == "critique":
+            actions, labels = [event.action], [event.label]
+        else:
+            actions, labels = ([event.action, taken], [1, 0]) if event.action != taken else ([event.action], [1])
+        stored = self.deliver_labels(np.full(len(actions), step), np.array(actions), np.array(labels), event.trainer)
+        if not stored.all():
+            self._refuse(event, f"step {step}: label refused")
+            return
+        observation = (
+            {key: value[0] for key, value in observations.items()} if isinstance(observations, dict) else observations[0]
+        )
+        if self.log_writer is not None:
+            for action, label in zip(actions, labels):
+                record = make_record(
+                    step,
+                    action,
+                    label,
+                    observation,
+                    kind=event.kind,
+                    trainer=event.trainer,
+                    env_index=int(env_indices[0]),
+                    shown_at=event.shown_at,
+                    pressed_at=event.pressed_at,
+                )
+                record["connection"] = event.connection
+                self.log_writer.write(record)
+        self.labels_given += len(actions)
+        self.logger.record("feedback/human_labels", self.labels_given)
+        self.logger.record("feedback/labels", len(self.learner.feedback_buffer))
+        self.server.send(
+            event.connection,
+            {"type": "ack", "step": step, "actions": actions, "labels_given": labels, "kind": event.kind},
+        )
+        self.server.broadcast({"type": "state", **self._state()})
+
+    def _handle_control(self, event: ControlEvent) -> None:
+        assert self.server is not None
+        command = event.command
+        if command == "connected":
+            if self._last_frame is not None:
+                self.server.send(event.connection, self._last_frame)
+            self.server.send(event.connection, {"type": "state", **self._state()})
+            return
+        if command == "disconnected":
+            return
+        if command in ("pause", "resume"):
+            self.paused = command == "pause" and self.feedback_on
+            if self.verbose >= 1:
+                print(f"HumanFeedbackCallback: training {'paused' if self.paused else 'resumed'} at {self.num_timesteps}")
+        elif command == "faster":
+            self.current_fps = min(self.fps * MAX_SPEEDUP, self.current_fps * SPEED_STEP)
+        elif command == "slower":
+            self.current_fps = max(self.fps / MAX_SLOWDOWN, self.current_fps / SPEED_STEP)
+        self.server.broadcast({"type": "state", **self._state()})
+
+    # --- what the page shows -------------------------------------------------------------------------------------
+
+    def _schedule(self) -> tuple[str, float | None]:
+        """The name and value of the feedback's weight: beta (policy shaping) or alpha_h (TAMER)."""
+        for name in ("beta", "alpha_h"):
+            if hasattr(type(self.model), name):
+                try:
+                    return name, _finite_or_none(getattr(self.model, name))
+                except Exception:
+                    return name, None
+        return "beta", None
+
+    def _state(self) -> dict[str, Any]:
+        name, value = self._schedule()
+        try:
+            temperature = _finite_or_none(getattr(self.model, "temperature", None))
+        except Exception:
+            temperature = None
+        feedback = self.server is not None and self.model is not None and self.feedback_on
+        return {
+            "num_timesteps": int(self.num_timesteps),
+            "labels": self.labels_given,
+            "buffer_labels": len(self.learner.feedback_buffer),
+            "episode_return": _finite_or_none(self._episode_return),
+            "episodes": len(self.episode_returns),
+            "returns": [_finite_or_none(value) for value in self.episode_returns[-100:]],
+            "temperature": temperature,
+            "schedule_name": name,
+            "schedule": value,
+            "feedback": feedback,
+            "paused": self.paused,
+            "fps": self.current_fps,
+            "feedback_stop": self.feedback_stop,
+        }
+
+    def _send_frame(self, step: int, feedback: bool) -> None:
+        server = self.server
+        assert server is not None
+        image = jpeg_data_url(self._render(), self.jpeg_quality)
+        message: dict[str, Any] = {"type": "frame", "image": image, **self._state()}
+        if feedback:
+            observations, actions, _ = self.recent_steps.get(np.array([step]))
+            observation = (
+                {key: value[0] for key, value in observations.items()} if isinstance(observations, dict) else observations[0]
+            )
+            action = int(actions[0])
+            server.remember_sent(step, action)
+            message.update(step=step, action=action, action_name=self.action_names[action], observation=_jsonable(observation))
+        else:
+            message.update(step=step, action=None, action_name=None, observation=None)
+        self._last_frame = message
+        server.publish_frame(message)

@@ -1,0 +1,537 @@
+"""
+The web server of ``HumanFeedbackCallback``: it serves the teaching page and talks to it over a websocket, in a
+background thread. It never touches the model: it checks what the page sends and queues the label and control
+events, which the callback drains on the training thread.
+"""
+
+import asyncio
+import collections
+import contextlib
+import dataclasses
+import hmac
+import http
+import itertools
+import json
+import logging
+import math
+import pathlib
+import queue
+import secrets
+import threading
+import time
+import urllib.parse
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+STATIC_DIR = pathlib.Path(__file__).parent / "static"
+
+#: The files the server serves (path -> file name in ``static/``, content type)
+STATIC_FILES = {
+    "/": ("index.html", "text/html; charset=utf-8"),
+    "/index.html": ("index.html", "text/html; charset=utf-8"),
+    "/app.js": ("app.js", "text/javascript; charset=utf-8"),
+    "/style.css": ("style.css", "text/css; charset=utf-8"),
+}
+
+#: The message types the page may send
+LABEL_TYPES = ("label", "advice")
+CONTROL_TYPES = ("pause", "resume", "faster", "slower")
+
+#: The largest message from the page that is read (bytes; a longer one is refused, a much longer one closes the socket)
+MAX_MESSAGE_BYTES = 1024
+
+#: Wildcard addresses: a page may reach the server under any name of the machine
+WILDCARD_HOSTS = ("0.0.0.0", "::", "")
+
+LOGGER = logging.getLogger(__name__)
+
+
+class MessageError(ValueError):
+    """A message from the page that is refused (the text is sent back to the page)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LabelEvent:
+    """
+    A key press turned into a label, as the server queues it for the training thread.
+
+    :param connection: the id of the page's connection
+    :param trainer: who gave it (the page's ``trainer`` parameter, else the callback's)
+    :param timestep: the time step it is about
+    :param action: the action it is about (critique: the action taken; advice: the advised action)
+    :param label: 1 or 0 (critique), 1 (advice)
+    :param kind: "critique" or "advice"
+    :param shown_at: wall-clock time the step's frame was shown (seconds since the epoch), if the page said
+    :param pressed_at: wall-clock time of the key press
+    """
+
+    connection: int
+    trainer: str
+    timestep: int
+    action: int
+    label: int
+    kind: str
+    shown_at: float | None
+    pressed_at: float | None
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlEvent:
+    """A pause, resume, faster or slower from a page."""
+
+    connection: int
+    command: str
+
+
+def _optional_time(message: dict[str, Any], key: str) -> float | None:
+    value = message.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise MessageError(f"{key} must be a finite number (seconds since the epoch) or null")
+    return float(value)
+
+
+def _integer(message: dict[str, Any], key: str) -> int:
+    value = message.get(key)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise MessageError(f"{key} must be an integer, got {json.dumps(value)[:40]}")
+    return value
+
+
+def parse_message(raw: str | bytes, n_actions: int) -> dict[str, Any]:
+    """
+    Check one message from the page.
+
+    :param raw: the message as received
+    :param n_actions: the number of actions of the environment
+    :return: the message: ``{"type": "label", "step", "label", "action", "shown_at", "pressed_at"}``,
+        ``{"type": "advice", "step", "action", "shown_at", "pressed_at"}`` or ``{"type": <control>}``
+    :raises MessageError: on anything else (too long, not JSON, an unknown type, a bad field)
+    """
+    if isinstance(raw, bytes):
+        raise MessageError("binary messages are not accepted")
+    if len(raw.encode("utf-8", "surrogatepass")) > MAX_MESSAGE_BYTES:
+        raise MessageError(f"message longer than {MAX_MESSAGE_BYTES} bytes")
+    try:
+        message = json.loads(raw)
+    except (ValueError, RecursionError) as error:
+        raise MessageError(f"not JSON ({error})") from None
+    if not isinstance(message, dict):
+        raise MessageError("a message must be a JSON object")
+    kind = message.get("type")
+    if kind in CONTROL_TYPES:
+        return {"type": kind}
+    if kind not in LABEL_TYPES:
+        raise MessageError(f"unknown message type {json.dumps(kind)[:40]}")
+    step = _integer(message, "step")
+    if step < 0:
+        raise MessageError(f"step must be >= 0, got {step}")
+    action = _integer(message, "action")
+    if not 0 <= action < n_actions:
+        raise MessageError(f"action must be in [0, {n_actions - 1}], got {action}")
+    parsed: dict[str, Any] = {"type": kind, "step": step, "action": action}
+    if kind == "label":
+        label = _integer(message, "label")
+        if label not in (0, 1):
+            raise MessageError(f"label must be 0 or 1, got {label}")
+        parsed["label"] = label
+    parsed["shown_at"] = _optional_time(message, "shown_at")
+    parsed["pressed_at"] = _optional_time(message, "pressed_at")
+    return parsed
+
+
+def check_trainer_name(name: str) -> str:
+    """A trainer name from a page's address: 1 to 64 letters, digits, spaces or ``-_.@``."""
+    name = name.strip()
+    if not 1 <= len(name) <= 64 or not all(char.isalnum() or char in " -_.@" for char in name):
+        raise MessageError("trainer must be 1 to 64 letters, digits, spaces or -_.@")
+    return name
+
+
+class RateLimiter:
+    """
+    A token bucket: ``rate`` events a second on average, ``burst`` at once.
+
+    :param rate: events per second (> 0)
+    :param burst: the largest burst (>= 1)
+    """
+
+    def __init__(self, rate: float, burst: float) -> None:
+        if not rate > 0 or not burst >= 1:
+            raise ValueError(f"rate must be > 0 and burst >= 1, got {rate} and {burst}")
+        self.rate = float(rate)
+        self.burst = float(burst)
+        self._tokens = float(burst)
+        self._last = time.monotonic()
+
+    def allow(self) -> bool:
+        """Whether one more event is allowed now (and count it if so)."""
+        now = time.monotonic()
+        self._tokens = min(self.burst, self._tokens + (now - self._last) * self.rate)
+        self._last = now
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        return False
+
+
+class _Connection:
+    """One page: its outgoing messages (in order; a newer frame replaces an unsent one) and its rate limit."""
+
+    def __init__(self, connection_id: int, websocket: ServerConnection, trainer: str, limiter: RateLimiter) -> None:
+        self.id = connection_id
+        self.websocket = websocket
+        self.trainer = trainer
+        self.limiter = limiter
+        self.outgoing: collections.deque[tuple[bool, str]] = collections.deque()  # (is a frame, JSON text)
+        self.wake = asyncio.Event()
+
+    def push(self, text: str, is_frame: bool = False) -> None:
+        if is_frame:
+            # A frame not yet sent is stale: the newer one takes its place (the order of the rest is kept)
+            self.outgoing = collections.deque(item for item in self.outgoing if not item[0])
+        self.outgoing.append((is_frame, text))
+        self.wake.set()
+
+
+class FeedbackServer:
+    """
+    Serves the teaching page (``static/``) and its websocket (``/ws``) on ``host:port`` in a background thread.
+
+    Every HTTP request and the websocket need ``?token=<token>`` (compared in constant time; otherwise HTTP 403
+    and nothing is served); the websocket also needs an ``Origin`` of the server's own address. Messages from the
+    page are checked (``parse_message``), rate-limited per connection, and queued in ``events`` as
+    ``LabelEvent``/``ControlEvent``; a refused one is answered with ``{"type": "error"}`` and counted in
+    ``rejected_messages``. The training thread sends with ``publish_frame``, ``broadcast`` and ``send``.
+
+    :param n_actions: the number of actions (labels outside are refused)
+    :param host: the address to bind to
+    :param port: the port (0: a free one)
+    :param trainer: the trainer name of a page that does not give one (``?trainer=<name>`` in its address)
+    :param hello: what each page is told when it connects (action names, reaction time, ...)
+    :param max_presses_per_second: the rate of label messages a connection may send (twice as many at once)
+    :param sent_history: how many of the most recent frames sent are remembered (labels for others are refused)
+    :param keep_alive: checked four times a second in the server thread; when it returns False the server stops
+        by itself (``HumanFeedbackCallback`` uses it to stop when ``learn()`` ended with an exception)
+    """
+
+    def __init__(
+        self,
+        n_actions: int,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        trainer: str = "anonymous",
+        hello: dict[str, Any] | None = None,
+        max_presses_per_second: float = 20.0,
+        sent_history: int = 1000,
+        keep_alive: Callable[[], bool] | None = None,
+    ) -> None:
+        self.n_actions = int(n_actions)
+        self.host = host
+        self.requested_port = int(port)
+        self.trainer = trainer
+        self.hello = dict(hello or {})
+        self.max_presses_per_second = float(max_presses_per_second)
+        RateLimiter(self.max_presses_per_second, 2 * self.max_presses_per_second)  # checks the values
+        self.token = secrets.token_urlsafe(24)
+        self.port = 0
+        #: The label and control events from the pages, for the training thread
+        self.events: queue.SimpleQueue[LabelEvent | ControlEvent] = queue.SimpleQueue()
+        #: Set whenever an event is queued (the training thread waits on it while it paces or pauses)
+        self.wake = threading.Event()
+        self.rejected_messages = 0
+        self._sent_history = int(sent_history)
+        self._keep_alive = keep_alive
+        self._sent: collections.OrderedDict[int, int] = collections.OrderedDict()  # step -> action, frames sent
+        self._lock = threading.Lock()
+        self._connections: dict[int, _Connection] = {}
+        self._ids = itertools.count(1)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Future | None = None
+        self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+
+    # --- the training thread's side -------------------------------------------------------------------------
+
+    @property
+    def url(self) -> str:
+        """The page's full address, with its token."""
+        host = "127.0.0.1" if self.host in WILDCARD_HOSTS else self.host
+        if ":" in host:
+            host = f"[{host}]"
+        return f"http://{host}:{self.port}/?token={self.token}"
+
+    @property
+    def n_viewers(self) -> int:
+        """How many pages are connected."""
+        return len(self._connections)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self, timeout: float = 10.0) -> None:
+        """Start serving (returns once the port is bound; raises what stopped it from binding)."""
+        if self.running:
+            raise RuntimeError("the server is already running")
+        self._ready.clear()
+        self._error = None
+        self._thread = threading.Thread(target=self._run, name="sb3-policy-shaping-feedback-server", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout):
+            raise TimeoutError(f"the feedback server did not start within {timeout} s")
+        if self._error is not None:
+            self._thread.join()
+            self._thread = None
+            raise self._error
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Close every connection and the listening socket, and end the thread (idempotent)."""
+        thread, loop, stop = self._thread, self._loop, self._stop
+        if thread is None:
+            return
+        if loop is not None and stop is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):  # the loop closed in the meantime
+                loop.call_soon_threadsafe(lambda: stop.done() or stop.set_result(None))
+        thread.join(timeout)
+        if thread.is_alive():
+            raise RuntimeError(f"the feedback server thread did not stop within {timeout} s")
+        self._thread = None
+
+    def remember_sent(self, step: int, action: int) -> None:
+        """Note that the frame of ``step`` (where ``action`` was taken) is being sent: labels for it are accepted."""
+        with self._lock:
+            self._sent[int(step)] = int(action)
+            while len(self._sent) > self._sent_history:
+                self._sent.popitem(last=False)
+
+    def publish_frame(self, message: dict[str, Any]) -> None:
+        """Send a frame (or a state) to every page; an older frame a page has not received yet is dropped."""
+        self._call(self._push_all, json.dumps(message, allow_nan=False), True)
+
+    def broadcast(self, message: dict[str, Any]) -> None:
+        """Send a message to every page (in order after what was sent before)."""
+        self._call(self._push_all, json.dumps(message, allow_nan=False), False)
+
+    def send(self, connection: int, message: dict[str, Any]) -> None:
+        """Send a message to one page (ignored if it has gone)."""
+        self._call(self._push_one, connection, json.dumps(message, allow_nan=False))
+
+    def count_rejected(self) -> None:
+        with self._lock:
+            self.rejected_messages += 1
+
+    # --- the server thread ------------------------------------------------------------------------------------
+
+    def _call(self, function: Any, *args: Any) -> None:
+        loop = self._loop
+        if loop is None or loop.is_closed() or not self._connections:
+            return
+        with contextlib.suppress(RuntimeError):  # the loop is closing
+            loop.call_soon_threadsafe(function, *args)
+
+    def _push_all(self, text: str, is_frame: bool) -> None:
+        for connection in list(self._connections.values()):
+            connection.push(text, is_frame)
+
+    def _push_one(self, connection_id: int, text: str) -> None:
+        connection = self._connections.get(connection_id)
+        if connection is not None:
+            connection.push(text)
+
+    def _run(self) -> None:
+        try:
+            asyncio.run(self._main())
+        except BaseException as error:  # (handed to start())
+            if not self._ready.is_set():
+                self._error = error
+            else:
+                LOGGER.exception("the feedback server stopped")
+        finally:
+            self._ready.set()
+            self._loop = None
+
+    async def _main(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._stop = self._loop.create_future()
+        server: Server
+        async with serve(
+            self._handle,
+            self.host,
+            self.requested_port,
+            process_request=self._process_request,
+            max_size=64 * MAX_MESSAGE_BYTES,
+            max_queue=16,
+            logger=LOGGER,
+            server_header=None,
+        ) as server:
+            self.port = int(server.sockets[0].getsockname()[1])
+            self._ready.set()
+            watchdog = asyncio.create_task(self._watch())
+            await self._stop
+            watchdog.cancel()
+            # What the pages have not received yet (the end of training) goes out first, for up to a second
+            deadline = time.monotonic() + 1.0
+            while any(c.outgoing for c in self._connections.values()) and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)
+            server.close(close_connections=True)
+            await server.wait_closed()
+
+    async def _watch(self) -> None:
+        if self._keep_alive is None:
+            return
+        while True:
+            await asyncio.sleep(0.25)
+            try:
+                alive = self._keep_alive()
+            except Exception:
+                LOGGER.exception("keep_alive failed")
+                alive = True
+            if not alive:
+                assert self._stop is not None
+                if not self._stop.done():
+                    self._stop.set_result(None)
+                return
+
+    def allowed_origins(self, host_header: str | None) -> set[str]:
+        """The ``Origin``s the websocket accepts: the server's own address (under the names it is reached by)."""
+        names = {self.host}
+        if self.host in ("127.0.0.1", "localhost", "::1"):
+            names |= {"127.0.0.1", "localhost", "[::1]"}
+        origins = {f"http://{name}:{self.port}" for name in names}
+        if self.host in WILDCARD_HOSTS and host_header:
+            origins.add(f"http://{host_header}")
+        return origins
+
+    def _check_token(self, request: Request) -> tuple[bool, urllib.parse.SplitResult, dict[str, list[str]]]:
+        url = urllib.parse.urlsplit(request.path)
+        query = urllib.parse.parse_qs(url.query)
+        given = query.get("token", [""])[0].encode("utf-8", "replace")
+        return hmac.compare_digest(given, self.token.encode("ascii")), url, query
+
+    def _process_request(self, connection: ServerConnection, request: Request) -> Response | None:
+        valid, url, query = self._check_token(request)
+        if not valid:
+            return self._response(connection, http.HTTPStatus.FORBIDDEN, b"403 Forbidden: a valid token is needed\n")
+        if url.path == "/ws":
+            origin = request.headers.get("Origin")
+            if origin not in self.allowed_origins(request.headers.get("Host")):
+                self.count_rejected()
+                return self._response(connection, http.HTTPStatus.FORBIDDEN, b"403 Forbidden: wrong Origin\n")
+            try:
+                check_trainer_name(query.get("trainer", [self.trainer])[0])
+            except MessageError as error:
+                return self._response(connection, http.HTTPStatus.BAD_REQUEST, f"{error}\n".encode())
+            return None  # the websocket handshake goes on
+        if url.path not in STATIC_FILES:
+            return self._response(connection, http.HTTPStatus.NOT_FOUND, b"404 Not Found\n")
+        name, content_type = STATIC_FILES[url.path]
+        body = (STATIC_DIR / name).read_bytes()
+        if name == "index.html":
+            body = body.replace(b"{{TOKEN}}", self.token.encode("ascii"))
+        return self._response(connection, http.HTTPStatus.OK, body, content_type)
+
+    @staticmethod
+    def _response(
+        connection: ServerConnection, status: http.HTTPStatus, body: bytes, content_type: str = "text/plain; charset=utf-8"
+    ) -> Response:
+        response = connection.respond(status, "")
+        response.body = body
+        headers = response.headers
+        del headers["Content-Length"], headers["Content-Type"]
+        headers["Content-Length"] = str(len(body))
+        headers["Content-Type"] = content_type
+        headers["Cache-Control"] = "no-store"
+        headers["X-Content-Type-Options"] = "nosniff"
+        headers["X-Frame-Options"] = "DENY"
+        headers["Referrer-Policy"] = "no-referrer"
+        headers["Content-Security-Policy"] = (
+            "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'; "
+            "base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+        )
+        return response
+
+    async def _handle(self, websocket: ServerConnection) -> None:
+        query = urllib.parse.parse_qs(urllib.parse.urlsplit(websocket.request.path).query)
+        trainer = check_trainer_name(query.get("trainer", [self.trainer])[0])
+        rate = self.max_presses_per_second
+        connection = _Connection(next(self._ids), websocket, trainer, RateLimiter(rate, 2 * rate))
+        self._connections[connection.id] = connection
+        connection.push(json.dumps({"type": "hello", "connection": connection.id, "trainer": trainer, **self.hello}))
+        sender = asyncio.create_task(self._send_loop(connection))
+        self.events.put(ControlEvent(connection.id, "connected"))
+        self.wake.set()
+        try:
+            async for raw in websocket:
+                self._receive(connection, raw)
+        except ConnectionClosed:
+            pass
+        finally:
+            del self._connections[connection.id]
+            sender.cancel()
+            self.events.put(ControlEvent(connection.id, "disconnected"))
+            self.wake.set()
+
+    async def _send_loop(self, connection: _Connection) -> None:
+        try:
+            while True:
+                await connection.wake.wait()
+                connection.wake.clear()
+                while connection.outgoing:
+                    _, text = connection.outgoing.popleft()
+                    await connection.websocket.send(text)
+        except (ConnectionClosed, asyncio.CancelledError):
+            pass
+
+    def _receive(self, connection: _Connection, raw: str | bytes) -> None:
+        try:
+            message = parse_message(raw, self.n_actions)
+            if message["type"] in CONTROL_TYPES:
+                self.events.put(ControlEvent(connection.id, message["type"]))
+            else:
+                if not connection.limiter.allow():
+                    raise MessageError(f"too many key presses (at most {self.max_presses_per_second:g} a second)")
+                with self._lock:
+                    taken = self._sent.get(message["step"])
+                if taken is None:
+                    raise MessageError(f"step {message['step']} was not shown (or is too old): label refused")
+                if message["type"] == "label" and message["action"] != taken:
+                    raise MessageError(f"step {message['step']} took action {taken}, not {message['action']}: label refused")
+                self.events.put(
+                    LabelEvent(
+                        connection=connection.id,
+                        trainer=connection.trainer,
+                        timestep=message["step"],
+                        action=message["action"],
+                        label=message.get("label", 1),
+                        kind="critique" if message["type"] == "label" else "advice",
+                        shown_at=message["shown_at"],
+                        pressed_at=message["pressed_at"],
+                    )
+                )
+            self.wake.set()
+        except MessageError as error:
+            self.count_rejected()
+            connection.push(json.dumps({"type": "error", "message": str(error)}))
+        except Exception as error:  # (a bug here must not end the connection or the server)
+            self.count_rejected()
+            LOGGER.exception("a message from the page could not be handled")
+            connection.push(json.dumps({"type": "error", "message": f"internal error: {type(error).__name__}"}))
+
+
+def action_labels(names: Sequence[str] | None, n_actions: int) -> list[str]:
+    """The name of each action: ``names`` if it names them all, else ``action 0`` .. ``action n-1``."""
+    if names is not None:
+        try:
+            listed = [str(name) for name in names]
+        except TypeError:
+            listed = []
+        if len(listed) == n_actions:
+            return listed
+    return [f"action {index}" for index in range(n_actions)]

@@ -1,0 +1,249 @@
+// The teaching page of sb3-policy-shaping's HumanFeedbackCallback: shows the frames the server streams and sends
+// the person's key presses as labels. Plain JavaScript, no library.
+"use strict";
+(() => {
+  const params = new URLSearchParams(location.search);
+  const token = params.get("token") || "";
+  const trainerParam = params.get("trainer");
+  const $ = (id) => document.getElementById(id);
+
+  let actionNames = [];
+  let reactionTime = 0.2;
+  let shown = []; // the feedback frames displayed: {step, action, at (performance.now()), wall (s since epoch)}
+  let state = { feedback: true, paused: false };
+  let socket = null;
+  let open = false;
+  let ended = false;
+  let retry = 500;
+  let chain = Promise.resolve(); // messages are handled one after the other (a frame is shown before the next)
+  let messageTimer = null;
+
+  function showMessage(text, isError) {
+    const box = $("message");
+    box.textContent = text;
+    box.className = "message " + (isError ? "error" : "info");
+    clearTimeout(messageTimer);
+    messageTimer = setTimeout(() => { box.textContent = ""; box.className = "message"; }, isError ? 6000 : 2500);
+  }
+
+  function format(value, digits) {
+    return value === null || value === undefined ? "–" : Number(value).toFixed(digits);
+  }
+
+  function updateStatus() {
+    let text = "connected";
+    if (ended) text = "training ended";
+    else if (!open) text = socket && socket.readyState === WebSocket.CONNECTING ? "connecting" : "disconnected";
+    else if (!state.feedback) text = "feedback finished";
+    else if (state.paused) text = "paused";
+    const status = $("status");
+    status.textContent = text;
+    status.className = "status " + text.replace(/ /g, "-");
+    $("button-pause").firstChild.textContent = state.paused ? "resume " : "pause ";
+    for (const button of document.querySelectorAll(".critique button, .advice button")) {
+      button.disabled = !open || !state.feedback || ended;
+    }
+  }
+
+  function applyState(message) {
+    state = Object.assign(state, message);
+    $("labels").textContent = String(message.labels);
+    $("return").textContent = format(message.episode_return, 2);
+    $("episodes").textContent = String(message.episodes);
+    $("temperature").textContent = format(message.temperature, 3);
+    $("schedule-name").textContent = message.schedule_name || "beta";
+    $("schedule").textContent = format(message.schedule, 4);
+    $("fps").textContent = format(message.fps, 1);
+    $("feedback-stop").textContent = String(message.feedback_stop);
+    if (Array.isArray(message.returns)) drawReturns(message.returns);
+    updateStatus();
+  }
+
+  function drawReturns(returns) {
+    const canvas = $("returns-plot");
+    const context = canvas.getContext("2d");
+    const width = canvas.width, height = canvas.height;
+    context.clearRect(0, 0, width, height);
+    context.fillStyle = "#8b95a7";
+    context.font = "12px sans-serif";
+    context.fillText(returns.length ? "episode returns (last " + returns.length + ")" : "episode returns: none yet", 6, 14);
+    const values = returns.filter((value) => value !== null);
+    if (values.length < 1) return;
+    const low = Math.min(0, ...values), high = Math.max(1e-9, ...values);
+    const x = (index) => 6 + (index / Math.max(1, returns.length - 1)) * (width - 12);
+    const y = (value) => height - 6 - ((value - low) / (high - low)) * (height - 28);
+    context.strokeStyle = "#4fa3ff";
+    context.lineWidth = 2;
+    context.beginPath();
+    returns.forEach((value, index) => {
+      if (value === null) return;
+      if (index === 0) context.moveTo(x(index), y(value)); else context.lineTo(x(index), y(value));
+    });
+    context.stroke();
+    context.fillText("max " + high.toFixed(1), width - 70, 14);
+  }
+
+  function showImage(src) {
+    const image = $("frame");
+    return new Promise((resolve) => {
+      image.onload = () => resolve();
+      image.onerror = () => resolve();
+      image.src = src;
+    });
+  }
+
+  function showObservation(observation) {
+    const panel = $("observation");
+    if (observation === null || observation === undefined) {
+      panel.textContent = "(no observation: feedback finished)";
+      panel.dataset.values = "null";
+      return;
+    }
+    panel.dataset.values = JSON.stringify(observation);
+    const lines = [];
+    const add = (prefix, values) => values.forEach((value, index) => {
+      lines.push(prefix + String(index).padStart(2) + ": " + (value === null ? "nan" : value.toFixed(5)));
+    });
+    if (Array.isArray(observation)) add("", observation);
+    else for (const key of Object.keys(observation)) add(key + " ", observation[key]);
+    panel.textContent = lines.join("\n");
+  }
+
+  function buildAdvice() {
+    const box = $("advice");
+    box.textContent = "";
+    actionNames.forEach((name, index) => {
+      const button = document.createElement("button");
+      button.type = "button";
+      button.id = "button-advice-" + index;
+      button.textContent = name + " ";
+      const key = document.createElement("kbd");
+      key.textContent = String(index);
+      button.appendChild(key);
+      if (index < 10) onClick(button, () => sendLabel("advice", index));
+      box.appendChild(button);
+    });
+    $("last-digit").textContent = String(Math.min(9, actionNames.length - 1));
+  }
+
+  async function handle(message) {
+    if (message.type === "hello") {
+      actionNames = message.action_names || [];
+      reactionTime = Number(message.reaction_time) || 0;
+      $("reaction-time").textContent = String(reactionTime);
+      $("trainer").textContent = "teaching as " + message.trainer + " (connection " + message.connection + ")";
+      buildAdvice();
+      updateStatus();
+    } else if (message.type === "frame") {
+      await showImage(message.image);
+      if (message.action !== null && message.action !== undefined) {
+        shown.push({ step: message.step, action: message.action, at: performance.now(), wall: Date.now() / 1000 });
+        if (shown.length > 2000) shown = shown.slice(-1000);
+        $("step").textContent = String(message.step);
+        $("action").textContent = message.action_name;
+        $("action").dataset.action = String(message.action);
+      } else {
+        $("step").textContent = String(message.step);
+        $("action").textContent = "–";
+        $("action").dataset.action = "";
+      }
+      showObservation(message.observation);
+      applyState(message);
+    } else if (message.type === "state") {
+      applyState(message);
+    } else if (message.type === "ack") {
+      const what = message.kind === "advice" ? "advice" : (message.labels_given[0] ? "right" : "wrong");
+      showMessage("step " + message.step + ": " + what + " recorded", false);
+    } else if (message.type === "error") {
+      showMessage(message.message, true);
+    } else if (message.type === "end") {
+      ended = true;
+      applyState(message);
+    }
+  }
+
+  function connect() {
+    const url = new URL("/ws", location.href);
+    url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
+    url.search = "";
+    url.searchParams.set("token", token);
+    if (trainerParam) url.searchParams.set("trainer", trainerParam);
+    socket = new WebSocket(url.toString());
+    updateStatus();
+    socket.onopen = () => { open = true; retry = 500; updateStatus(); };
+    socket.onmessage = (event) => {
+      let message;
+      try { message = JSON.parse(event.data); } catch (error) { showMessage("bad message from the server", true); return; }
+      chain = chain.then(() => handle(message)).catch((error) => showMessage(String(error), true));
+    };
+    socket.onclose = () => {
+      open = false;
+      updateStatus();
+      if (!ended) { setTimeout(connect, retry); retry = Math.min(5000, retry * 2); }
+    };
+  }
+
+  function send(message) {
+    if (!open) { showMessage("not connected to the training", true); return false; }
+    socket.send(JSON.stringify(message));
+    return true;
+  }
+
+  // The frame that was on screen reactionTime seconds before the key press, by this page's clock
+  function frameAt(pressedAt) {
+    const target = pressedAt - reactionTime * 1000;
+    for (let index = shown.length - 1; index >= 0; index--) {
+      if (shown[index].at <= target) return shown[index];
+    }
+    return null;
+  }
+
+  function sendLabel(kind, value) {
+    const pressed = performance.now();
+    const pressedWall = Date.now() / 1000;
+    if (!state.feedback) { showMessage("feedback finished: labels are no longer taken", true); return; }
+    const frame = frameAt(pressed);
+    if (frame === null) { showMessage("no frame was on screen " + reactionTime + " s before the key press: nothing sent", true); return; }
+    const message = { type: kind, step: frame.step, shown_at: frame.wall, pressed_at: pressedWall };
+    if (kind === "label") { message.label = value; message.action = frame.action; } else { message.action = value; }
+    send(message);
+  }
+
+  function togglePause() { send({ type: state.paused ? "resume" : "pause" }); }
+
+  function toggleObservation() {
+    const panel = $("observation");
+    panel.hidden = !panel.hidden;
+    $("toggle-observation").firstChild.textContent = panel.hidden ? "show observation " : "hide observation ";
+  }
+
+  function onClick(button, action) {
+    button.addEventListener("click", () => { action(); button.blur(); });
+  }
+
+  onClick($("button-right"), () => sendLabel("label", 1));
+  onClick($("button-wrong"), () => sendLabel("label", 0));
+  onClick($("button-pause"), togglePause);
+  onClick($("button-faster"), () => send({ type: "faster" }));
+  onClick($("button-slower"), () => send({ type: "slower" }));
+  onClick($("toggle-observation"), toggleObservation);
+
+  document.addEventListener("keydown", (event) => {
+    if (event.ctrlKey || event.metaKey || event.altKey) return;
+    const key = event.key;
+    let act = null;
+    if (key === "ArrowRight" || key === "g") act = () => sendLabel("label", 1);
+    else if (key === "ArrowLeft" || key === "b") act = () => sendLabel("label", 0);
+    else if (/^[0-9]$/.test(key) && Number(key) < actionNames.length) act = () => sendLabel("advice", Number(key));
+    else if (key === " " || key === "Spacebar") act = togglePause;
+    else if (key === "+" || key === "=") act = () => send({ type: "faster" });
+    else if (key === "-" || key === "_") act = () => send({ type: "slower" });
+    else if (key === "o") act = toggleObservation;
+    if (act === null) return;
+    event.preventDefault();
+    if (!event.repeat) act();
+  });
+
+  drawReturns([]);
+  connect();
+})();

@@ -1,0 +1,392 @@
+"""The web server of HumanFeedbackCallback without a browser: the token, the Origin, the messages, the rate limit,
+and the callback's life (a server per learn(), stopped when it ends or fails)."""
+
+import json
+import os
+import socket
+import threading
+import time
+import urllib.error
+import urllib.request
+import warnings
+
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+
+from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
+from sb3_policy_shaping.common.callbacks import FeedbackTrainingCallback, find_callback
+from sb3_policy_shaping.human import FeedbackLog, FeedbackServer, HumanFeedbackCallback, MessageError, parse_message
+from sb3_policy_shaping.human.server import MAX_MESSAGE_BYTES, RateLimiter, action_labels
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+SERVER_THREAD = "sb3-policy-shaping-feedback-server"
+
+
+def server_threads() -> list[threading.Thread]:
+    return [thread for thread in threading.enumerate() if thread.name == SERVER_THREAD]
+
+
+def port_is_closed(port: int) -> bool:
+    with socket.socket() as probe:
+        probe.settimeout(1.0)
+        return probe.connect_ex(("127.0.0.1", port)) != 0
+
+
+def http_get(url: str) -> tuple[int, bytes]:
+    try:
+        with urllib.request.urlopen(url, timeout=5) as response:
+            return response.status, response.read()
+    except urllib.error.HTTPError as error:
+        return error.code, error.read()
+
+
+def ws_url(server: FeedbackServer, token: str | None = None) -> str:
+    return f"ws://127.0.0.1:{server.port}/ws?token={server.token if token is None else token}"
+
+
+def origin(server: FeedbackServer) -> str:
+    return f"http://127.0.0.1:{server.port}"
+
+
+def receive(websocket, message_type: str, timeout: float = 10.0) -> dict:
+    """The next message of type ``message_type`` (others are skipped)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        message = json.loads(websocket.recv(timeout=max(0.01, deadline - time.monotonic())))
+        if message["type"] == message_type:
+            return message
+
+
+@pytest.fixture
+def server():
+    server = FeedbackServer(n_actions=5, trainer="tester", hello={"action_names": action_labels(None, 5)})
+    server.start()
+    yield server
+    server.stop()
+    assert not server.running and port_is_closed(server.port)
+
+
+def reacher_env(n_envs: int = 1):
+    return make_vec_env("DiscreteSparseReacher-v0", n_envs=n_envs, seed=0, env_kwargs={"render_mode": "rgb_array"})
+
+
+def small_model(algorithm=PolicyShapingDQN, **kwargs):
+    return algorithm("MlpPolicy", reacher_env(), learning_starts=30, buffer_size=1000, seed=0, **kwargs)
+
+
+class Training:
+    """``model.learn(steps, callback)`` in a thread; ``url`` once the server runs."""
+
+    def __init__(self, model, callback: HumanFeedbackCallback, steps: int) -> None:
+        self.model, self.callback, self.error = model, callback, None
+        self.thread = threading.Thread(target=self._learn, args=(steps,), daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 30
+        while callback.url is None:
+            assert self.thread.is_alive() and time.monotonic() < deadline, f"no server started ({self.error!r})"
+            time.sleep(0.02)
+        self.url = callback.url
+        self.server = callback.server
+
+    def _learn(self, steps: int) -> None:
+        try:
+            self.model.learn(steps, callback=self.callback)
+        except BaseException as error:
+            self.error = error
+
+    def join(self, timeout: float = 60) -> None:
+        self.thread.join(timeout)
+        assert not self.thread.is_alive(), "training did not end"
+        assert self.error is None, repr(self.error)
+
+
+# --- HTTP: the token -------------------------------------------------------------------------------------------
+
+
+def test_http_needs_the_token(server):
+    base = f"http://127.0.0.1:{server.port}"
+    for path in ("/", "/?token=", "/?token=wrong", f"/?token={server.token}x", "/app.js", "/style.css?token=abc", "/ws"):
+        status, body = http_get(base + path)
+        assert status == 403, path
+        assert b"<html" not in body and b"WebSocket" not in body
+    status, body = http_get(f"{base}/?token={server.token}")
+    assert status == 200
+    assert b'id="frame"' in body and f"app.js?token={server.token}".encode() in body and b"{{TOKEN}}" not in body
+    for path in ("app.js", "style.css"):
+        status, body = http_get(f"{base}/{path}?token={server.token}")
+        assert status == 200 and len(body) > 500
+    assert http_get(f"{base}/../pyproject.toml?token={server.token}")[0] == 404
+    assert http_get(f"{base}/server.py?token={server.token}")[0] == 404
+
+
+# --- the websocket: token, Origin, messages ----------------------------------------------------------------------
+
+
+def test_websocket_needs_the_token_and_its_own_origin(server):
+    for url, given_origin in (
+        (ws_url(server, "wrong"), origin(server)),
+        (ws_url(server), None),
+        (ws_url(server), "http://evil.example"),
+        (ws_url(server), f"http://127.0.0.1:{server.port + 1}"),
+    ):
+        with pytest.raises(InvalidStatus) as error:
+            connect(url, origin=given_origin, open_timeout=5).close()
+        assert error.value.response.status_code == 403
+    assert server.rejected_messages == 3  # the three bad Origins (a bad token is refused before)
+    for allowed in (origin(server), f"http://localhost:{server.port}"):
+        with connect(ws_url(server), origin=allowed, open_timeout=5) as websocket:
+            hello = receive(websocket, "hello")
+            assert hello["trainer"] == "tester" and hello["action_names"][4] == "action 4"
+    with connect(ws_url(server) + "&trainer=alice", origin=origin(server)) as websocket:
+        assert receive(websocket, "hello")["trainer"] == "alice"
+    with pytest.raises(InvalidStatus):
+        connect(ws_url(server) + "&trainer=%3Cscript%3E", origin=origin(server)).close()
+
+
+GOOD = {"type": "label", "step": 5, "label": 1, "action": 2, "shown_at": 1.5, "pressed_at": 2.0}
+
+
+@pytest.mark.parametrize(
+    "message, error",
+    [
+        ("not json", "not JSON"),
+        ("[1, 2]", "JSON object"),
+        (json.dumps({"type": "hack"}), "unknown message type"),
+        (json.dumps({**GOOD, "step": "5"}), "step must be an integer"),
+        (json.dumps({**GOOD, "step": 5.0}), "step must be an integer"),
+        (json.dumps({**GOOD, "step": True}), "step must be an integer"),
+        (json.dumps({**GOOD, "step": -1}), "step must be >= 0"),
+        (json.dumps({**GOOD, "label": 2}), "label must be 0 or 1"),
+        (json.dumps({**GOOD, "label": 0.5}), "label must be an integer"),
+        (json.dumps({**GOOD, "action": 5}), "action must be in"),
+        (json.dumps({**GOOD, "action": -1}), "action must be in"),
+        (json.dumps({**GOOD, "shown_at": "now"}), "shown_at must be"),
+        ('{"type": "label", "step": 1, "label": 1, "action": 1, "pressed_at": NaN}', "pressed_at must be"),
+        (json.dumps({**GOOD, "pad": "x" * MAX_MESSAGE_BYTES}), "longer than"),
+        (b"\x00\x01", "binary"),
+        ("[" * 100_000, "longer than"),
+    ],
+)
+def test_bad_messages_are_refused(message, error):
+    with pytest.raises(MessageError, match=error):
+        parse_message(message, n_actions=5)
+
+
+def test_good_messages_parse():
+    assert parse_message(json.dumps(GOOD), 5) == {**GOOD}
+    advice = parse_message(json.dumps({"type": "advice", "step": 3, "action": 4}), 5)
+    assert advice == {"type": "advice", "step": 3, "action": 4, "shown_at": None, "pressed_at": None}
+    assert parse_message('{"type": "pause"}', 5) == {"type": "pause"}
+
+
+def test_bad_messages_over_the_socket_are_answered_and_counted(server):
+    server.remember_sent(5, 2)
+    with connect(ws_url(server), origin=origin(server)) as websocket:
+        receive(websocket, "hello")
+        bad = ["garbage", json.dumps({**GOOD, "label": 7}), json.dumps({**GOOD, "step": 6}), json.dumps({**GOOD, "action": 3})]
+        for message in bad:
+            websocket.send(message)
+            assert receive(websocket, "error")["message"]
+        websocket.send(b"binary")
+        assert "binary" in receive(websocket, "error")["message"]
+        assert server.rejected_messages == 5
+        websocket.send(json.dumps(GOOD))
+        websocket.send(json.dumps({"type": "advice", "step": 5, "action": 4}))
+        websocket.send(json.dumps({"type": "pause"}))
+        deadline = time.monotonic() + 5
+        events = []
+        while len(events) < 4 and time.monotonic() < deadline:  # connected, the label, the advice, the pause
+            if not server.events.empty():
+                events.append(server.events.get())
+            time.sleep(0.005)
+    kinds = [(type(event).__name__, getattr(event, "kind", getattr(event, "command", None))) for event in events]
+    assert kinds == [
+        ("ControlEvent", "connected"),
+        ("LabelEvent", "critique"),
+        ("LabelEvent", "advice"),
+        ("ControlEvent", "pause"),
+    ]
+    label = events[1]
+    assert (label.timestep, label.action, label.label, label.trainer, label.shown_at) == (5, 2, 1, "tester", 1.5)
+    assert server.rejected_messages == 5
+
+
+def test_key_presses_are_rate_limited():
+    server = FeedbackServer(n_actions=5, max_presses_per_second=5.0)
+    server.start()
+    try:
+        server.remember_sent(0, 1)
+        with connect(ws_url(server), origin=origin(server)) as websocket:
+            for _ in range(40):
+                websocket.send(json.dumps({"type": "label", "step": 0, "label": 1, "action": 1}))
+            errors = [receive(websocket, "error")["message"] for _ in range(40 - 11)]  # a burst of 10, maybe one more
+        assert all("too many key presses" in message for message in errors)
+        labels = 0
+        while not server.events.empty():
+            labels += type(server.events.get()).__name__ == "LabelEvent"
+        assert 10 <= labels <= 11
+        assert server.rejected_messages == 40 - labels
+    finally:
+        server.stop()
+    limiter = RateLimiter(rate=1000.0, burst=2)
+    assert limiter.allow() and limiter.allow()
+    time.sleep(0.01)
+    assert limiter.allow()
+    with pytest.raises(ValueError):
+        RateLimiter(0.0, 1)
+
+
+# --- the callback ---------------------------------------------------------------------------------------------------
+
+
+def test_the_host_warning_and_bad_parameters():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        HumanFeedbackCallback()
+        HumanFeedbackCallback(host="localhost")
+    with pytest.warns(UserWarning, match="anyone who can reach it"):
+        HumanFeedbackCallback(host="0.0.0.0")
+    for kwargs in ({"fps": 0}, {"reaction_time": -0.1}, {"feedback_stop": -1}, {"port": -5}, {"jpeg_quality": 0}):
+        with pytest.raises(ValueError):
+            HumanFeedbackCallback(**kwargs)
+    # The ring keeps at least 10 seconds of frames at the fastest pace
+    assert HumanFeedbackCallback(fps=10).history >= 100
+    assert HumanFeedbackCallback(fps=10, history=5000).history == 5000
+
+
+def test_an_env_that_does_not_render_is_refused_before_training():
+    env = make_vec_env("CartPole-v1", n_envs=1, seed=0)  # render_mode=None
+    model = PolicyShapingDQN("MlpPolicy", env, learning_starts=30, buffer_size=1000, seed=0)
+    with pytest.raises(ValueError, match="render_mode='rgb_array'"):
+        model.learn(100, callback=HumanFeedbackCallback(wait_for_viewer=False))
+    assert model.num_timesteps == 0
+    assert not server_threads()
+
+
+class CountRenders(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.renders = 0
+
+    def _init_callback(self) -> None:
+        env = self.training_env.envs[0]
+        render = env.render
+
+        def counting_render():
+            self.renders += 1
+            return render()
+
+        env.render = counting_render
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def test_without_a_page_nothing_is_rendered_and_the_server_stops(tmp_path):
+    model = small_model(feedback_stop=100)
+    counter = CountRenders()
+    callback = HumanFeedbackCallback(wait_for_viewer=False, feedback_stop=100, fps=5, feedback_log=tmp_path / "log.jsonl")
+    started = time.perf_counter()
+    model.learn(300, callback=[counter, callback])
+    assert time.perf_counter() - started < 20  # not paced at 5 frames a second: nobody watches
+    assert counter.renders == 1  # the check before training, no frame
+    assert callback.server is None and not server_threads()
+    assert len(model.feedback_buffer) == 0 and (tmp_path / "log.jsonl").read_text() == ""
+    # The feedback network's training knows the callback's feedback_stop
+    callbacks = model._init_callback([callback], False)
+    assert find_callback(callbacks, FeedbackTrainingCallback).stop == 100
+
+
+def test_a_failing_learn_stops_the_server_and_a_second_learn_starts_another():
+    class Fail(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps == 80:
+                raise RuntimeError("boom")
+            return True
+
+    model = small_model(TamerDQN)
+    callback = HumanFeedbackCallback(wait_for_viewer=False)
+    ports = []
+
+    class NotePort(BaseCallback):
+        def _on_training_start(self) -> None:
+            ports.append(callback.server.port)
+
+        def _on_step(self) -> bool:
+            return True
+
+    with pytest.raises(RuntimeError, match="boom"):
+        model.learn(200, callback=[callback, NotePort(), Fail()])
+    deadline = time.monotonic() + 5
+    while server_threads() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not server_threads() and port_is_closed(ports[0])
+    model.learn(100, callback=[callback, NotePort()], reset_num_timesteps=False)
+    assert len(ports) == 2 and callback.server is None and not server_threads()
+    assert port_is_closed(ports[1])
+
+
+def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
+    """A client that speaks the page's protocol: critique, advice, a step too old, a step never sent, pause."""
+    model = small_model()
+    callback = HumanFeedbackCallback(
+        fps=200, feedback_stop=150, reaction_time=0, trainer="bob", feedback_log=tmp_path / "log.jsonl"
+    )
+    callback.history = 20  # a short ring, to find a step that is no longer kept
+    training = Training(model, callback, steps=400)
+    server = training.server
+    with connect(ws_url(server), origin=origin(server)) as websocket:
+        assert receive(websocket, "hello")["action_names"] == ["idle", "joint0+", "joint0-", "joint1+", "joint1-"]
+        old = receive(websocket, "frame")
+        assert old["image"].startswith("data:image/jpeg;base64,")
+        for _ in range(25):
+            frame = receive(websocket, "frame")
+        websocket.send(json.dumps({"type": "pause"}))
+        while not receive(websocket, "state")["paused"]:
+            pass
+        paused_at = model.num_timesteps
+        labelled = frame
+        step, action = frame["step"], frame["action"]
+        websocket.send(json.dumps({"type": "label", "step": step, "label": 0, "action": action, "pressed_at": 3.0}))
+        assert receive(websocket, "ack")["step"] == step
+        advice = (action + 1) % 5
+        websocket.send(json.dumps({"type": "advice", "step": step, "action": advice}))
+        assert receive(websocket, "ack")["actions"] == [advice, action]
+        websocket.send(json.dumps({"type": "label", "step": old["step"], "label": 1, "action": old["action"]}))
+        assert "label refused" in receive(websocket, "error")["message"]
+        websocket.send(json.dumps({"type": "label", "step": 10**6, "label": 1, "action": 0}))
+        assert "not shown" in receive(websocket, "error")["message"]
+        time.sleep(0.3)
+        assert model.num_timesteps == paused_at  # paused: the training thread waits
+        websocket.send(json.dumps({"type": "resume"}))
+        frame = receive(websocket, "frame")
+        assert frame["step"] > step
+        websocket.send("{bad")
+        receive(websocket, "error")
+        while receive(websocket, "state", timeout=30)["feedback"]:  # until the feedback period ends
+            pass
+        messages = [json.loads(raw) for raw in websocket]  # until the server closes the socket at the end of learn()
+    assert [message["type"] for message in messages][-1] == "end"
+    training.join()
+    buffer = model.feedback_buffer
+    assert len(buffer) == 3
+    assert buffer.timesteps[:3].tolist() == [step] * 3
+    assert buffer.actions[:3].tolist() == [action, advice, action]
+    assert buffer.labels[:3].ravel().tolist() == [0.0, 1.0, 0.0]
+    assert {buffer.trainer_of(index) for index in range(3)} == {"bob"}
+    records = list(FeedbackLog(tmp_path / "log.jsonl").records())
+    assert [(r["timestep"], r["action"], r["label"], r["kind"], r["trainer"]) for r in records] == [
+        (step, action, 0, "critique", "bob"),
+        (step, advice, 1, "advice", "bob"),
+        (step, action, 0, "advice", "bob"),
+    ]
+    assert records[0]["pressed_at"] == 3.0 and records[0]["connection"] == 1
+    np.testing.assert_allclose(records[0]["observation"], buffer.observations[0], rtol=1e-6)
+    np.testing.assert_allclose(labelled["observation"], buffer.observations[0], rtol=1e-6)  # the step shown
+    assert callback.refused_labels == 1 and server.rejected_messages == 2
+    assert not server_threads() and port_is_closed(server.port)
