@@ -135,10 +135,27 @@ def test_the_checks_find_a_circle_and_an_upward_import():
 
 
 def test_the_core_imports_no_extra():
-    # Ray, rl-zoo3 (and Optuna through it) are optional: importing the package and its algorithms loads none of them
+    # Ray, rl-zoo3 (and Optuna through it), the web server of the human extra (websockets, Playwright for its tests) are
+    # optional: importing the package and its algorithms loads none of them
+    extras = ("ray", "rl_zoo3", "optuna", "websockets", "playwright", "sb3_policy_shaping.human")
     code = (
         "import sys, sb3_policy_shaping, sb3_policy_shaping.experiments, sb3_policy_shaping.cli;"
-        "print(sorted(m for m in ('ray', 'rl_zoo3', 'optuna') if m in sys.modules))"
+        f"print(sorted(m for m in {extras!r} if m in sys.modules))"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "[]"
+
+
+def test_no_module_outside_the_human_extra_imports_it():
+    # The core (everything but sb3_policy_shaping.human, and the command line that starts it lazily) must work without
+    # websockets: no module-level import of it or of the human package
+    for path in PACKAGE_DIR.rglob("*.py"):
+        if path.is_relative_to(PACKAGE_DIR / "human"):
+            continue
+        tree = ast.parse(path.read_text())
+        for node in tree.body:
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+            bad = [n for n in names if n.split(".")[0] == "websockets" or n.startswith(f"{NAME}.human")]
+            assert not bad, f"{path} imports {bad} at module level"

@@ -48,6 +48,8 @@ def test_wheel_contents(wheel):
     assert len(configs) >= 4 and configs <= names
     oracle = {f"sb3_policy_shaping/teachers/data/{name}" for name in ("reacher_oracle.zip", "reacher_oracle.json")}
     assert oracle <= names
+    static = {path.relative_to(ROOT).as_posix() for path in (ROOT / "sb3_policy_shaping" / "human" / "static").iterdir()}
+    assert {f"sb3_policy_shaping/human/static/{name}" for name in ("index.html", "app.js", "style.css")} <= static <= names
     assert not any(name.startswith(("zoo_configs/", "tests/")) for name in names)
 
 
