@@ -1,0 +1,168 @@
+"""The teaching page in a real browser (Playwright driving Debian's Chromium): frames, keys, buttons, pause, pace."""
+
+import io
+import json
+import os
+import pathlib
+import shutil
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+from playwright.sync_api import sync_playwright
+
+from sb3_policy_shaping.human import FeedbackLog, HumanFeedbackCallback
+
+from .test_human_server import Training, port_is_closed, server_threads, small_model
+
+CHROMIUM = os.environ.get("SB3PS_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser):
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda error: errors.append(str(error)))
+    yield page
+    context.close()
+    assert not errors, errors
+
+
+def text(page, element_id: str) -> str:
+    return page.inner_text(f"#{element_id}")
+
+
+def wait_for_text(page, element_id: str, expected: str, timeout: float = 15_000) -> None:
+    page.wait_for_function(
+        "([id, expected]) => document.getElementById(id).textContent === expected", arg=[element_id, expected], timeout=timeout
+    )
+
+
+def wait_until_step_passes(page, step: int, timeout: float = 15_000) -> int:
+    page.wait_for_function("(step) => Number(document.getElementById('step').textContent) > step", arg=step, timeout=timeout)
+    return int(text(page, "step"))
+
+
+def test_the_page_without_the_token_gets_403(page):
+    model = small_model()
+    callback = HumanFeedbackCallback(fps=100, feedback_stop=60)
+    training = Training(model, callback, steps=100)
+    base = training.url.split("?")[0]
+    for address in (base, base + "?token=wrong", base + "app.js"):
+        response = page.goto(address)
+        assert response.status == 403
+        assert page.locator("#frame").count() == 0
+    page.goto(training.url)  # with the token: the page, which lets the training run
+    training.join()
+    assert not server_threads()
+
+
+def test_a_person_teaches_through_the_page(page, tmp_path):
+    model = small_model(feedback_stop=400)
+    log = tmp_path / "teaching.jsonl"
+    callback = HumanFeedbackCallback(fps=40, feedback_stop=400, reaction_time=0, trainer="carol", feedback_log=log)
+    training = Training(model, callback, steps=450)
+    page.goto(training.url)
+
+    # Frames come: a non-blank image, the step and the action by name
+    wait_for_text(page, "status", "connected")
+    first = wait_until_step_passes(page, -1)
+    assert text(page, "action") in ("idle", "joint0+", "joint0-", "joint1+", "joint1-")
+    assert wait_until_step_passes(page, first + 3) > first + 3
+    pixels = np.asarray(Image.open(io.BytesIO(page.locator("#frame").screenshot())).convert("RGB"), dtype=np.float64)
+    assert pixels.shape[0] > 300 and pixels.shape[1] > 300  # a large frame
+    assert pixels.std() > 10 and len(np.unique(pixels.reshape(-1, 3), axis=0)) > 50  # a picture, not a blank
+    assert page.is_hidden("#observation")
+    page.keyboard.press("o")
+    assert page.is_visible("#observation")
+
+    # Space pauses: the step counter stops, and the training thread waits
+    page.keyboard.press(" ")
+    wait_for_text(page, "status", "paused")
+    step = int(text(page, "step"))
+    taken = int(page.get_attribute("#action", "data-action"))
+    observation = json.loads(page.get_attribute("#observation", "data-values"))
+    at = model.num_timesteps
+    time.sleep(0.5)
+    assert int(text(page, "step")) == step and model.num_timesteps == at
+
+    # Keys and buttons label the step on screen (reaction_time=0)
+    other = (taken + 1) % 5
+    presses = [
+        (lambda: page.keyboard.press("ArrowRight"), 1),
+        (lambda: page.keyboard.press("b"), 2),
+        (lambda: page.keyboard.press(str(other)), 4),  # advice: two labels
+        (lambda: page.click("#button-wrong"), 5),
+        (lambda: page.click(f"#button-advice-{taken}"), 6),  # advice for the action taken: one label
+        (lambda: page.keyboard.press("ArrowLeft"), 7),
+        (lambda: page.keyboard.press("g"), 8),
+    ]
+    for press, labels in presses:
+        press()
+        wait_for_text(page, "labels", str(labels))
+    # (SB3PS_SCREENSHOT=docs/teach_page.png makes the screenshot of the README)
+    page.screenshot(path=str(tmp_path / "teach_page.png"))
+    if os.environ.get("SB3PS_SCREENSHOT"):
+        shutil.copy(tmp_path / "teach_page.png", os.environ["SB3PS_SCREENSHOT"])
+    buffer = model.feedback_buffer
+    assert len(buffer) == 8
+    assert buffer.timesteps[:8].tolist() == [step] * 8
+    assert buffer.actions[:8].tolist() == [taken, taken, other, taken, taken, taken, taken, taken]
+    assert buffer.labels[:8].ravel().tolist() == [1, 0, 1, 0, 0, 1, 0, 1]
+    assert {buffer.trainer_of(index) for index in range(8)} == {"carol"}
+    np.testing.assert_allclose(buffer.observations[:8], np.tile(observation, (8, 1)), rtol=1e-6)  # the step shown
+    records = list(FeedbackLog(log).records())
+    assert [r["kind"] for r in records] == ["critique"] * 2 + ["advice"] * 2 + ["critique", "advice", "critique", "critique"]
+    assert all(r["timestep"] == step and r["trainer"] == "carol" and r["env_index"] == 0 for r in records)
+    assert all(r["pressed_at"] >= r["shown_at"] > 1e9 for r in records)
+
+    # A bad message on a websocket of the page's origin is answered and counted; training goes on
+    reply = page.evaluate(
+        """() => new Promise((resolve) => {
+            const socket = new WebSocket(`ws://${location.host}/ws${location.search}`);
+            socket.onmessage = (event) => { const m = JSON.parse(event.data); if (m.type === "error") resolve(m.message); };
+            socket.onopen = () => socket.send('{"type": "label", "step": "x"}');
+        })"""
+    )
+    assert "step must be an integer" in reply
+    assert callback.server.rejected_messages == 1
+    assert len(model.feedback_buffer) == 8
+
+    # The pause button resumes; "+" makes it faster
+    page.click("#button-pause")
+    wait_for_text(page, "status", "connected")
+    wait_until_step_passes(page, step)
+    fps = float(text(page, "fps"))
+    for _ in range(3):
+        page.keyboard.press("+")
+    page.wait_for_function("(fps) => Number(document.getElementById('fps').textContent) > fps * 3", arg=fps)
+
+    # After feedback_stop: the page says so, shows progress; at the end of learn() the server is gone
+    wait_for_text(page, "status", "feedback finished", timeout=40_000)
+    port = callback.server.port
+    training.join()
+    wait_for_text(page, "status", "training ended")
+    assert int(text(page, "episodes")) >= 8  # 400 steps of 50-step episodes
+    assert port_is_closed(port) and not server_threads()
+    assert model.logger.name_to_value["feedback/rejected_messages"] == 1  # (recorded at the end of training)
