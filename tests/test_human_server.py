@@ -260,7 +260,8 @@ def test_the_host_warning_and_bad_parameters():
 
 
 def test_an_env_that_does_not_render_is_refused_before_training():
-    env = make_vec_env("CartPole-v1", n_envs=1, seed=0)  # render_mode=None
+    # (make_vec_env makes rgb_array environments unless told otherwise)
+    env = make_vec_env("DiscreteSparseReacher-v0", n_envs=1, seed=0, env_kwargs={"render_mode": None})
     model = PolicyShapingDQN("MlpPolicy", env, learning_starts=30, buffer_size=1000, seed=0)
     with pytest.raises(ValueError, match="render_mode='rgb_array'"):
         model.learn(100, callback=HumanFeedbackCallback(wait_for_viewer=False))
@@ -294,7 +295,7 @@ def test_without_a_page_nothing_is_rendered_and_the_server_stops(tmp_path):
     started = time.perf_counter()
     model.learn(300, callback=[counter, callback])
     assert time.perf_counter() - started < 20  # not paced at 5 frames a second: nobody watches
-    assert counter.renders == 1  # the check before training, no frame
+    assert counter.renders == 0  # no frame
     assert callback.server is None and not server_threads()
     assert len(model.feedback_buffer) == 0 and (tmp_path / "log.jsonl").read_text() == ""
     # The feedback network's training knows the callback's feedback_stop

@@ -149,6 +149,7 @@ class HumanFeedbackCallback(LabelingCallback):
         self._last_frame: dict[str, Any] | None = None
         self._announced_wait = False
         self._announced_finish = False
+        self._logged_rejected = 0
         self._learn_frame: types.FrameType | None = None
         self._training_thread: int | None = None
 
@@ -177,13 +178,6 @@ class HumanFeedbackCallback(LabelingCallback):
                 f"(it has render_mode={render_mode!r}): make it with gym.make(env_id, render_mode='rgb_array') or "
                 f"make_vec_env(env_id, env_kwargs={{'render_mode': 'rgb_array'}})"
             )
-        try:
-            check_frame(self._render())
-        except Exception as error:
-            raise ValueError(
-                f"HumanFeedbackCallback: environment 0 (render_mode='rgb_array') cannot render: {error} "
-                "(MuJoCo without a display needs MUJOCO_GL=egl or osmesa)"
-            ) from error
         n_actions = int(self.learner.feedback_buffer.action_space.n)
         try:
             names = env.get_attr("action_names", indices=0)[0]
@@ -191,8 +185,15 @@ class HumanFeedbackCallback(LabelingCallback):
             names = None
         self.action_names = action_labels(names, n_actions)
 
-    def _render(self) -> Any:
-        return self.training_env.env_method("render", indices=0)[0]
+    def _render(self) -> np.ndarray:
+        # Only while a page watches: without one, training pays nothing for rendering (not even MuJoCo's context)
+        try:
+            return check_frame(self.training_env.env_method("render", indices=0)[0])
+        except Exception as error:
+            raise RuntimeError(
+                f"HumanFeedbackCallback: environment 0 (render_mode='rgb_array') cannot render: {error} "
+                "(MuJoCo without a display needs MUJOCO_GL=egl or osmesa)"
+            ) from error
 
     def _on_training_start(self) -> None:
         self._shutdown()  # a server left by an earlier learn() that failed
@@ -296,7 +297,9 @@ class HumanFeedbackCallback(LabelingCallback):
             if server.n_viewers > 0 and time.perf_counter() - self._last_progress >= self.progress_interval:
                 self._last_progress = time.perf_counter()
                 self._send_frame(self.num_timesteps - self.training_env.num_envs, feedback=False)
-        self.logger.record("feedback/rejected_messages", server.rejected_messages)
+        if server.rejected_messages != self._logged_rejected:  # (recorded when it changes: a step costs less)
+            self._logged_rejected = server.rejected_messages
+            self.logger.record("feedback/rejected_messages", server.rejected_messages)
         return True
 
     def _wait(self, until: float | None = None) -> None:
