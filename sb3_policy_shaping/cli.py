@@ -5,6 +5,8 @@ sb3-policy-shaping: the paper's experiments from the command line.
     sb3-policy-shaping sweep --scale demo --output runs/demo          # run it again to resume
     sb3-policy-shaping report --output runs/demo
     sb3-policy-shaping train-oracle --steps 200000                    # the options of teachers/train_oracle.py
+    sb3-policy-shaping teach --env DiscreteSparseReacher-v0 --steps 20000 --feedback-steps 3000   # you teach, in a browser
+    sb3-policy-shaping replay-feedback my_feedback.jsonl              # what a recorded teaching holds
 
 (also ``python -m sb3_policy_shaping ...``). ``<command> --help`` explains every option.
 """
@@ -129,6 +131,111 @@ def _print_report(written: dict[str, Any]) -> None:
     print("Written: " + ", ".join(written["files"]))
 
 
+#: The algorithms a person can teach (keys of ``algorithm_registry``)
+TEACHABLE = ("dps", "tamer", "ps_qrdqn")
+
+
+def _human_extra() -> Any:
+    try:
+        from sb3_policy_shaping import human
+    except ImportError as error:
+        raise SystemExit(f"this command needs the human extra: pip install 'sb3-policy-shaping[human]' ({error})") from error
+    return human
+
+
+def command_teach(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+    import numpy as np
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_policy_shaping.common.monitoring import RewardCurveCallback
+
+    human = _human_extra()
+    registry = algorithm_registry()
+    algorithm = registry[args.algorithm][1]
+    try:
+        env = Monitor(gym.make(args.env, render_mode="rgb_array"))
+    except gym.error.Error as error:
+        raise SystemExit(f"--env: cannot make {args.env!r} with render_mode='rgb_array': {error}") from error
+    try:
+        callback = human.HumanFeedbackCallback(
+            host=args.host,
+            port=args.port,
+            fps=args.fps,
+            feedback_stop=args.feedback_steps,
+            reaction_time=args.reaction_time,
+            wait_for_viewer=not args.no_wait,
+            feedback_log=args.feedback_log,
+            trainer=args.trainer,
+            verbose=1,
+        )
+        kwargs: dict[str, Any] = dict(feedback_stop=args.feedback_steps, seed=args.seed, verbose=0)
+        if args.consistency is not None:
+            kwargs["consistency"] = args.consistency
+        model = algorithm("MlpPolicy", env, **kwargs)
+    except (ValueError, TypeError) as error:
+        raise SystemExit(f"teach: {error}") from error
+    curve = RewardCurveCallback()
+    print(
+        f"{registry[args.algorithm][0]} on {args.env}: {args.steps} steps, "
+        f"you give feedback during the first {args.feedback_steps}"
+    )
+    try:
+        model.learn(args.steps, callback=[callback, curve])
+    except KeyboardInterrupt:
+        print("Interrupted: the model is saved as it is, the labels given so far are in the log")
+    if args.save is not None:
+        model.save(args.save)
+        print(f"Model saved to {args.save}")
+    labels = len(model.feedback_buffer)
+    where = f", recorded in {args.feedback_log}" if args.feedback_log else ""
+    print(f"{labels} labels given{where}")
+    returns = np.asarray(env.get_episode_rewards(), dtype=float)
+    print(f"{len(curve.rewards)} steps, {len(returns)} episodes, cumulative reward {curve.rewards.sum():.0f}")
+    if len(returns):
+        quarters = np.array_split(returns, min(4, len(returns)))
+        print("mean episode return by quarter of training: " + ", ".join(f"{part.mean():.2f}" for part in quarters))
+    return 0
+
+
+def command_replay_feedback(args: argparse.Namespace) -> int:
+    human = _human_extra()
+    try:
+        log = human.FeedbackLog(args.log)
+        summary = log.summary()
+    except (FileNotFoundError, ValueError) as error:
+        raise SystemExit(f"replay-feedback: {error}") from error
+    print(f"{args.log}: {summary['labels']} labels ({summary['advice']} of them advice)")
+    if summary["labels"]:
+        first, last = summary["timesteps"]
+        print(f"  time steps {first} to {last}, positive rate {summary['positive_rate']:.2f}")
+        print(f"  labels per minute: {summary['labels_per_minute']:.1f}")
+        print("  trainers: " + ", ".join(f"{name} ({count})" for name, count in summary["trainers"].items()))
+    reaction = summary["reaction_times"]
+    if not reaction:
+        print("  no reaction times (the labels have no display and key-press times)")
+        return 0
+    import numpy as np
+
+    print(f"  reaction time: median {np.median(reaction):.2f} s (from display to key press)")
+    histogram = args.histogram or pathlib.Path(args.log).with_suffix(".reaction_times.png")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(6, 3.5))
+    axes.hist(reaction, bins=30, color="#3b6ea5")
+    axes.set_xlabel("seconds from the frame shown to the key press")
+    axes.set_ylabel("labels")
+    axes.set_title(f"Reaction times ({len(reaction)} labels)")
+    figure.tight_layout()
+    figure.savefig(histogram, dpi=100)
+    plt.close(figure)
+    print(f"  reaction-time histogram: {histogram}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sb3-policy-shaping",
@@ -193,6 +300,35 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--output", type=pathlib.Path, default=pathlib.Path("runs/sweep"), help="the sweep's folder")
     report.add_argument("--report-dir", type=pathlib.Path, default=None, help="where to write (default: <output>/report)")
     report.set_defaults(handler=command_report)
+
+    teach = commands.add_parser(
+        "teach",
+        help="you teach an agent from a web browser (the human extra)",
+        description="Train an agent while you label its actions in a web page (keys: right/g = right, left/b = wrong, "
+        "digits = the right action, space = pause, +/- = speed). Prints the page's address with its access token.",
+    )
+    teach.add_argument(
+        "--env", default="DiscreteSparseReacher-v0", help="a Gymnasium env id with discrete actions that renders rgb_array"
+    )
+    teach.add_argument("--algorithm", choices=list(TEACHABLE), default="dps", help="dps, tamer (DQN-TAMER) or ps_qrdqn")
+    teach.add_argument("--steps", type=int, default=20_000, help="training steps (default: 20000)")
+    teach.add_argument("--feedback-steps", type=int, default=3000, help="steps during which you give feedback (default: 3000)")
+    teach.add_argument("--fps", type=float, default=10.0, help="steps shown per second while you teach (default: 10)")
+    teach.add_argument("--reaction-time", type=float, default=0.2, help="seconds from what you saw to your key press (0.2)")
+    teach.add_argument("--consistency", type=float, default=None, help="C: how often you think you are right (DPS; default 1)")
+    teach.add_argument("--trainer", default="anonymous", help="your name in the recorded labels")
+    teach.add_argument("--seed", type=int, default=0, help="seed of the agent (default: 0)")
+    teach.add_argument("--save", default=None, help="save the trained model there")
+    teach.add_argument("--feedback-log", default=None, help="record every label there (JSON lines)")
+    teach.add_argument("--host", default="127.0.0.1", help="the page's address (default: 127.0.0.1, this machine only)")
+    teach.add_argument("--port", type=int, default=0, help="the page's port (default: a free one)")
+    teach.add_argument("--no-wait", action="store_true", help="start training without waiting for the page")
+    teach.set_defaults(handler=command_teach)
+
+    replay = commands.add_parser("replay-feedback", help="the summary of a recorded teaching (a feedback log)")
+    replay.add_argument("log", type=pathlib.Path, help="the feedback log (JSON lines)")
+    replay.add_argument("--histogram", type=pathlib.Path, default=None, help="where to write the reaction-time histogram PNG")
+    replay.set_defaults(handler=command_replay_feedback)
 
     return parser
 

@@ -119,3 +119,20 @@ def test_bad_records_and_paths(tmp_path):
         make_record(0, 0, 1, np.zeros(3), kind="praise")
     with pytest.raises(FileNotFoundError, match="path: no feedback log"):
         FeedbackLog(tmp_path / "missing.jsonl")
+
+
+def test_replay_feedback_command(tmp_path, capsys):
+    from sb3_policy_shaping.cli import main
+
+    path = write_log(tmp_path / "log.jsonl")
+    histogram = tmp_path / "reaction.png"
+    assert main(["replay-feedback", str(path), "--histogram", str(histogram)]) == 0
+    out = capsys.readouterr().out
+    assert "6 labels (1 of them advice)" in out and "positive rate 0.50" in out
+    assert "labels per minute: 36.0" in out and "ann (4), bob (2)" in out and "median 0.25 s" in out
+    import matplotlib.image
+
+    image = matplotlib.image.imread(histogram)
+    assert image.shape[0] > 100 and image.std() > 0.01  # a drawn figure, not a blank one
+    with pytest.raises(SystemExit, match="no feedback log"):
+        main(["replay-feedback", str(tmp_path / "missing.jsonl")])

@@ -219,7 +219,7 @@ class HumanFeedbackCallback(LabelingCallback):
         )
         server.start()
         self.server = server
-        print(f"HumanFeedbackCallback: open {server.url} in a browser to teach the agent", flush=True)
+        print(f"Open {server.url} in a browser to teach the agent", flush=True)
 
     def _find_learn_frame(self) -> None:
         """Note the frame of the ``learn()`` that runs this callback: when it is gone, the server stops."""
