@@ -263,3 +263,19 @@ def test_loading_a_feedback_buffer_takes_its_statistics(tmp_path):
     model.train_feedback(1)
     labelled = model.feedback_buffer.observations[: len(model.feedback_buffer)].astype(np.float64)
     assert np.allclose(model.policy.feedback_net.observation_normalizer.mean.numpy(), labelled.mean(axis=0), atol=1e-5)
+
+
+def test_saved_files_get_the_usual_permissions(tmp_path):
+    """Atomic writes go through a private temporary file: the file written has the permissions of a plain write."""
+    import stat
+
+    umask = os.umask(0o022)
+    try:
+        model = BoltzmannDQN("MlpPolicy", "CartPole-v1", **SMALL)
+        model.save(tmp_path / "model.zip")
+        assert stat.S_IMODE((tmp_path / "model.zip").stat().st_mode) == 0o644
+        os.chmod(tmp_path / "model.zip", 0o640)  # a file saved again keeps its own mode
+        model.save(tmp_path / "model.zip")
+        assert stat.S_IMODE((tmp_path / "model.zip").stat().st_mode) == 0o640
+    finally:
+        os.umask(umask)

@@ -32,8 +32,20 @@ def atomic_write(
             write(file)
         with open(tmp_name, "rb") as written:
             os.fsync(written.fileno())
+        # The temporary file is private (0600): give it the permissions of the file it replaces, else the usual ones
+        os.chmod(tmp_name, _permissions(path))
         os.replace(tmp_name, path)
     except BaseException:
         if os.path.exists(tmp_name):
             os.unlink(tmp_name)
         raise
+
+
+def _permissions(path: pathlib.Path) -> int:
+    """The mode of ``path`` if it exists, else that of a file the process creates (0666 less the umask)."""
+    try:
+        return path.stat().st_mode & 0o7777
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
