@@ -118,3 +118,33 @@ def test_shipped_configs(tmp_path, algo):
     # The default configuration file is found without -conf
     zoo_main(["train", "--algo", algo, "--env", "CartPole-v1", "-n", "100", "-f", str(tmp_path), "--eval-freq", "-1"])
     assert (tmp_path / algo / "CartPole-v1_1" / "CartPole-v1.zip").exists()
+
+
+def test_the_teaching_page_named_in_yaml(tmp_path, capsys):
+    """HumanFeedbackCallback under ``callback:`` in an rl-zoo3 YAML file, as TeacherFeedbackCallback would be."""
+    config = tmp_path / "config.yml"
+    config.write_text(
+        "\n".join(
+            [
+                "DiscreteSparseReacher-v0:",
+                "  n_timesteps: 200",
+                "  policy: 'MlpPolicy'",
+                "  learning_starts: 50",
+                "  buffer_size: 1000",
+                "  callback:",
+                "    - sb3_policy_shaping.human.HumanFeedbackCallback:",
+                "        wait_for_viewer: false",
+                "        feedback_stop: 100",
+                "        trainer: 'zoo'",
+            ]
+        )
+        + "\n"
+    )
+    logs = tmp_path / "logs"
+    zoo_main(
+        ["train", "--algo", "ps_dqn", "--env", "DiscreteSparseReacher-v0", "-f", str(logs), "-conf", str(config)]
+        + ["--seed", "0", "--eval-freq", "-1", "--env-kwargs", "render_mode:'rgb_array'"]
+    )
+    assert "Open http://127.0.0.1:" in capsys.readouterr().out  # the page was served (nobody came)
+    model = zoo_algorithms()["ps_dqn"].load(logs / "ps_dqn" / "DiscreteSparseReacher-v0_1" / "DiscreteSparseReacher-v0.zip")
+    assert model.num_timesteps == 200
