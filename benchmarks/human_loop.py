@@ -30,17 +30,6 @@ from scipy import stats
 from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
 from sb3_policy_shaping.common.monitoring import RewardCurveCallback, area_under_curve
 
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
-
 #: What the page's script is asked at each poll: the step shown, the action taken and the observation it was taken in
 READ_PAGE = """() => {
   const action = document.getElementById("action").dataset.action;
@@ -92,6 +81,7 @@ def taught_through_the_page(seed: int, args: argparse.Namespace) -> dict:
     from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_policy_shaping.human import HumanFeedbackCallback
+    from sb3_policy_shaping.human.browser import launch_chromium
     from sb3_policy_shaping.teachers import load_reacher_oracle
 
     env = make_vec_env(SPARSE_REACHER_ID, n_envs=1, seed=seed, env_kwargs={"render_mode": "rgb_array"})
@@ -118,7 +108,7 @@ def taught_through_the_page(seed: int, args: argparse.Namespace) -> dict:
     while callback.url is None and thread.is_alive():
         time.sleep(0.02)
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=args.chromium, args=CHROMIUM_ARGS)
+        browser = launch_chromium(playwright, args.chromium)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(callback.url)
         page.keyboard.press("o")  # the observation panel

@@ -15,7 +15,7 @@ from sb3_policy_shaping import BoltzmannDQN, BoltzmannQRDQN, PolicyShapingDQN, P
 from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQNPolicy
 from sb3_policy_shaping.boltzmann_dqn.boltzmann_dqn import DoubleQTarget
 from sb3_policy_shaping.common import FeedbackLearner, FeedbackSettings, ShapingSettings
-from sb3_policy_shaping.common.boltzmann import UnsupportedActionSpaceError
+from sb3_policy_shaping.common.boltzmann import UnsupportedActionSpaceError, fused_adam_supported
 from sb3_policy_shaping.ps_dqn import PolicyShapingDQNPolicy
 
 FEEDBACK_ALGORITHMS = [PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN]
@@ -188,11 +188,7 @@ def test_exploration_rate_is_not_logged_the_temperature_is(tmp_path):
 
 
 def fused_supported() -> bool:
-    try:
-        th.optim.Adam([th.nn.Parameter(th.zeros(1))], fused=True)
-    except (RuntimeError, TypeError, ValueError):
-        return False
-    return True
+    return fused_adam_supported(th.device("cpu"))
 
 
 @pytest.mark.parametrize("algo", [BoltzmannDQN, BoltzmannQRDQN, PolicyShapingDQN])

@@ -13,27 +13,18 @@ from PIL import Image
 from playwright.sync_api import sync_playwright
 
 from sb3_policy_shaping.human import FeedbackLog, HumanFeedbackCallback
+from sb3_policy_shaping.human.browser import launch_chromium
 
 from .test_human_server import Training, port_is_closed, server_threads, small_model
 
 CHROMIUM = os.environ.get("SB3PS_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def browser():
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        browser = launch_chromium(playwright, CHROMIUM)
         yield browser
         browser.close()
 
@@ -166,3 +157,22 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
     assert int(text(page, "episodes")) >= 8  # 400 steps of 50-step episodes
     assert port_is_closed(port) and not server_threads()
     assert model.logger.name_to_value["feedback/rejected_messages"] == 1  # (recorded at the end of training)
+
+
+def test_a_late_key_press_labels_the_frame_shown_reaction_time_before(page, tmp_path):
+    """reaction_time = 0.5 s at 20 frames a second: a press labels the step shown about 10 frames earlier."""
+    model = small_model(feedback_stop=300)
+    log = tmp_path / "late.jsonl"
+    callback = HumanFeedbackCallback(fps=20, feedback_stop=300, reaction_time=0.5, feedback_log=log)
+    training = Training(model, callback, steps=320)
+    page.goto(training.url)
+    wait_until_step_passes(page, 20)  # more than 0.5 s of frames on screen
+    on_screen = int(text(page, "step"))
+    page.keyboard.press("g")
+    page.wait_for_function("() => document.getElementById('labels').textContent === '1'", timeout=15_000)
+    (record,) = FeedbackLog(log).records()
+    delay = record["pressed_at"] - record["shown_at"]
+    assert 0.5 <= delay < 0.5 + 0.35, delay  # the frame shown 0.5 s before the press (frames come every 0.05 s)
+    assert record["timestep"] <= on_screen - 4, (record["timestep"], on_screen)  # not the frame on screen
+    assert model.feedback_buffer.timesteps[0] == record["timestep"]
+    training.join()

@@ -13,6 +13,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecFrameStack, VecNormalize
 
 from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, BoltzmannQRDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
+from sb3_policy_shaping.common.boltzmann import fused_adam_supported
 from sb3_policy_shaping.common.feedback import FeedbackMixin
 
 from .conftest import first_action_teacher
@@ -247,20 +248,12 @@ def test_qrdqn_q_values_are_the_mean_of_the_quantiles():
     assert np.allclose(model.policy.q_values_numpy(obs), quantiles.mean(dim=1).numpy(), atol=1e-5)
 
 
-def _fused_adam_supported() -> bool:
-    try:
-        th.optim.Adam([th.nn.Parameter(th.zeros(1))], fused=True)
-    except (RuntimeError, TypeError, ValueError):
-        return False
-    return True
-
-
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_default_adam_is_fused_unless_chosen(algo):
     model = algo("MlpPolicy", "CartPole-v1", **algo_kwargs(algo))
     optimizer = model.policy.optimizer
     assert isinstance(optimizer, th.optim.Adam)
-    assert bool(optimizer.defaults["fused"]) == _fused_adam_supported()
+    assert bool(optimizer.defaults["fused"]) == fused_adam_supported(th.device("cpu"))
     # The optimizer still covers exactly the online network's parameters, with the learning rate
     q_params = {id(p) for group in optimizer.param_groups for p in group["params"]}
     online = model.policy.quantile_net if issubclass(algo, BoltzmannQRDQN) else model.policy.q_net
