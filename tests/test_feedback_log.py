@@ -136,3 +136,20 @@ def test_replay_feedback_command(tmp_path, capsys):
     assert image.shape[0] > 100 and image.std() > 0.01  # a drawn figure, not a blank one
     with pytest.raises(SystemExit, match="no feedback log"):
         main(["replay-feedback", str(tmp_path / "missing.jsonl")])
+
+
+def test_a_log_cut_off_by_a_crash_is_continued_on_a_line_of_its_own(tmp_path):
+    path = write_log(tmp_path / "log.jsonl", n=3)
+    complete = path.read_bytes()
+    with path.open("ab") as file:
+        file.write(b'{"timestep":99,"env_index":0,"act')  # the crash: a record half written
+    with FeedbackLogWriter(path) as writer:
+        assert path.read_bytes() == complete  # the partial line is gone (it never held a complete record)
+        writer.write(make_record(timestep=50, action=1, label=1, observation=np.zeros(3)))
+    records = list(FeedbackLog(path).records())
+    assert [r["timestep"] for r in records] == [10, 11, 12, 50]
+    # A file holding only a partial line, and an empty one
+    for content, expected in ((b'{"timest', b""), (b"", b"")):
+        path.write_bytes(content)
+        FeedbackLogWriter(path).close()
+        assert path.read_bytes() == expected

@@ -82,7 +82,9 @@ def make_record(
 class FeedbackLogWriter:
     """
     Appends records to a JSON-lines file, one line per label, each flushed and synced to disk as it is written
-    (a crash or a Ctrl-C loses no label already written; an existing log is continued, never truncated).
+    (a crash or a Ctrl-C loses no label already written; an existing log is continued). If the existing log's
+    last line was cut off (a crash while it was being written: it does not end in a newline), that partial line,
+    which never held a complete record, is removed first, so that the next record starts a line of its own.
     Safe to call from several threads.
 
     :param path: the log file (its folder is created)
@@ -92,12 +94,40 @@ class FeedbackLogWriter:
         self.path = pathlib.Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
-        self._file = self.path.open("a", encoding="utf-8")
+        self._file = self.path.open("a+b")
+        try:
+            self._drop_partial_last_line()
+        except BaseException:
+            self._file.close()
+            raise
         self.n_written = 0
+
+    def _drop_partial_last_line(self) -> None:
+        size = self._file.seek(0, os.SEEK_END)
+        if size == 0:
+            return
+        self._file.seek(size - 1)
+        if self._file.read(1) == b"\n":
+            return
+        # Back to the end of the last complete line (or the start of the file)
+        end, chunk = size, 65536
+        while end > 0:
+            start = max(0, end - chunk)
+            self._file.seek(start)
+            newline = self._file.read(end - start).rfind(b"\n")
+            if newline >= 0:
+                self._file.truncate(start + newline + 1)
+                break
+            end = start
+        else:
+            self._file.truncate(0)
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.seek(0, os.SEEK_END)
 
     def write(self, record: dict[str, Any]) -> None:
         """Append one record (as made by ``make_record``)."""
-        line = json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n"
+        line = (json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n").encode("utf-8")
         with self._lock:
             self._file.write(line)
             self._file.flush()
