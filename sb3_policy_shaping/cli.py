@@ -174,19 +174,24 @@ def command_teach(args: argparse.Namespace) -> int:
             kwargs["consistency"] = args.consistency
         model = algorithm("MlpPolicy", env, **kwargs)
     except (ValueError, TypeError) as error:
-        raise SystemExit(f"teach: {error}") from error
+        raise SystemExit(f"teach: {error}") from error  # (a bad --trainer is named: "trainer must be ...")
     curve = RewardCurveCallback()
     print(
         f"{registry[args.algorithm][0]} on {args.env}: {args.steps} steps, "
         f"you give feedback during the first {args.feedback_steps}"
     )
+    failure: BaseException | None = None
     try:
         model.learn(args.steps, callback=[callback, curve])
     except KeyboardInterrupt:
         print("Interrupted: the model is saved as it is, the labels given so far are in the log")
-    if args.save is not None:
-        model.save(args.save)
-        print(f"Model saved to {args.save}")
+    except Exception as error:  # (the model trained so far and the summary are not lost)
+        failure = error
+    finally:
+        # Saved whatever happened (also on an error), unless training never started
+        if args.save is not None and model.num_timesteps > 0:
+            model.save(args.save)
+            print(f"Model saved to {args.save}")
     labels = len(model.feedback_buffer)
     where = f", recorded in {args.feedback_log}" if args.feedback_log else ""
     print(f"{labels} labels given{where}")
@@ -195,6 +200,10 @@ def command_teach(args: argparse.Namespace) -> int:
     if len(returns):
         quarters = np.array_split(returns, min(4, len(returns)))
         print("mean episode return by quarter of training: " + ", ".join(f"{part.mean():.2f}" for part in quarters))
+    if isinstance(failure, OSError) and model.num_timesteps == 0:  # (the server could not listen: a busy --port)
+        raise SystemExit(f"teach: {failure} (--port)") from failure
+    if failure is not None:
+        raise failure
     return 0
 
 

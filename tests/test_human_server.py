@@ -1,6 +1,8 @@
 """The web server of HumanFeedbackCallback without a browser: the token, the Origin, the messages, the rate limit,
 and the callback's life (a server per learn(), stopped when it ends or fails)."""
 
+import base64
+import contextlib
 import json
 import os
 import socket
@@ -10,6 +12,7 @@ import urllib.error
 import urllib.request
 import warnings
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.callbacks import BaseCallback
@@ -20,7 +23,7 @@ from websockets.sync.client import connect
 from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.common.callbacks import FeedbackTrainingCallback, find_callback
 from sb3_policy_shaping.human import FeedbackLog, FeedbackServer, HumanFeedbackCallback, MessageError, parse_message
-from sb3_policy_shaping.human.server import MAX_MESSAGE_BYTES, RateLimiter, action_labels
+from sb3_policy_shaping.human.server import FRAME, MAX_MESSAGE_BYTES, RateLimiter, _Connection, action_labels
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -82,8 +85,9 @@ def small_model(algorithm=PolicyShapingDQN, **kwargs):
 class Training:
     """``model.learn(steps, callback)`` in a thread; ``url`` once the server runs."""
 
-    def __init__(self, model, callback: HumanFeedbackCallback, steps: int) -> None:
+    def __init__(self, model, callback: HumanFeedbackCallback, steps: int, others=()) -> None:
         self.model, self.callback, self.error = model, callback, None
+        self.callbacks = [callback, *others] if others else callback
         self.thread = threading.Thread(target=self._learn, args=(steps,), daemon=True)
         self.thread.start()
         deadline = time.monotonic() + 30
@@ -95,7 +99,7 @@ class Training:
 
     def _learn(self, steps: int) -> None:
         try:
-            self.model.learn(steps, callback=self.callback)
+            self.model.learn(steps, callback=self.callbacks)
         except BaseException as error:
             self.error = error
 
@@ -217,19 +221,24 @@ def test_bad_messages_over_the_socket_are_answered_and_counted(server):
 
 
 def test_key_presses_are_rate_limited():
-    server = FeedbackServer(n_actions=5, max_presses_per_second=5.0)
+    server = FeedbackServer(n_actions=5, max_presses_per_second=1.0)  # a burst of 2, then one a second
     server.start()
     try:
         server.remember_sent(0, 1)
-        with connect(ws_url(server), origin=origin(server)) as websocket:
+        started = time.monotonic()
+        # (close_timeout: the client, which reads no more, does not see the server's closing frame behind the errors)
+        with connect(ws_url(server), origin=origin(server), close_timeout=1) as websocket:
             for _ in range(40):
                 websocket.send(json.dumps({"type": "label", "step": 0, "label": 1, "action": 1}))
-            errors = [receive(websocket, "error")["message"] for _ in range(40 - 11)]  # a burst of 10, maybe one more
-        assert all("too many key presses" in message for message in errors)
+            assert "too many key presses" in receive(websocket, "error")["message"]
+            deadline = time.monotonic() + 5
+            while server.rejected_messages + server.events.qsize() < 41 and time.monotonic() < deadline:
+                time.sleep(0.01)  # (every message handled: "connected", then the 40)
+            elapsed = time.monotonic() - started
         labels = 0
         while not server.events.empty():
             labels += type(server.events.get()).__name__ == "LabelEvent"
-        assert 10 <= labels <= 11
+        assert 2 <= labels <= 2 + int(elapsed) + 1, (labels, elapsed)
         assert server.rejected_messages == 40 - labels
     finally:
         server.stop()
@@ -291,11 +300,11 @@ class CountRenders(BaseCallback):
 def test_without_a_page_nothing_is_rendered_and_the_server_stops(tmp_path):
     model = small_model(feedback_stop=100)
     counter = CountRenders()
-    callback = HumanFeedbackCallback(wait_for_viewer=False, feedback_stop=100, fps=5, feedback_log=tmp_path / "log.jsonl")
+    callback = HumanFeedbackCallback(wait_for_viewer=False, feedback_stop=100, fps=1, feedback_log=tmp_path / "log.jsonl")
     started = time.perf_counter()
     model.learn(300, callback=[counter, callback])
-    assert time.perf_counter() - started < 20  # not paced at 5 frames a second: nobody watches
-    assert counter.renders == 0  # no frame
+    assert time.perf_counter() - started < 100 / 1 / 4  # not paced at 1 frame a second (100 s): nobody watches
+    assert counter.renders == 1  # only the check when training starts: no frame
     assert callback.server is None and not server_threads()
     assert len(model.feedback_buffer) == 0 and (tmp_path / "log.jsonl").read_text() == ""
     # The feedback network's training knows the callback's feedback_stop
@@ -327,6 +336,7 @@ def test_a_failing_learn_stops_the_server_and_a_second_learn_starts_another():
     while server_threads() and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not server_threads() and port_is_closed(ports[0])
+    assert callback.url is None and callback._learn_frame is None  # no dead address, the finished learn() let go
     model.learn(100, callback=[callback, NotePort()], reset_num_timesteps=False)
     assert len(ports) == 2 and callback.server is None and not server_threads()
     assert port_is_closed(ports[1])
@@ -359,7 +369,7 @@ def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
         websocket.send(json.dumps({"type": "advice", "step": step, "action": advice}))
         assert receive(websocket, "ack")["actions"] == [advice, action]
         websocket.send(json.dumps({"type": "label", "step": old["step"], "label": 1, "action": old["action"]}))
-        assert "label refused" in receive(websocket, "error")["message"]
+        assert "label refused" in receive(websocket, "error")["message"]  # (by the ring, or by the server if older)
         websocket.send(json.dumps({"type": "label", "step": 10**6, "label": 1, "action": 0}))
         assert "not shown" in receive(websocket, "error")["message"]
         time.sleep(0.3)
@@ -389,5 +399,177 @@ def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
     assert records[0]["pressed_at"] == 3.0 and records[0]["connection"] == 1
     np.testing.assert_allclose(records[0]["observation"], buffer.observations[0], rtol=1e-6)
     np.testing.assert_allclose(labelled["observation"], buffer.observations[0], rtol=1e-6)  # the step shown
-    assert callback.refused_labels == 1 and server.rejected_messages == 2
+    assert callback.refused_labels + server.rejected_messages == 3  # the old step, the step never sent, "{bad"
     assert not server_threads() and port_is_closed(server.port)
+
+
+# --- review findings: shutdown, floods, names, origins, frames, ports, a dead server ---------------------------------
+
+
+def silent_page(port: int, token: str) -> socket.socket:
+    """A websocket client that finishes its handshake and then never reads (a tiny receive buffer)."""
+    sock = socket.socket()
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sock.connect(("127.0.0.1", port))
+    key = base64.b64encode(os.urandom(16)).decode()
+    sock.sendall(
+        f"GET /ws?token={token} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+        f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\nOrigin: http://127.0.0.1:{port}\r\n\r\n".encode()
+    )
+    return sock
+
+
+class LastStep(BaseCallback):
+    """When the first and the last step were taken."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.first = self.at = None
+
+    def _on_step(self) -> bool:
+        self.at = time.perf_counter()
+        self.first = self.first or self.at
+        return True
+
+
+def test_a_page_that_stops_reading_and_a_silent_connection_do_not_hold_up_the_end_of_training():
+    model = small_model(feedback_stop=150)
+    callback, last = HumanFeedbackCallback(fps=150, feedback_stop=150, wait_for_viewer=True), LastStep()
+    thread = threading.Thread(target=lambda: model.learn(200, callback=[callback, last]), daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while callback.url is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    server = callback.server
+    bare = socket.create_connection(("127.0.0.1", server.port))  # a TCP connection that sends nothing
+    stuck = silent_page(server.port, server.token)  # a page that never reads: frames pile up until it is cut off
+    try:
+        thread.join(30)
+        assert not thread.is_alive(), "training did not end"
+        assert time.perf_counter() - last.at < 3.0  # (10 s and a RuntimeError out of learn() before)
+        assert model.num_timesteps == 200 and callback.server is None and callback.url is None
+        assert not server_threads() and port_is_closed(server.port)
+    finally:
+        bare.close()
+        stuck.close()
+
+
+def test_a_flood_of_control_messages_is_refused_and_training_keeps_its_pace():
+    model = small_model(feedback_stop=100)
+    callback, last = HumanFeedbackCallback(fps=50, feedback_stop=100), LastStep()
+    training = Training(model, callback, steps=100, others=[last])
+    server = training.server
+    with connect(ws_url(server), origin=origin(server)) as websocket:
+        for _ in range(2000):
+            websocket.send('{"type": "resume"}')
+        with contextlib.suppress(Exception):
+            for _ in websocket:  # (read until the end of training)
+                pass
+    training.join()
+    assert server.rejected_messages >= 2000 - 40  # a burst of 10 controls, then 5 a second
+    assert 99 / 50 - 0.05 <= last.at - last.first <= 100 / 50 + 4  # paced at 50 frames a second, not stalled
+
+
+def test_a_trainer_name_the_page_would_refuse_is_refused_at_once():
+    for make in (lambda name: HumanFeedbackCallback(trainer=name), lambda name: FeedbackServer(5, trainer=name)):
+        for name in ("Dr. O'Neil", "", "a/b", "x" * 65):
+            with pytest.raises(ValueError, match=r"trainer must be .*-_\.@"):
+                make(name)
+        make("Dr. O Neil-2 @lab_1")
+
+
+def test_allowed_origins_bracket_ipv6_hosts():
+    server = FeedbackServer(5, host="fe80::1", port=8123)
+    assert server.allowed_origins(None) == {"http://[fe80::1]:8123"}
+    server = FeedbackServer(5, host="::1", port=8123)
+    assert server.allowed_origins(None) == {"http://[::1]:8123", "http://127.0.0.1:8123", "http://localhost:8123"}
+    server = FeedbackServer(5, host="::", port=8123)
+    assert "http://[::1]:8123" in server.allowed_origins("[::1]:8123")
+
+
+def test_a_frame_counts_as_sent_only_once_it_goes_to_a_page(server):
+    connection = _Connection(1, None, "t", 5.0)
+    connection.push("a", FRAME, (3, 1))
+    connection.push("b", FRAME, (4, 2))  # replaces the frame of step 3, which never goes out
+    assert [item[2] for item in connection.outgoing] == [(4, 2)]
+    server.publish_frame({"type": "frame", "step": 9}, sent=(9, 1))  # no page connected: goes nowhere
+    with connect(ws_url(server), origin=origin(server)) as websocket:
+        receive(websocket, "hello")
+        server.publish_frame({"type": "frame", "step": 5}, sent=(5, 2))
+        assert receive(websocket, "frame")["step"] == 5
+        websocket.send(json.dumps({**GOOD, "step": 9, "action": 1}))
+        assert "not shown" in receive(websocket, "error")["message"]
+        websocket.send(json.dumps(GOOD))  # step 5, action 2: shown
+        deadline = time.monotonic() + 5
+        while server.events.qsize() < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert server.rejected_messages == 1 and server.events.qsize() == 2  # "connected" and the label
+
+
+class BrokenRender(gym.Wrapper):
+    def render(self):
+        raise RuntimeError("no GL context")
+
+
+def test_an_env_that_claims_rgb_array_but_cannot_render_fails_before_training():
+    kwargs = {"render_mode": "rgb_array"}
+    env = make_vec_env("DiscreteSparseReacher-v0", n_envs=1, env_kwargs=kwargs, wrapper_class=BrokenRender)
+    model = PolicyShapingDQN("MlpPolicy", env, learning_starts=30, buffer_size=1000, seed=0)
+    with pytest.raises(RuntimeError, match=r"render_mode='rgb_array'.*cannot render: no GL context"):
+        model.learn(100, callback=HumanFeedbackCallback(wait_for_viewer=False))
+    assert model.num_timesteps == 0 and not server_threads()
+
+
+def test_a_busy_port_is_a_clear_error_and_leaves_no_log_open(tmp_path):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        callback = HumanFeedbackCallback(port=port, wait_for_viewer=False, feedback_log=tmp_path / "log.jsonl")
+        with pytest.raises(OSError, match=f"port={port} is in use"):
+            small_model().learn(50, callback=callback)
+    assert not (tmp_path / "log.jsonl").exists() and callback.log_writer is None and not server_threads()
+
+
+def test_training_waiting_for_a_page_stops_when_the_server_dies(capsys):
+    model = small_model()
+    callback = HumanFeedbackCallback(wait_for_viewer=True, feedback_stop=50)
+    training = Training(model, callback, steps=100)
+    time.sleep(0.3)  # (training waits for a page)
+    training.server.stop()
+    training.thread.join(10)
+    assert not training.thread.is_alive()
+    assert isinstance(training.error, RuntimeError) and "feedback server stopped" in str(training.error)
+    assert capsys.readouterr().out.count("token=") == 1  # the address is printed once
+    assert not server_threads()
+
+
+def test_pause_works_after_the_feedback_period():
+    model = small_model(feedback_stop=20)
+    stop = threading.Event()
+
+    class Stop(BaseCallback):
+        def _on_step(self) -> bool:
+            return not stop.is_set()
+
+    callback = HumanFeedbackCallback(fps=100, feedback_stop=20, wait_for_viewer=False)
+    training = Training(model, callback, steps=1_000_000, others=[Stop()])
+    server = training.server
+    with connect(ws_url(server), origin=origin(server)) as websocket:
+        while receive(websocket, "state")["feedback"]:
+            pass
+        websocket.send('{"type": "pause"}')
+        while not receive(websocket, "state")["paused"]:
+            pass
+        at = model.num_timesteps
+        time.sleep(0.3)
+        assert model.num_timesteps == at and at >= 20
+        websocket.send('{"type": "resume"}')
+        while receive(websocket, "state")["paused"]:
+            pass
+        deadline = time.monotonic() + 10
+        while model.num_timesteps == at and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert model.num_timesteps > at
+        stop.set()
+    training.join()

@@ -1,6 +1,7 @@
 """The teach command: an env made to render, the page's address printed, the model and the labels saved."""
 
 import re
+import socket
 import threading
 import urllib.parse
 import urllib.request
@@ -80,3 +81,17 @@ def test_teach_bad_input():
         main(["teach", "--env", "Pendulum-v1", "--steps", "10", "--no-wait"])
     with pytest.raises(SystemExit, match="fps"):
         main(["teach", "--env", "CartPole-v1", "--steps", "10", "--fps", "0"])
+
+
+def test_teach_refuses_a_trainer_name_the_page_cannot_use_and_a_busy_port(tmp_path):
+    with pytest.raises(SystemExit, match=r"trainer must be .*-_\.@.*Dr\. O'Neil"):
+        main(["teach", "--env", "CartPole-v1", "--steps", "10", "--no-wait", "--trainer", "Dr. O'Neil"])
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        log = tmp_path / "feedback.jsonl"
+        with pytest.raises(SystemExit, match=f"port={port} is in use"):
+            main(["teach", "--env", "CartPole-v1", "--steps", "10", "--no-wait", "--port", str(port),
+                  "--feedback-log", str(log)])  # fmt: skip
+    assert not log.exists()

@@ -17,7 +17,7 @@ from sb3_policy_shaping.checks import check_non_negative, check_non_negative_int
 from sb3_policy_shaping.common.callbacks import LabelingCallback
 from sb3_policy_shaping.human.feedback_log import FeedbackLogWriter, make_record
 from sb3_policy_shaping.human.rendering import check_frame, jpeg_data_url
-from sb3_policy_shaping.human.server import ControlEvent, FeedbackServer, LabelEvent, action_labels
+from sb3_policy_shaping.human.server import FRAME, ControlEvent, FeedbackServer, LabelEvent, action_labels, check_trainer
 from sb3_policy_shaping.rendering import default_offscreen_rendering
 
 #: Hosts that only this machine reaches
@@ -28,6 +28,8 @@ MAX_SPEEDUP = 4.0
 MAX_SLOWDOWN = 8.0
 #: The ring of recent steps holds at least this many seconds of frames (at the fastest pace)
 HISTORY_SECONDS = 10.0
+#: The most events from the pages handled at one training step (the rest wait for the next steps)
+MAX_EVENTS_PER_STEP = 64
 
 
 def _jsonable(observation: Any) -> Any:
@@ -62,9 +64,14 @@ class HumanFeedbackCallback(LabelingCallback):
     A key press labels the step whose frame was on screen ``reaction_time`` seconds before it, by the page's clock.
 
     Each frame shows the state right after the step's action; the labels are about (the observation the action was
-    taken in, the action). The environment must be made with ``render_mode="rgb_array"``. Frames are rendered only
-    while a page is connected. Logs ``feedback/labels``, ``feedback/human_labels``, ``feedback/refused_labels`` and
-    ``feedback/rejected_messages`` (messages from pages that were refused: malformed, too many, wrong origin).
+    taken in, the action). When the step ended an episode, the vectorized environment has already reset: its frame
+    shows the first state of the next episode, and the frame message says ``done: true`` (the page shows "episode
+    ended: new episode shown"); a label still goes to the last step of the episode that ended. The environment must
+    be made with ``render_mode="rgb_array"``: it renders once when training starts (an env that cannot render fails
+    then, with an error naming ``render_mode``), then only while a page is connected. ``Space`` pauses training at
+    any time, also after ``feedback_stop``. Logs ``feedback/labels``, ``feedback/human_labels``,
+    ``feedback/refused_labels`` and ``feedback/rejected_messages`` (messages from pages that were refused: malformed,
+    too many, wrong origin).
 
     Security: the server listens on ``host`` (this machine only, by default); every request needs the random token
     of ``url``, and the websocket an ``Origin`` of the server's own address.
@@ -78,7 +85,8 @@ class HumanFeedbackCallback(LabelingCallback):
     :param wait_for_viewer: whether the feedback period waits for a page to be connected (training blocks until
         then, and while no page is connected); otherwise training runs on, unseen, without a page
     :param feedback_log: a JSON-lines file every label is appended to (``FeedbackLogWriter``), or ``None``
-    :param trainer: the name labels are recorded under (a page may give another with ``&trainer=<name>``)
+    :param trainer: the name labels are recorded under (a page may give another with ``&trainer=<name>``): 1 to 64
+        letters, digits, spaces or ``-_.@``
     :param history: how many of the most recent steps are kept for late labels; at least 10 seconds of frames at
         the fastest pace are kept whatever the value
     :param max_presses_per_second: key presses a page may send a second (twice as many at once); more are refused
@@ -113,7 +121,7 @@ class HumanFeedbackCallback(LabelingCallback):
         self.reaction_time = check_non_negative(reaction_time, "reaction_time")
         self.wait_for_viewer = bool(wait_for_viewer)
         self.feedback_log = None if feedback_log is None else os.fspath(feedback_log)
-        self.trainer = str(trainer)
+        self.trainer = check_trainer(trainer)
         self.max_presses_per_second = check_positive(max_presses_per_second, "max_presses_per_second")
         self.progress_interval = check_positive(progress_interval, "progress_interval")
         if not 1 <= int(jpeg_quality) <= 95:
@@ -147,6 +155,7 @@ class HumanFeedbackCallback(LabelingCallback):
         self._next_frame = 0.0
         self._last_progress = -math.inf
         self._last_frame: dict[str, Any] | None = None
+        self._last_sent: tuple[int, int] | None = None
         self._announced_wait = False
         self._announced_finish = False
         self._logged_rejected = 0
@@ -156,7 +165,8 @@ class HumanFeedbackCallback(LabelingCallback):
     @property
     def url(self) -> str | None:
         """The page's address with its access token (``None`` while no server runs)."""
-        return None if self.server is None else self.server.url
+        server = self.server
+        return None if server is None or not server.running else server.url
 
     @property
     def feedback_on(self) -> bool:
@@ -186,7 +196,7 @@ class HumanFeedbackCallback(LabelingCallback):
         self.action_names = action_labels(names, n_actions)
 
     def _render(self) -> np.ndarray:
-        # Only while a page watches: without one, training pays nothing for rendering (not even MuJoCo's context)
+        # Once when training starts (the check), then only while a page watches
         try:
             return check_frame(self.training_env.env_method("render", indices=0)[0])
         except Exception as error:
@@ -198,8 +208,7 @@ class HumanFeedbackCallback(LabelingCallback):
     def _on_training_start(self) -> None:
         self._shutdown()  # a server left by an earlier learn() that failed
         self._reset_run_state()
-        if self.feedback_log is not None:
-            self.log_writer = FeedbackLogWriter(self.feedback_log)
+        self._render()  # an env that cannot render fails now, not when a page connects mid-training
         self._find_learn_frame()
         server = FeedbackServer(
             n_actions=len(self.action_names),
@@ -217,8 +226,14 @@ class HumanFeedbackCallback(LabelingCallback):
             sent_history=2 * self.history,  # more than the ring: a step gone from it is refused by the ring
             keep_alive=self._training_goes_on,
         )
-        server.start()
+        server.start()  # (an OSError naming the port if it cannot listen)
         self.server = server
+        try:
+            if self.feedback_log is not None:
+                self.log_writer = FeedbackLogWriter(self.feedback_log)
+        except BaseException:
+            self._shutdown()
+            raise
         print(f"Open {server.url} in a browser to teach the agent", flush=True)
 
     def _find_learn_frame(self) -> None:
@@ -242,6 +257,9 @@ class HumanFeedbackCallback(LabelingCallback):
             if frame is learn_frame:
                 return True
             frame = frame.f_back
+        # learn() has gone (it failed): the server stops, and nothing keeps its frame or address
+        self._learn_frame = self._training_thread = None
+        self.server = None
         writer = self.log_writer
         if writer is not None:
             writer.close()
@@ -251,15 +269,26 @@ class HumanFeedbackCallback(LabelingCallback):
         self._shutdown()
 
     def _shutdown(self) -> None:
+        """Stop the server and close the log; never raises (a problem is a warning: training has ended anyway)."""
         server, self.server = self.server, None
+        self._learn_frame = self._training_thread = None
         if server is not None:
-            server.broadcast({"type": "end", **self._state()})  # sent before the server closes
-            server.stop()
-            self.logger.record("feedback/rejected_messages", server.rejected_messages)
+            try:
+                server.broadcast({"type": "end", **self._state()})  # sent before the server closes
+            except Exception as error:
+                warnings.warn(f"HumanFeedbackCallback: the end of training was not sent to the pages: {error}", stacklevel=2)
+            try:
+                server.stop()
+            except Exception as error:
+                warnings.warn(f"HumanFeedbackCallback: the feedback server did not stop cleanly: {error}", stacklevel=2)
+            if self.logger is not None:
+                self.logger.record("feedback/rejected_messages", server.rejected_messages)
         writer, self.log_writer = self.log_writer, None
         if writer is not None:
-            writer.close()
-        self._learn_frame = None
+            try:
+                writer.close()
+            except Exception as error:
+                warnings.warn(f"HumanFeedbackCallback: the feedback log did not close: {error}", stacklevel=2)
 
     def close(self) -> None:
         """Stop the server now (``learn()`` does it by itself when it ends or fails)."""
@@ -272,9 +301,11 @@ class HumanFeedbackCallback(LabelingCallback):
         if server is None:
             return True
         rewards, dones = self.locals.get("rewards"), self.locals.get("dones")
+        done = False
         if rewards is not None and dones is not None:
             self._episode_return += float(np.asarray(rewards).reshape(-1)[0])
-            if bool(np.asarray(dones).reshape(-1)[0]):
+            done = bool(np.asarray(dones).reshape(-1)[0])
+            if done:
                 self.episode_returns.append(self._episode_return)
                 self._episode_return = 0.0
         if not server.events.empty():
@@ -285,18 +316,19 @@ class HumanFeedbackCallback(LabelingCallback):
                 self._wait()
             if server.n_viewers > 0:
                 self._wait(until=self._next_frame)  # the pace (and a pause)
-                self._send_frame(int(steps[0]), feedback=True)
+                self._send_frame(int(steps[0]), feedback=True, done=done)
                 self._next_frame = max(time.perf_counter(), self._next_frame) + 1.0 / self.current_fps
         else:
             if not self._announced_finish:
                 self._announced_finish = True
-                self.paused = False
-                server.broadcast({"type": "state", **self._state()})
+                server.publish_state({"type": "state", **self._state()})
                 if self.verbose >= 1:
                     print(f"HumanFeedbackCallback: feedback stopped at {self.feedback_stop} steps, {self.labels_given} labels")
+            if self.paused:
+                self._wait()  # (a pause works after feedback_stop too)
             if server.n_viewers > 0 and time.perf_counter() - self._last_progress >= self.progress_interval:
                 self._last_progress = time.perf_counter()
-                self._send_frame(self.num_timesteps - self.training_env.num_envs, feedback=False)
+                self._send_frame(self.num_timesteps - self.training_env.num_envs, feedback=False, done=done)
         if server.rejected_messages != self._logged_rejected:  # (recorded when it changes: a step costs less)
             self._logged_rejected = server.rejected_messages
             self.logger.record("feedback/rejected_messages", server.rejected_messages)
@@ -308,14 +340,19 @@ class HumanFeedbackCallback(LabelingCallback):
         server = self.server
         assert server is not None
         while True:
+            if not server.running:
+                raise RuntimeError(
+                    "HumanFeedbackCallback: the feedback server stopped during training (see the log for why): "
+                    "no page can connect, training cannot go on waiting for one"
+                )
             server.wake.clear()
             self._drain()
-            if self.paused and server.n_viewers == 0 and not self.wait_for_viewer:
+            if self.paused and server.n_viewers == 0 and not (self.wait_for_viewer and self.feedback_on):
                 self.paused = False  # nobody is left to resume it
             no_viewer = self.wait_for_viewer and server.n_viewers == 0 and self.feedback_on
             if no_viewer and not self._announced_wait:
                 self._announced_wait = True
-                print(f"HumanFeedbackCallback: training waits for a page at {server.url}", flush=True)
+                print("HumanFeedbackCallback: training waits for a page at the address above", flush=True)
             if self.paused or no_viewer:
                 server.wake.wait(0.1)
                 continue
@@ -325,9 +362,10 @@ class HumanFeedbackCallback(LabelingCallback):
             server.wake.wait(min(remaining, 0.05))
 
     def _drain(self) -> None:
+        """Handle the events the pages sent (at most ``MAX_EVENTS_PER_STEP``: a flood cannot stall a step)."""
         server = self.server
         assert server is not None
-        while True:
+        for _ in range(MAX_EVENTS_PER_STEP):
             try:
                 event = server.events.get_nowait()
             except queue.Empty:
@@ -362,13 +400,10 @@ class HumanFeedbackCallback(LabelingCallback):
             actions, labels = [event.action], [event.label]
         else:
             actions, labels = ([event.action, taken], [1, 0]) if event.action != taken else ([event.action], [1])
-        stored = self.deliver_labels(np.full(len(actions), step), np.array(actions), np.array(labels), event.trainer)
-        if not stored.all():
-            self._refuse(event, f"step {step}: label refused")
-            return
         observation = (
             {key: value[0] for key, value in observations.items()} if isinstance(observations, dict) else observations[0]
         )
+        # The log first: a label whose record could not be written is not stored either (the page hears of it)
         if self.log_writer is not None:
             for action, label in zip(actions, labels):
                 record = make_record(
@@ -384,6 +419,10 @@ class HumanFeedbackCallback(LabelingCallback):
                 )
                 record["connection"] = event.connection
                 self.log_writer.write(record)
+        stored = self.deliver_labels(np.full(len(actions), step), np.array(actions), np.array(labels), event.trainer)
+        if not stored.all():  # (not expected: the step is in the ring and the server checked the action)
+            self._refuse(event, f"step {step}: label refused")
+            return
         self.labels_given += len(actions)
         self.logger.record("feedback/human_labels", self.labels_given)
         self.logger.record("feedback/labels", len(self.learner.feedback_buffer))
@@ -391,27 +430,27 @@ class HumanFeedbackCallback(LabelingCallback):
             event.connection,
             {"type": "ack", "step": step, "actions": actions, "labels_given": labels, "kind": event.kind},
         )
-        self.server.broadcast({"type": "state", **self._state()})
+        self.server.publish_state({"type": "state", **self._state()})
 
     def _handle_control(self, event: ControlEvent) -> None:
         assert self.server is not None
         command = event.command
         if command == "connected":
             if self._last_frame is not None:
-                self.server.send(event.connection, self._last_frame)
+                self.server.send(event.connection, self._last_frame, kind=FRAME, sent=self._last_sent)
             self.server.send(event.connection, {"type": "state", **self._state()})
             return
         if command == "disconnected":
             return
         if command in ("pause", "resume"):
-            self.paused = command == "pause" and self.feedback_on
+            self.paused = command == "pause"
             if self.verbose >= 1:
                 print(f"HumanFeedbackCallback: training {'paused' if self.paused else 'resumed'} at {self.num_timesteps}")
         elif command == "faster":
             self.current_fps = min(self.fps * MAX_SPEEDUP, self.current_fps * SPEED_STEP)
         elif command == "slower":
             self.current_fps = max(self.fps / MAX_SLOWDOWN, self.current_fps / SPEED_STEP)
-        self.server.broadcast({"type": "state", **self._state()})
+        self.server.publish_state({"type": "state", **self._state()})
 
     # --- what the page shows -------------------------------------------------------------------------------------
 
@@ -448,20 +487,22 @@ class HumanFeedbackCallback(LabelingCallback):
             "feedback_stop": self.feedback_stop,
         }
 
-    def _send_frame(self, step: int, feedback: bool) -> None:
+    def _send_frame(self, step: int, feedback: bool, done: bool = False) -> None:
         server = self.server
         assert server is not None
         image = jpeg_data_url(self._render(), self.jpeg_quality)
-        message: dict[str, Any] = {"type": "frame", "image": image, **self._state()}
+        # done: the step ended an episode, and the frame already shows the next episode's first state
+        message: dict[str, Any] = {"type": "frame", "image": image, "done": bool(done), **self._state()}
+        sent = None
         if feedback:
             observations, actions, _ = self.recent_steps.get(np.array([step]))
             observation = (
                 {key: value[0] for key, value in observations.items()} if isinstance(observations, dict) else observations[0]
             )
             action = int(actions[0])
-            server.remember_sent(step, action)
+            sent = (step, action)  # (labels for it are accepted once the frame goes to a page)
             message.update(step=step, action=action, action_name=self.action_names[action], observation=_jsonable(observation))
         else:
             message.update(step=step, action=None, action_name=None, observation=None)
-        self._last_frame = message
-        server.publish_frame(message)
+        self._last_frame, self._last_sent = message, sent
+        server.publish_frame(message, sent)

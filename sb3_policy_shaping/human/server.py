@@ -47,6 +47,20 @@ MAX_MESSAGE_BYTES = 1024
 #: Wildcard addresses: a page may reach the server under any name of the machine
 WILDCARD_HOSTS = ("0.0.0.0", "::", "")
 
+#: Control messages (pause, resume, faster, slower) a connection may send a second (twice as many at once)
+MAX_CONTROLS_PER_SECOND = 5.0
+#: Error answers a connection gets a second (twice as many at once); messages refused beyond it are only counted
+MAX_ERRORS_PER_SECOND = 10.0
+#: The most messages (not frames or states, which replace their unsent predecessor) waiting to go to one page
+MAX_OUTGOING = 256
+#: The most pages connected at once (another one gets HTTP 503)
+MAX_CONNECTIONS = 16
+#: Seconds a page has for its opening handshake, and for the closing one
+OPEN_TIMEOUT = 3.0
+CLOSE_TIMEOUT = 1.0
+#: Seconds the messages not yet sent (the end of training) have to go out when the server stops
+FLUSH_TIMEOUT = 0.5
+
 LOGGER = logging.getLogger(__name__)
 
 
@@ -145,12 +159,30 @@ def parse_message(raw: str | bytes, n_actions: int) -> dict[str, Any]:
     return parsed
 
 
+#: What a trainer name may hold (besides letters and digits)
+TRAINER_CHARACTERS = " -_.@"
+
+
 def check_trainer_name(name: str) -> str:
     """A trainer name from a page's address: 1 to 64 letters, digits, spaces or ``-_.@``."""
     name = name.strip()
-    if not 1 <= len(name) <= 64 or not all(char.isalnum() or char in " -_.@" for char in name):
-        raise MessageError("trainer must be 1 to 64 letters, digits, spaces or -_.@")
+    if not 1 <= len(name) <= 64 or not all(char.isalnum() or char in TRAINER_CHARACTERS for char in name):
+        raise MessageError(f"trainer must be 1 to 64 letters, digits, spaces or {TRAINER_CHARACTERS.strip()}")
     return name
+
+
+def check_trainer(name: Any) -> str:
+    """
+    The default trainer name of a callback or server (the one a page without ``?trainer=`` teaches under).
+
+    :raises ValueError: naming ``trainer`` and the characters it may hold, if the page could not use it
+    """
+    try:
+        return check_trainer_name(str(name))
+    except MessageError:
+        raise ValueError(
+            f"trainer must be 1 to 64 letters, digits, spaces or the characters {TRAINER_CHARACTERS.strip()!r}, got {name!r}"
+        ) from None
 
 
 class RateLimiter:
@@ -180,22 +212,35 @@ class RateLimiter:
         return False
 
 
-class _Connection:
-    """One page: its outgoing messages (in order; a newer frame replaces an unsent one) and its rate limit."""
+#: What a connection sends: a frame or a state replaces an unsent one of its kind, other messages are kept in order
+FRAME, STATE, MESSAGE = "frame", "state", "message"
 
-    def __init__(self, connection_id: int, websocket: ServerConnection, trainer: str, limiter: RateLimiter) -> None:
+
+class _Connection:
+    """
+    One page: its outgoing messages (in order; a newer frame or state replaces an unsent one, at most
+    ``MAX_OUTGOING`` others wait, the oldest are dropped) and its rate limits.
+    """
+
+    def __init__(self, connection_id: int, websocket: ServerConnection, trainer: str, label_rate: float) -> None:
         self.id = connection_id
         self.websocket = websocket
         self.trainer = trainer
-        self.limiter = limiter
-        self.outgoing: collections.deque[tuple[bool, str]] = collections.deque()  # (is a frame, JSON text)
+        self.limiter = RateLimiter(label_rate, 2 * label_rate)  # labels, advice and malformed messages
+        self.control_limiter = RateLimiter(MAX_CONTROLS_PER_SECOND, 2 * MAX_CONTROLS_PER_SECOND)
+        self.error_limiter = RateLimiter(MAX_ERRORS_PER_SECOND, 2 * MAX_ERRORS_PER_SECOND)
+        #: (kind, JSON text, the (step, action) of a feedback frame, else None)
+        self.outgoing: collections.deque[tuple[str, str, tuple[int, int] | None]] = collections.deque()
         self.wake = asyncio.Event()
 
-    def push(self, text: str, is_frame: bool = False) -> None:
-        if is_frame:
-            # A frame not yet sent is stale: the newer one takes its place (the order of the rest is kept)
-            self.outgoing = collections.deque(item for item in self.outgoing if not item[0])
-        self.outgoing.append((is_frame, text))
+    def push(self, text: str, kind: str = MESSAGE, sent: tuple[int, int] | None = None) -> None:
+        if kind != MESSAGE:
+            # A frame (state) not yet sent is stale: the newer one takes its place (the order of the rest is kept)
+            self.outgoing = collections.deque(item for item in self.outgoing if item[0] != kind)
+        elif sum(item[0] == MESSAGE for item in self.outgoing) >= MAX_OUTGOING:
+            oldest = next(index for index, item in enumerate(self.outgoing) if item[0] == MESSAGE)
+            del self.outgoing[oldest]
+        self.outgoing.append((kind, text, sent))
         self.wake.set()
 
 
@@ -214,7 +259,9 @@ class FeedbackServer:
     :param port: the port (0: a free one)
     :param trainer: the trainer name of a page that does not give one (``?trainer=<name>`` in its address)
     :param hello: what each page is told when it connects (action names, reaction time, ...)
-    :param max_presses_per_second: the rate of label messages a connection may send (twice as many at once)
+    :param max_presses_per_second: the rate of label messages a connection may send (twice as many at once; a
+        malformed message counts as one); control messages have their own, smaller limit
+        (``MAX_CONTROLS_PER_SECOND``), and a refused message beyond ``MAX_ERRORS_PER_SECOND`` is counted unanswered
     :param sent_history: how many of the most recent frames sent are remembered (labels for others are refused)
     :param keep_alive: checked four times a second in the server thread; when it returns False the server stops
         by itself (``HumanFeedbackCallback`` uses it to stop when ``learn()`` ended with an exception)
@@ -234,12 +281,12 @@ class FeedbackServer:
         self.n_actions = int(n_actions)
         self.host = host
         self.requested_port = int(port)
-        self.trainer = trainer
+        self.trainer = check_trainer(trainer)
         self.hello = dict(hello or {})
         self.max_presses_per_second = float(max_presses_per_second)
         RateLimiter(self.max_presses_per_second, 2 * self.max_presses_per_second)  # checks the values
         self.token = secrets.token_urlsafe(24)
-        self.port = 0
+        self.port = self.requested_port
         #: The label and control events from the pages, for the training thread
         self.events: queue.SimpleQueue[LabelEvent | ControlEvent] = queue.SimpleQueue()
         #: Set whenever an event is queued (the training thread waits on it while it paces or pauses)
@@ -291,8 +338,14 @@ class FeedbackServer:
             self._thread = None
             raise self._error
 
-    def stop(self, timeout: float = 10.0) -> None:
-        """Close every connection and the listening socket, and end the thread (idempotent)."""
+    def stop(self, timeout: float = 5.0) -> None:
+        """
+        Close every connection and the listening socket, and end the thread (idempotent). What the pages have not
+        received yet gets ``FLUSH_TIMEOUT`` seconds to go out, a page's closing handshake ``CLOSE_TIMEOUT``; a page
+        that does not read (or a connection that never finished its opening handshake) is then cut off.
+
+        :raises RuntimeError: if the thread still runs after ``timeout`` seconds
+        """
         thread, loop, stop = self._thread, self._loop, self._stop
         if thread is None:
             return
@@ -305,23 +358,36 @@ class FeedbackServer:
         self._thread = None
 
     def remember_sent(self, step: int, action: int) -> None:
-        """Note that the frame of ``step`` (where ``action`` was taken) is being sent: labels for it are accepted."""
+        """
+        Note that the frame of ``step`` (where ``action`` was taken) is being sent: labels for it are accepted.
+        (The server calls it as it hands a feedback frame to a page's socket: a frame replaced before it went out
+        is never remembered.)
+        """
         with self._lock:
             self._sent[int(step)] = int(action)
             while len(self._sent) > self._sent_history:
                 self._sent.popitem(last=False)
 
-    def publish_frame(self, message: dict[str, Any]) -> None:
-        """Send a frame (or a state) to every page; an older frame a page has not received yet is dropped."""
-        self._call(self._push_all, json.dumps(message, allow_nan=False), True)
+    def publish_frame(self, message: dict[str, Any], sent: tuple[int, int] | None = None) -> None:
+        """
+        Send a frame to every page; an older frame a page has not received yet is dropped.
+
+        :param message: the frame message
+        :param sent: the (step, action) of a feedback frame: labels for it are accepted once it goes to a page
+        """
+        self._call(self._push_all, json.dumps(message, allow_nan=False), FRAME, sent)
+
+    def publish_state(self, message: dict[str, Any]) -> None:
+        """Send a state to every page; an older state a page has not received yet is dropped."""
+        self._call(self._push_all, json.dumps(message, allow_nan=False), STATE, None)
 
     def broadcast(self, message: dict[str, Any]) -> None:
         """Send a message to every page (in order after what was sent before)."""
-        self._call(self._push_all, json.dumps(message, allow_nan=False), False)
+        self._call(self._push_all, json.dumps(message, allow_nan=False), MESSAGE, None)
 
-    def send(self, connection: int, message: dict[str, Any]) -> None:
-        """Send a message to one page (ignored if it has gone)."""
-        self._call(self._push_one, connection, json.dumps(message, allow_nan=False))
+    def send(self, connection: int, message: dict[str, Any], kind: str = MESSAGE, sent: tuple[int, int] | None = None) -> None:
+        """Send a message to one page (ignored if it has gone); ``kind`` and ``sent`` as for ``publish_frame``."""
+        self._call(self._push_one, connection, json.dumps(message, allow_nan=False), kind, sent)
 
     def count_rejected(self) -> None:
         with self._lock:
@@ -336,20 +402,26 @@ class FeedbackServer:
         with contextlib.suppress(RuntimeError):  # the loop is closing
             loop.call_soon_threadsafe(function, *args)
 
-    def _push_all(self, text: str, is_frame: bool) -> None:
+    def _push_all(self, text: str, kind: str, sent: tuple[int, int] | None) -> None:
         for connection in list(self._connections.values()):
-            connection.push(text, is_frame)
+            connection.push(text, kind, sent)
 
-    def _push_one(self, connection_id: int, text: str) -> None:
+    def _push_one(self, connection_id: int, text: str, kind: str, sent: tuple[int, int] | None) -> None:
         connection = self._connections.get(connection_id)
         if connection is not None:
-            connection.push(text)
+            connection.push(text, kind, sent)
 
     def _run(self) -> None:
         try:
             asyncio.run(self._main())
         except BaseException as error:  # (handed to start())
             if not self._ready.is_set():
+                if isinstance(error, OSError):
+                    error = OSError(
+                        error.errno,
+                        f"the feedback server cannot listen on {self.host}:{self.requested_port} ({error.strerror}): "
+                        f"port={self.requested_port} is in use or not allowed; port=0 picks a free one",
+                    )
                 self._error = error
             else:
                 LOGGER.exception("the feedback server stopped")
@@ -368,6 +440,8 @@ class FeedbackServer:
             process_request=self._process_request,
             max_size=64 * MAX_MESSAGE_BYTES,
             max_queue=16,
+            open_timeout=OPEN_TIMEOUT,
+            close_timeout=CLOSE_TIMEOUT,
             logger=LOGGER,
             server_header=None,
         ) as server:
@@ -376,12 +450,20 @@ class FeedbackServer:
             watchdog = asyncio.create_task(self._watch())
             await self._stop
             watchdog.cancel()
-            # What the pages have not received yet (the end of training) goes out first, for up to a second
-            deadline = time.monotonic() + 1.0
+            # What the pages have not received yet (the end of training) goes out first, for a short while
+            deadline = time.monotonic() + FLUSH_TIMEOUT
             while any(c.outgoing for c in self._connections.values()) and time.monotonic() < deadline:
                 await asyncio.sleep(0.01)
             server.close(close_connections=True)
-            await server.wait_closed()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(server.wait_closed()), CLOSE_TIMEOUT + 0.5)
+            # A page that does not read, or a connection still in (or never starting) its opening handshake: cut off
+            for connection in list(server.all_connections):
+                connection.transport.abort()
+            try:
+                await asyncio.wait_for(asyncio.shield(server.wait_closed()), 2.0)
+            except TimeoutError:
+                LOGGER.warning("the feedback server's connections did not all close")
 
     async def _watch(self) -> None:
         if self._keep_alive is None:
@@ -403,8 +485,9 @@ class FeedbackServer:
         """The ``Origin``s the websocket accepts: the server's own address (under the names it is reached by)."""
         names = {self.host}
         if self.host in ("127.0.0.1", "localhost", "::1"):
-            names |= {"127.0.0.1", "localhost", "[::1]"}
-        origins = {f"http://{name}:{self.port}" for name in names}
+            names |= {"127.0.0.1", "localhost", "::1"}
+        # (an IPv6 address is bracketed in a URL)
+        origins = {f"http://[{name}]:{self.port}" if ":" in name else f"http://{name}:{self.port}" for name in names}
         if self.host in WILDCARD_HOSTS and host_header:
             origins.add(f"http://{host_header}")
         return origins
@@ -420,6 +503,11 @@ class FeedbackServer:
         if not valid:
             return self._response(connection, http.HTTPStatus.FORBIDDEN, b"403 Forbidden: a valid token is needed\n")
         if url.path == "/ws":
+            if len(self._connections) >= MAX_CONNECTIONS:
+                self.count_rejected()
+                return self._response(
+                    connection, http.HTTPStatus.SERVICE_UNAVAILABLE, f"503: at most {MAX_CONNECTIONS} pages\n".encode()
+                )
             origin = request.headers.get("Origin")
             if origin not in self.allowed_origins(request.headers.get("Host")):
                 self.count_rejected()
@@ -460,8 +548,7 @@ class FeedbackServer:
     async def _handle(self, websocket: ServerConnection) -> None:
         query = urllib.parse.parse_qs(urllib.parse.urlsplit(websocket.request.path).query)
         trainer = check_trainer_name(query.get("trainer", [self.trainer])[0])
-        rate = self.max_presses_per_second
-        connection = _Connection(next(self._ids), websocket, trainer, RateLimiter(rate, 2 * rate))
+        connection = _Connection(next(self._ids), websocket, trainer, self.max_presses_per_second)
         self._connections[connection.id] = connection
         connection.push(json.dumps({"type": "hello", "connection": connection.id, "trainer": trainer, **self.hello}))
         sender = asyncio.create_task(self._send_loop(connection))
@@ -484,15 +571,24 @@ class FeedbackServer:
                 await connection.wake.wait()
                 connection.wake.clear()
                 while connection.outgoing:
-                    _, text = connection.outgoing.popleft()
+                    _, text, sent = connection.outgoing.popleft()
+                    if sent is not None:  # a feedback frame handed to the socket: labels for its step are accepted
+                        self.remember_sent(*sent)
                     await connection.websocket.send(text)
         except (ConnectionClosed, asyncio.CancelledError):
             pass
 
     def _receive(self, connection: _Connection, raw: str | bytes) -> None:
         try:
-            message = parse_message(raw, self.n_actions)
+            try:
+                message = parse_message(raw, self.n_actions)
+            except MessageError:
+                if not connection.limiter.allow():  # (a malformed message costs what a key press costs)
+                    raise MessageError("too many messages") from None
+                raise
             if message["type"] in CONTROL_TYPES:
+                if not connection.control_limiter.allow():
+                    raise MessageError(f"too many pause/resume/faster/slower (at most {MAX_CONTROLS_PER_SECOND:g} a second)")
                 self.events.put(ControlEvent(connection.id, message["type"]))
             else:
                 if not connection.limiter.allow():
@@ -518,11 +614,13 @@ class FeedbackServer:
             self.wake.set()
         except MessageError as error:
             self.count_rejected()
-            connection.push(json.dumps({"type": "error", "message": str(error)}))
+            if connection.error_limiter.allow():
+                connection.push(json.dumps({"type": "error", "message": str(error)}))
         except Exception as error:  # (a bug here must not end the connection or the server)
             self.count_rejected()
             LOGGER.exception("a message from the page could not be handled")
-            connection.push(json.dumps({"type": "error", "message": f"internal error: {type(error).__name__}"}))
+            if connection.error_limiter.allow():
+                connection.push(json.dumps({"type": "error", "message": f"internal error: {type(error).__name__}"}))
 
 
 def action_labels(names: Sequence[str] | None, n_actions: int) -> list[str]:
