@@ -12,8 +12,9 @@ import pytest
 from PIL import Image
 from playwright.sync_api import sync_playwright
 
-from sb3_policy_shaping.human import FeedbackLog, HumanFeedbackCallback
+from sb3_policy_shaping.human import FeedbackLog, FeedbackServer, HumanFeedbackCallback
 from sb3_policy_shaping.human.browser import launch_chromium
+from sb3_policy_shaping.human.server import LabelEvent
 
 from .test_human_server import Training, port_is_closed, server_threads, small_model
 
@@ -160,19 +161,69 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
 
 
 def test_a_late_key_press_labels_the_frame_shown_reaction_time_before(page, tmp_path):
-    """reaction_time = 0.5 s at 20 frames a second: a press labels the step shown about 10 frames earlier."""
-    model = small_model(feedback_stop=300)
+    """reaction_time = 0.5 s at 20 frames a second: a press labels the step that was on screen 0.5 s earlier (by the
+    page's clock: the test notes when each step appeared, so a loaded machine that shows frames late does not matter)."""
+    model = small_model(feedback_stop=100)
     log = tmp_path / "late.jsonl"
-    callback = HumanFeedbackCallback(fps=20, feedback_stop=300, reaction_time=0.5, feedback_log=log)
-    training = Training(model, callback, steps=320)
+    callback = HumanFeedbackCallback(fps=20, feedback_stop=100, reaction_time=0.5, feedback_log=log)
+    training = Training(model, callback, steps=110)
     page.goto(training.url)
-    wait_until_step_passes(page, 20)  # more than 0.5 s of frames on screen
-    on_screen = int(text(page, "step"))
+    page.evaluate(
+        """() => { window.__shown = [];
+            new MutationObserver(() => window.__shown.push([Number(document.getElementById('step').textContent),
+                                                             Date.now() / 1000]))
+                .observe(document.getElementById('step'), {childList: true, characterData: true, subtree: true}); }"""
+    )
+    wait_until_step_passes(page, 20)
+    page.wait_for_function("() => window.__shown.length > 0 && Date.now() / 1000 - window.__shown[0][1] > 1")
     page.keyboard.press("g")
     page.wait_for_function("() => document.getElementById('labels').textContent === '1'", timeout=15_000)
+    shown = page.evaluate("() => window.__shown")
     (record,) = FeedbackLog(log).records()
-    delay = record["pressed_at"] - record["shown_at"]
-    assert 0.5 <= delay < 0.5 + 0.35, delay  # the frame shown 0.5 s before the press (frames come every 0.05 s)
-    assert record["timestep"] <= on_screen - 4, (record["timestep"], on_screen)  # not the frame on screen
+    target = record["pressed_at"] - 0.5
+    assert record["pressed_at"] - record["shown_at"] >= 0.5  # a frame shown at least reaction_time before the press
+    # The step labelled is the one on screen at press - 0.5 s (0.05 s of slack: the observer notes a step just after
+    # the page does)
+    on_screen = [step for step, at in shown if at <= target + 0.05]
+    assert on_screen and record["timestep"] in on_screen[-2:], (record, shown)
+    later = [step for step, at in shown if at > target + 0.05]
+    assert later and record["timestep"] < later[0]  # not a frame shown after that moment (the one on screen)
     assert model.feedback_buffer.timesteps[0] == record["timestep"]
     training.join()
+
+
+def test_advice_buttons_for_any_action_and_the_end_of_an_episode(page):
+    """A page from a bare server with 12 actions: the button of action 11 advises it (only 0..9 have keys), and a
+    frame of a step that ended an episode says that the new episode is shown."""
+    names = [f"move {index}" for index in range(12)]
+    server = FeedbackServer(n_actions=12, trainer="eve", hello={"action_names": names, "reaction_time": 0})
+    server.start()
+    try:
+        page.goto(server.url)
+        wait_for_text(page, "status", "connected")
+        state = {"labels": 0, "episode_return": 0.0, "episodes": 1, "returns": [1.0], "temperature": 1.0,
+                 "schedule_name": "beta", "schedule": 0.5, "feedback": True, "paused": False, "fps": 10.0,
+                 "feedback_stop": 100}  # fmt: skip
+        image = (
+            "data:image/png;base64,"
+            "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mP8z8BQDwAEhQGAhKmMIQAAAABJRU5ErkJggg=="
+        )
+        frame = {"type": "frame", "image": image, "step": 7, "action": 3, "action_name": names[3], "observation": [0.0]}
+        server.publish_frame({**frame, "done": True, **state}, sent=(7, 3))
+        wait_for_text(page, "step", "7")
+        assert page.is_visible("#episode-end") and "episode ended: new episode shown" in text(page, "episode-end")
+        assert page.locator("#button-advice-11 kbd").count() == 0 and page.locator("#button-advice-9 kbd").count() == 1
+        page.click("#button-advice-11")
+        deadline = time.monotonic() + 10
+        events = []
+        while time.monotonic() < deadline and not any(isinstance(event, LabelEvent) for event in events):
+            while not server.events.empty():
+                events.append(server.events.get())
+            time.sleep(0.01)
+        (label,) = [event for event in events if isinstance(event, LabelEvent)]
+        assert (label.timestep, label.action, label.kind, label.trainer) == (7, 11, "advice", "eve")
+        server.publish_frame({**frame, "step": 8, "done": False, **state}, sent=(8, 3))
+        wait_for_text(page, "step", "8")
+        assert page.is_hidden("#episode-end")
+    finally:
+        server.stop()

@@ -34,8 +34,8 @@
     let text = "connected";
     if (ended) text = "training ended";
     else if (!open) text = socket && socket.readyState === WebSocket.CONNECTING ? "connecting" : "disconnected";
+    else if (state.paused) text = "paused"; // (training pauses at any time, also after the feedback period)
     else if (!state.feedback) text = "feedback finished";
-    else if (state.paused) text = "paused";
     const status = $("status");
     status.textContent = text;
     status.className = "status " + text.replace(/ /g, "-");
@@ -117,10 +117,12 @@
       button.type = "button";
       button.id = "button-advice-" + index;
       button.textContent = name + " ";
-      const key = document.createElement("kbd");
-      key.textContent = String(index);
-      button.appendChild(key);
-      if (index < 10) onClick(button, () => sendLabel("advice", index));
+      if (index < 10) { // (a digit key for actions 0..9; the button for any action)
+        const key = document.createElement("kbd");
+        key.textContent = String(index);
+        button.appendChild(key);
+      }
+      onClick(button, () => sendLabel("advice", index));
       box.appendChild(button);
     });
     $("last-digit").textContent = String(Math.min(9, actionNames.length - 1));
@@ -148,6 +150,10 @@
         $("action").dataset.action = "";
       }
       showObservation(message.observation);
+      // The step ended an episode: the environment has reset, the frame shows the next episode's first state
+      const episodeEnd = $("episode-end");
+      episodeEnd.hidden = !message.done;
+      episodeEnd.textContent = message.done ? "episode ended: new episode shown (a label is for the last step)" : "";
       applyState(message);
     } else if (message.type === "state") {
       applyState(message);
