@@ -501,9 +501,13 @@ def test_a_frame_counts_as_sent_only_once_it_goes_to_a_page(server):
         assert "not shown" in receive(websocket, "error")["message"]
         websocket.send(json.dumps(GOOD))  # step 5, action 2: shown
         deadline = time.monotonic() + 5
-        while server.events.qsize() < 2 and time.monotonic() < deadline:
+        events = []
+        while len(events) < 2 and time.monotonic() < deadline:
+            while not server.events.empty():
+                events.append(server.events.get())
             time.sleep(0.01)
-    assert server.rejected_messages == 1 and server.events.qsize() == 2  # "connected" and the label
+    assert [type(event).__name__ for event in events] == ["ControlEvent", "LabelEvent"]  # "connected", the label
+    assert (events[1].timestep, events[1].action) == (5, 2) and server.rejected_messages == 1
 
 
 class BrokenRender(gym.Wrapper):
