@@ -51,6 +51,28 @@ def check_open_unit(value: Any, name: str) -> float:
     return float(value)
 
 
+def check_rate(value: Any, name: str) -> float:
+    """``value`` as a ``float``, if it lies in the half-open interval (0, 1] (a rate that is never zero)."""
+    if not _is_number(value) or not 0.0 < value <= 1.0:
+        raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+    return float(value)
+
+
+def check_at_least(value: Any, name: str, minimum: float) -> float:
+    """``value`` as a ``float``, if it is a number >= ``minimum``."""
+    if not _is_number(value) or not value >= minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value!r}")
+    return float(value)
+
+
+def check_choice(value: Any, name: str, choices: Iterable[str]) -> str:
+    """``value``, if it is one of ``choices``."""
+    choices = tuple(choices)
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(repr(choice) for choice in choices)}, got {value!r}")
+    return value
+
+
 def check_consistency(value: Any, name: str = "consistency") -> float:
     """A consistency C (or a teacher's correctness P) as a ``float``, if it lies in [0, 1]."""
     return check_probability(value, name, "the probability that a label is right")

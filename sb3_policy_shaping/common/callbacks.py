@@ -1,5 +1,6 @@
 """The two callbacks of the feedback protocol (section 3.4): a teacher labels steps, the feedback network trains."""
 
+from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -76,7 +77,7 @@ class LabelingCallback(FeedbackCallback):
         return self.recent_steps.record(self.num_timesteps - n_envs, self.learner.current_observations(), actions)
 
     def deliver_labels(
-        self, timesteps: np.ndarray, actions: np.ndarray, labels: np.ndarray, trainer: str = "teacher"
+        self, timesteps: np.ndarray, actions: np.ndarray, labels: np.ndarray, trainer: str | Sequence[str] = "teacher"
     ) -> np.ndarray:
         """
         Store labels about recent steps in the model's feedback buffer, each with the observation of its own step.
@@ -84,7 +85,7 @@ class LabelingCallback(FeedbackCallback):
         :param timesteps: the time step each label is about
         :param actions: the action each label is about (the one taken, or another one: advice)
         :param labels: 1 (optimal), 0 (not optimal) or NaN (no label: skipped)
-        :param trainer: who gave the labels
+        :param trainer: who gave the labels: one name for all, or one name per label
         :return: which labels were stored: not those without a label, about a step no longer kept (see ``history``)
             or about an action outside the action space
         """
@@ -93,6 +94,11 @@ class LabelingCallback(FeedbackCallback):
         labels = np.asarray(labels, dtype=np.float32).reshape(-1)
         if not len(timesteps) == len(actions) == len(labels):
             raise ValueError(f"got {len(timesteps)} time steps, {len(actions)} actions and {len(labels)} labels")
+        trainers = None
+        if not isinstance(trainer, str):
+            trainers = np.asarray([str(name) for name in trainer], dtype=object)
+            if len(trainers) != len(labels):
+                raise ValueError(f"trainer: got {len(trainers)} trainer names for {len(labels)} labels")
         given = ~np.isnan(labels)
         if not np.isin(labels[given], (0.0, 1.0)).all():
             raise ValueError(f"labels must be 0, 1 or NaN (no label), got {np.unique(labels[given]).tolist()}")
@@ -100,7 +106,24 @@ class LabelingCallback(FeedbackCallback):
         stored = given & self.recent_steps.contains(timesteps) & (actions >= 0) & (actions < n_actions)
         if stored.any():
             observations, _, _ = self.recent_steps.get(timesteps[stored])
-            self.learner.feedback_buffer.add(observations, actions[stored], labels[stored], timesteps[stored], trainer)
+            buffer = self.learner.feedback_buffer
+            if trainers is None:
+                buffer.add(observations, actions[stored], labels[stored], timesteps[stored], trainer)  # type: ignore[arg-type]
+            else:
+                # One add per run of labels by the same trainer: the buffer keeps the labels' order
+                names = trainers[stored]
+                starts = [0, *np.flatnonzero(names[1:] != names[:-1]) + 1, len(names)]
+                for start, end in zip(starts[:-1], starts[1:]):
+                    part = slice(start, end)
+                    if isinstance(observations, dict):
+                        part_observations: np.ndarray | dict[str, np.ndarray] = {
+                            key: value[part] for key, value in observations.items()
+                        }
+                    else:
+                        part_observations = observations[part]
+                    buffer.add(
+                        part_observations, actions[stored][part], labels[stored][part], timesteps[stored][part], names[start]
+                    )
         return stored
 
 
@@ -112,6 +135,15 @@ class TeacherFeedbackCallback(LabelingCallback):
 
     The teacher sees the observation the action was taken in, as the environment gave it (before
     ``VecNormalize``). With several environments every environment's step is labelled.
+
+    A teacher whose labels arrive late (one with a ``delays(n)`` method, such as ``DelayedTeacher``: the delay, in
+    steps, of each of the ``n`` labels it has just given) is answered the way a person is: each label waits until
+    its arrival step and is then credited to the step ``credit_delay`` steps before its arrival, with that step's
+    observation and action. A right guess (``credit_delay`` equal to the delay) puts each label on the step it
+    judged; a wrong one puts it on another step. Labels keep arriving after ``feedback_stop``; those that would
+    arrive after training ends are dropped. A teacher with a ``last_trainers`` attribute (``TeacherPanel``) names
+    the trainer of each label of its last call, and each label is recorded under its trainer.
+
     Logs ``feedback/labels`` (labels received so far), ``feedback/positive_rate`` (fraction of them that are
     positive) and ``feedback/teacher_agreement`` (fraction of the actions taken since the last log that the
     teacher called optimal, over the last ``agreement_window`` labels).
@@ -119,6 +151,9 @@ class TeacherFeedbackCallback(LabelingCallback):
     :param teacher: a ``Teacher`` (``label(observations, actions) -> labels``) or a callable with that signature
     :param feedback_stop: number of time steps after which the teacher stops giving feedback (>= 0)
     :param agreement_window: number of most recent labels ``feedback/teacher_agreement`` is computed over
+    :param credit_delay: the agent's guess of a late teacher's delay, in steps of an environment (>= 0): a label
+        that arrives at step ``t`` is credited to step ``t - credit_delay``; the steps kept (``history``) are
+        ``credit_delay + 1``
     :param verbose: verbosity level
     """
 
@@ -128,36 +163,84 @@ class TeacherFeedbackCallback(LabelingCallback):
         feedback_stop: int = paper.FEEDBACK_STOP,
         agreement_window: int = 1000,
         verbose: int = 0,
+        credit_delay: int = 0,
     ) -> None:
-        super().__init__(history=1, verbose=verbose)
+        self.credit_delay = check_non_negative_int(credit_delay, "credit_delay")
+        super().__init__(history=self.credit_delay + 1, verbose=verbose)
         self.agreement_window = check_positive_int(agreement_window, "agreement_window")
         self.teacher = as_teacher(teacher)
         self.feedback_stop = check_non_negative_int(feedback_stop, "feedback_stop")
         #: The name its labels are recorded under: the teacher's ``name`` if it has one, else its class name
         self.trainer_name = str(getattr(self.teacher, "name", None) or type(self.teacher).__name__)
+        # A late teacher's delays, and whether the teacher names the trainer of each label (a panel)
+        self._delays = getattr(self.teacher, "delays", None)
+        self._names_trainers = hasattr(self.teacher, "last_trainers")
+        #: Labels on their way: arrival time step -> [(label, trainer), ...]
+        self.pending: dict[int, list[tuple[float, str]]] = {}
 
     def _init_callback(self) -> None:
         super()._init_callback()
         check_teacher_observation_space(self.teacher, self.learner.observation_space)
+        self.pending = {}
+
+    def _trainers(self) -> str | Sequence[str]:
+        return list(self.teacher.last_trainers) if self._names_trainers else self.trainer_name  # type: ignore[attr-defined]
 
     def _on_step(self) -> bool:
         n_envs = self.training_env.num_envs
         first_step = self.num_timesteps - n_envs
-        if first_step >= self.feedback_stop:
+        if first_step >= self.feedback_stop and not self.pending:
             return True
         model = self.learner
         steps = self.record_current_step()
-        selected = steps < self.feedback_stop
-        observations, actions, _ = self.recent_steps.get(steps[selected])
-        labels = np.asarray(self.teacher.label(observations, actions), dtype=np.float32).reshape(-1)
-        self.deliver_labels(steps[selected], actions, labels, trainer=self.trainer_name)
+        if first_step < self.feedback_stop:
+            selected = steps < self.feedback_stop
+            observations, actions, _ = self.recent_steps.get(steps[selected])
+            labels = np.asarray(self.teacher.label(observations, actions), dtype=np.float32).reshape(-1)
+            if self._delays is None:
+                self.deliver_labels(steps[selected], actions, labels, trainer=self._trainers())
+            else:
+                self._send(steps[selected], labels, n_envs)
+        if self._delays is not None:
+            self._arrive(steps, n_envs)
         buffer = model.feedback_buffer
         self.logger.record("feedback/labels", len(buffer))
         self.logger.record("feedback/positive_rate", buffer.positive_rate)
         self.logger.record("feedback/teacher_agreement", buffer.recent_positive_rate(self.agreement_window))
-        if self.verbose >= 1 and steps[-1] + 1 >= self.feedback_stop:
+        if self.verbose >= 1 and steps[-1] + 1 >= self.feedback_stop and first_step < self.feedback_stop:
             print(f"Feedback stopped at {self.feedback_stop} steps: {len(model.feedback_buffer)} labels received")
         return True
+
+    def _send(self, steps: np.ndarray, labels: np.ndarray, n_envs: int) -> None:
+        """Put a late teacher's labels of ``steps`` on their way (those without a label are dropped at once)."""
+        assert self._delays is not None
+        delays = np.asarray(self._delays(len(labels)), dtype=np.int64).reshape(-1)
+        if len(delays) != len(labels) or (delays < 0).any():
+            raise ValueError(f"teacher.delays({len(labels)}) must return {len(labels)} integers >= 0, got {delays}")
+        trainers = self._trainers()
+        names = [trainers] * len(labels) if isinstance(trainers, str) else list(trainers)
+        # A delay counts steps of the label's environment: n_envs time steps each
+        arrivals = steps + delays * n_envs
+        for arrival, label, name in zip(arrivals.tolist(), labels.tolist(), names):
+            if not np.isnan(label):
+                self.pending.setdefault(arrival, []).append((label, name))
+
+    def _arrive(self, steps: np.ndarray, n_envs: int) -> None:
+        """Deliver the labels that arrive at ``steps``, each credited to the step ``credit_delay`` before it."""
+        credited, labels, names = [], [], []
+        for step in steps.tolist():
+            for label, name in self.pending.pop(step, ()):
+                credited.append(step - self.credit_delay * n_envs)
+                labels.append(label)
+                names.append(name)
+        if not credited:
+            return
+        credited_steps = np.asarray(credited, dtype=np.int64)
+        kept = self.recent_steps.contains(credited_steps)  # a step before the first one is not there
+        actions = np.zeros(len(credited_steps), dtype=np.int64)
+        if kept.any():
+            _, actions[kept], _ = self.recent_steps.get(credited_steps[kept])
+        self.deliver_labels(credited_steps, actions, np.asarray(labels, dtype=np.float32), trainer=names)
 
 
 class FeedbackTrainingCallback(FeedbackCallback):

@@ -6,13 +6,27 @@ from sb3_policy_shaping.teachers.oracles import (
     load_reacher_oracle,
     reacher_oracle_card,
 )
+from sb3_policy_shaping.teachers.people import (
+    BoltzmannRationalTeacher,
+    DelayedTeacher,
+    RateLimitedTeacher,
+    SparseTeacher,
+    TeacherPanel,
+    TeacherWrapper,
+)
 
 __all__ = [
     "REACHER_ORACLE_PATH",
+    "BoltzmannRationalTeacher",
     "CallableTeacher",
+    "DelayedTeacher",
     "NoisyTeacher",
     "QValueOracle",
+    "RateLimitedTeacher",
+    "SparseTeacher",
     "Teacher",
+    "TeacherPanel",
+    "TeacherWrapper",
     "as_teacher",
     "load_reacher_oracle",
     "reacher_oracle_card",

@@ -1,0 +1,316 @@
+"""
+Simulated people: teachers that label only some steps, at a limited rate, late, wrong more often where the
+choice is hard, or several of them in turn. Each wrapper is seeded (its own random generator), has a ``name``
+(the trainer name its labels are recorded under) and passes the wrapped teacher's ``observation_space`` through,
+so they compose: ``DelayedTeacher(SparseTeacher(NoisyTeacher(oracle, 0.9), 0.3), 2, 1)``.
+
+A label of NaN means "no label" (the teacher abstains): nothing is stored for that step.
+"""
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_policy_shaping import paper
+from sb3_policy_shaping.checks import (
+    check_at_least,
+    check_choice,
+    check_non_negative,
+    check_non_negative_int,
+    check_positive,
+    check_rate,
+)
+from sb3_policy_shaping.teachers.base import Teacher, as_teacher
+from sb3_policy_shaping.teachers.oracles import QValueOracle
+
+#: The attributes a wrapper answers with the wrapped teacher's, if it has them (a delayed or a panel teacher inside)
+PASSED_THROUGH = ("delays", "last_trainers")
+
+#: How ``TeacherPanel`` picks the trainer of each step
+PANEL_SCHEDULES = ("round_robin", "random")
+
+
+def _labels_of(teacher: Teacher, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+    return np.asarray(teacher.label(observations, actions), dtype=np.float32).reshape(-1)
+
+
+class TeacherWrapper:
+    """
+    The common part of the wrappers: the wrapped teacher, a seeded generator, a ``name`` (the one given, else the
+    wrapped teacher's, else ``None``: the callback then records its labels under the wrapper's class name) and the
+    wrapped teacher's ``observation_space``.
+    """
+
+    def __init__(self, teacher: Teacher | Any, seed: int | None = None, name: str | None = None) -> None:
+        self.teacher = as_teacher(teacher)
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.name = name if name is not None else getattr(self.teacher, "name", None)
+        self.observation_space = getattr(self.teacher, "observation_space", None)
+
+    def __getattr__(self, attribute: str) -> Any:
+        # Only reached for attributes the wrapper lacks: a delayed teacher or a panel inside shows through
+        teacher = self.__dict__.get("teacher")
+        if attribute in PASSED_THROUGH and teacher is not None:
+            return getattr(teacher, attribute)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {attribute!r}")
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        return _labels_of(self.teacher, observations, actions)
+
+
+class SparseTeacher(TeacherWrapper):
+    """
+    Labels each step with probability ``rate`` (independently), else abstains (NaN).
+
+    :param teacher: the teacher whose labels are kept or dropped
+    :param rate: the probability of a label, in (0, 1]
+    :param seed: seed of the choice
+    :param name: the trainer name of its labels (default: the wrapped teacher's)
+    """
+
+    def __init__(self, teacher: Teacher | Any, rate: float, seed: int | None = None, name: str | None = None) -> None:
+        super().__init__(teacher, seed, name)
+        self.rate = check_rate(rate, "rate")
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        labels = _labels_of(self.teacher, observations, actions)
+        keep = self.rng.random(len(labels)) < self.rate
+        return np.where(keep, labels, np.nan).astype(np.float32)
+
+    def __repr__(self) -> str:
+        return f"SparseTeacher({self.teacher!r}, rate={self.rate}, seed={self.seed})"
+
+
+class RateLimitedTeacher(TeacherWrapper):
+    """
+    Gives at most ``labels_per_second`` labels a second of displayed time (``fps`` steps a second): a token bucket
+    that fills by ``labels_per_second / fps`` each step, up to ``burst`` labels, and starts full. A label of the
+    wrapped teacher is passed on when a whole token is there (and takes it), else dropped (NaN). Over ``n`` steps
+    it gives at most ``burst + n * labels_per_second / fps`` labels, and that many (less one) when the wrapped
+    teacher always labels. With several environments, each step of each environment counts as displayed time
+    (one person watching every environment).
+
+    :param teacher: the teacher whose labels are limited
+    :param labels_per_second: the most labels a second (> 0)
+    :param fps: steps shown a second (> 0)
+    :param burst: the most labels saved up for a burst (>= 1)
+    :param seed: unused (no randomness), kept for a common signature
+    :param name: the trainer name of its labels (default: the wrapped teacher's)
+    """
+
+    def __init__(
+        self,
+        teacher: Teacher | Any,
+        labels_per_second: float,
+        fps: float,
+        seed: int | None = None,
+        burst: float = 1.0,
+        name: str | None = None,
+    ) -> None:
+        super().__init__(teacher, seed, name)
+        self.labels_per_second = check_positive(labels_per_second, "labels_per_second")
+        self.fps = check_positive(fps, "fps")
+        self.burst = check_at_least(burst, "burst", 1.0)
+        self.tokens = self.burst
+        self._fill = self.labels_per_second / self.fps
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        labels = _labels_of(self.teacher, observations, actions)
+        for index in range(len(labels)):
+            self.tokens = min(self.burst, self.tokens + self._fill)
+            if np.isnan(labels[index]):
+                continue
+            if self.tokens >= 1.0:
+                self.tokens -= 1.0
+            else:
+                labels[index] = np.nan
+        return labels
+
+    def __repr__(self) -> str:
+        return (
+            f"RateLimitedTeacher({self.teacher!r}, labels_per_second={self.labels_per_second}, fps={self.fps}, "
+            f"burst={self.burst})"
+        )
+
+
+class DelayedTeacher(TeacherWrapper):
+    """
+    A teacher whose labels reach the agent late: it judges a step now (its label is about that step's observation
+    and action) but the label arrives ``delay_steps`` +- ``jitter_steps`` steps later (an integer drawn uniformly
+    in ``[delay_steps - jitter_steps, delay_steps + jitter_steps]``, so the mean delay is ``delay_steps``).
+    ``TeacherFeedbackCallback`` delivers each label at its arrival and credits it to the step ``credit_delay``
+    steps before the arrival: a wrong guess of the delay puts the label on another step's (observation, action),
+    as with a person. Steps are those of one environment (with several, a label about environment ``i`` arrives
+    ``delay`` steps of environment ``i`` later).
+
+    :param teacher: the teacher whose labels are delayed
+    :param delay_steps: the mean delay, in steps (an integer >= 0)
+    :param jitter_steps: the most the delay differs from its mean (an integer in [0, ``delay_steps``]: no label
+        arrives before its step)
+    :param seed: seed of the delays
+    :param name: the trainer name of its labels (default: the wrapped teacher's)
+    """
+
+    def __init__(
+        self,
+        teacher: Teacher | Any,
+        delay_steps: int,
+        jitter_steps: int = 0,
+        seed: int | None = None,
+        name: str | None = None,
+    ) -> None:
+        super().__init__(teacher, seed, name)
+        self.delay_steps = check_non_negative_int(delay_steps, "delay_steps")
+        self.jitter_steps = check_non_negative_int(jitter_steps, "jitter_steps")
+        if self.jitter_steps > self.delay_steps:
+            raise ValueError(
+                f"jitter_steps must be in [0, delay_steps] = [0, {self.delay_steps}] (a label cannot arrive before "
+                f"its step), got {jitter_steps!r}"
+            )
+
+    def delays(self, n: int) -> np.ndarray:
+        """The arrival delay, in steps, of each of the ``n`` labels just given (integers >= 0)."""
+        low, high = self.delay_steps - self.jitter_steps, self.delay_steps + self.jitter_steps
+        return self.rng.integers(low, high + 1, size=n)
+
+    def __repr__(self) -> str:
+        return f"DelayedTeacher({self.teacher!r}, delay_steps={self.delay_steps}, jitter_steps={self.jitter_steps})"
+
+
+class BoltzmannRationalTeacher:
+    """
+    A teacher that errs more where the choice is hard: the right label is the oracle's (``QValueOracle``: optimal
+    when ``Q(s, a) >= max Q - tolerance |max Q|``), given with probability
+    ``sigmoid(rationality * |margin| / scale)``, where ``margin = Q(s, a) - (max Q - tolerance |max Q|)`` and
+    ``scale = tolerance |max Q|`` (the width of the optimal band; ``|max Q|`` when ``tolerance`` is 0). So an action
+    on the threshold gets a coin flip, the best action is right with probability ``sigmoid(rationality)`` (0.73 at
+    1, 0.95 at 3) and actions far from the threshold almost always.
+
+    :param q_model: a trained SB3 model with Q-values (DQN, QR-DQN, ...) or a ``QValueOracle``
+    :param rationality: how sharply the error falls with the margin (> 0)
+    :param tolerance: the oracle's relative tolerance (>= 0; ignored when ``q_model`` is a ``QValueOracle``)
+    :param seed: seed of the errors
+    :param name: the trainer name of its labels
+    """
+
+    def __init__(
+        self,
+        q_model: BaseAlgorithm | QValueOracle,
+        rationality: float,
+        tolerance: float = paper.ORACLE_TOLERANCE,
+        seed: int | None = None,
+        name: str | None = None,
+    ) -> None:
+        self.rationality = check_positive(rationality, "rationality")
+        if isinstance(q_model, QValueOracle):
+            self.oracle = q_model
+        else:
+            self.oracle = QValueOracle(q_model, check_non_negative(tolerance, "tolerance"))
+        self.tolerance = self.oracle.tolerance
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.name = name
+        self.observation_space = self.oracle.observation_space
+        self.n_labels = 0
+        self.n_right = 0
+        self._sum_right_probability = 0.0
+
+    def margins(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The margin of each action over the optimality threshold, and the scale it is measured in."""
+        q = self.oracle.q_values(observations)
+        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        if len(actions) != len(q):
+            raise ValueError(f"got {len(actions)} actions for {len(q)} observations")
+        best = q.max(axis=1)
+        band = self.tolerance * np.abs(best)
+        scale = np.maximum(band if self.tolerance > 0 else np.abs(best), 1e-8)
+        return q[np.arange(len(actions)), actions] - (best - band), scale
+
+    def right_probability(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        """The probability that the label of each (observation, action) is right."""
+        margin, scale = self.margins(observations, actions)
+        return 1.0 / (1.0 + np.exp(-self.rationality * np.abs(margin) / scale))
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        margin, scale = self.margins(observations, actions)
+        right_probability = 1.0 / (1.0 + np.exp(-self.rationality * np.abs(margin) / scale))
+        right = self.rng.random(len(margin)) < right_probability
+        optimal = margin >= 0
+        self.n_labels += len(margin)
+        self.n_right += int(right.sum())
+        self._sum_right_probability += float(right_probability.sum())
+        return np.where(right, optimal, ~optimal).astype(np.float32)
+
+    @property
+    def correctness(self) -> float:
+        """Its accuracy so far: the fraction of its labels that were right (NaN before any label)."""
+        return self.n_right / self.n_labels if self.n_labels else float("nan")
+
+    @property
+    def expected_correctness(self) -> float:
+        """The mean probability of a right label over the (observation, action) pairs it labelled so far."""
+        return self._sum_right_probability / self.n_labels if self.n_labels else float("nan")
+
+    def __repr__(self) -> str:
+        return f"BoltzmannRationalTeacher({self.oracle!r}, rationality={self.rationality}, seed={self.seed})"
+
+
+class TeacherPanel:
+    """
+    Several trainers labelling one run: each step is labelled by one of them, in turn (``"round_robin"``, over the
+    steps of every environment) or drawn at random (``"random"``, uniformly). Only the chosen trainer is asked.
+    ``last_trainers`` names the trainer of each label of the last call; ``TeacherFeedbackCallback`` records each
+    label under it. A trainer's name is its ``name`` attribute, else ``f"trainer{i}"``; names must differ.
+    Delayed trainers are not accepted in a panel: delay the panel instead (``DelayedTeacher(TeacherPanel(...))``).
+
+    :param teachers: the trainers (at least one)
+    :param schedule: ``"round_robin"`` or ``"random"``
+    :param seed: seed of the random schedule
+    """
+
+    def __init__(self, teachers: Sequence[Teacher | Any], schedule: str = "round_robin", seed: int | None = None) -> None:
+        if isinstance(teachers, (str, bytes)) or not isinstance(teachers, Sequence) or len(teachers) == 0:
+            raise ValueError(f"teachers must be a non-empty list of teachers, got {teachers!r}")
+        self.teachers = [as_teacher(teacher) for teacher in teachers]
+        if any(hasattr(teacher, "delays") for teacher in self.teachers):
+            raise ValueError("teachers: a panel cannot hold delayed teachers; wrap the panel in DelayedTeacher instead")
+        self.schedule = check_choice(schedule, "schedule", PANEL_SCHEDULES)
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.trainer_names = [str(getattr(teacher, "name", None) or f"trainer{i}") for i, teacher in enumerate(self.teachers)]
+        if len(set(self.trainer_names)) != len(self.trainer_names):
+            raise ValueError(f"teachers: the trainers' names must differ, got {self.trainer_names}")
+        self.name = "panel"
+        spaces_given = [getattr(teacher, "observation_space", None) for teacher in self.teachers]
+        self.observation_space = next((space for space in spaces_given if space is not None), None)
+        #: The trainer of each label of the last call
+        self.last_trainers = np.array([], dtype=object)
+        self._next = 0
+
+    def choose(self, n: int) -> np.ndarray:
+        """The index of the trainer of each of the next ``n`` steps."""
+        if self.schedule == "random":
+            return self.rng.integers(len(self.teachers), size=n)
+        chosen = (self._next + np.arange(n)) % len(self.teachers)
+        self._next = (self._next + n) % len(self.teachers)
+        return chosen
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        actions = np.asarray(actions).reshape(-1)
+        chosen = self.choose(len(actions))
+        labels = np.full(len(actions), np.nan, dtype=np.float32)
+        for index in np.unique(chosen):
+            mask = chosen == index
+            if isinstance(observations, dict):
+                subset: np.ndarray | dict[str, np.ndarray] = {key: np.asarray(obs)[mask] for key, obs in observations.items()}
+            else:
+                subset = np.asarray(observations)[mask]
+            labels[mask] = _labels_of(self.teachers[index], subset, actions[mask])
+        self.last_trainers = np.array(self.trainer_names, dtype=object)[chosen]
+        return labels
+
+    def __repr__(self) -> str:
+        return f"TeacherPanel({self.teachers!r}, schedule={self.schedule!r}, seed={self.seed})"
