@@ -12,6 +12,7 @@ twin then.
 from collections.abc import Callable, Sequence
 
 import numpy as np
+import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from torch import nn
@@ -114,12 +115,19 @@ class NumpyTwin:
             self._build()
         return self._forward is not None
 
-    def __call__(self, observations: np.ndarray) -> np.ndarray | None:
+    def __call__(self, observations: np.ndarray | th.Tensor) -> np.ndarray | None:
         """
-        The network's output for a batch of observations (float32), or ``None`` if it has no twin.
+        The network's output for a batch of observations (float32), or ``None`` if it has no twin (or the
+        observations are not a NumPy array or a CPU tensor: a ``Dict`` observation, a GPU tensor).
 
         :param observations: shape (batch, *observation_shape)
         """
+        if isinstance(observations, th.Tensor):
+            if observations.device.type != "cpu":
+                return None
+            observations = observations.numpy()
+        elif not isinstance(observations, np.ndarray):
+            return None
         if self._stale():
             self._build()
         return None if self._forward is None else self._forward(observations)

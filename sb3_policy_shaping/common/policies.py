@@ -135,7 +135,7 @@ class BoltzmannPolicyMixin:
 
     def q_values_numpy(self, obs: PyTorchObs) -> np.ndarray:
         """``q_values`` as a float64 NumPy array, computed with NumPy when the Q-network is a CPU MLP."""
-        outputs = self._q_twin(obs.numpy()) if isinstance(obs, th.Tensor) and obs.device.type == "cpu" else None
+        outputs = self._q_twin(obs)
         if outputs is not None:
             return self._q_values_from_twin(outputs.astype(np.float64))
         return self.q_values(obs).cpu().numpy().astype(np.float64)
@@ -223,8 +223,7 @@ class FeedbackNetPolicyMixin:
 
     def feedback_outputs_numpy(self, obs: PyTorchObs) -> np.ndarray:
         """The feedback network's outputs, shape (batch, n_heads, n_actions), float64; with NumPy when it can."""
-        on_cpu = isinstance(obs, th.Tensor) and obs.device.type == "cpu"
-        outputs = self.feedback_net.numpy_twin(obs.numpy()) if on_cpu else None  # type: ignore[union-attr]
+        outputs = self.feedback_net.numpy_twin(obs)  # type: ignore[arg-type]
         if outputs is None:
             outputs = self.feedback_net(obs).detach().cpu().numpy()
         return outputs.astype(np.float64)
