@@ -79,3 +79,10 @@ class RecentSteps:
         else:
             observations = self.observations[slots]
         return observations, self.actions[slots], self.env_indices[slots]
+
+    def get_step(self, timestep: int) -> tuple[np.ndarray | dict[str, np.ndarray], int, int]:
+        """The observation, action and environment index of one kept time step (see ``get``)."""
+        observations, actions, env_indices = self.get(np.array([timestep]))
+        if isinstance(observations, dict):
+            return {key: value[0] for key, value in observations.items()}, int(actions[0]), int(env_indices[0])
+        return observations[0], int(actions[0]), int(env_indices[0])

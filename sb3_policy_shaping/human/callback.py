@@ -18,7 +18,6 @@ from sb3_policy_shaping.common.callbacks import LabelingCallback
 from sb3_policy_shaping.human.feedback_log import FeedbackLogWriter, make_record
 from sb3_policy_shaping.human.rendering import check_frame, jpeg_data_url
 from sb3_policy_shaping.human.server import FRAME, ControlEvent, FeedbackServer, LabelEvent, action_labels, check_trainer
-from sb3_policy_shaping.rendering import default_offscreen_rendering
 
 #: Hosts that only this machine reaches
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -133,24 +132,18 @@ class HumanFeedbackCallback(LabelingCallback):
                 "and has the address with its token can label the agent's actions (and pause its training)",
                 stacklevel=2,
             )
-        default_offscreen_rendering()  # (in time only if MuJoCo has not rendered yet)
         self.server: FeedbackServer | None = None
         self.log_writer: FeedbackLogWriter | None = None
         self.action_names: list[str] = []
-        #: Labels stored from the pages (this ``learn``), refused ones, and the current pace
-        self.labels_given = 0
-        self.refused_labels = 0
-        self.current_fps = fps
-        self.paused = False
-        self.episode_returns: list[float] = []
         self._reset_run_state()
 
     def _reset_run_state(self) -> None:
+        #: Labels stored from the pages (this ``learn``), refused ones, and the current pace
         self.labels_given = 0
         self.refused_labels = 0
         self.current_fps = self.fps
         self.paused = False
-        self.episode_returns = []
+        self.episode_returns: list[float] = []
         self._episode_return = 0.0
         self._next_frame = 0.0
         self._last_progress = -math.inf
@@ -394,15 +387,11 @@ class HumanFeedbackCallback(LabelingCallback):
         if not self.recent_steps.contains(np.array([step]))[0]:
             self._refuse(event, f"step {step} is no longer kept (only the last {self.history} steps are): label refused")
             return
-        observations, taken_actions, env_indices = self.recent_steps.get(np.array([step]))
-        taken = int(taken_actions[0])
+        observation, taken, env_index = self.recent_steps.get_step(step)
         if event.kind == "critique":
             actions, labels = [event.action], [event.label]
         else:
             actions, labels = ([event.action, taken], [1, 0]) if event.action != taken else ([event.action], [1])
-        observation = (
-            {key: value[0] for key, value in observations.items()} if isinstance(observations, dict) else observations[0]
-        )
         # The log first: a label whose record could not be written is not stored either (the page hears of it)
         if self.log_writer is not None:
             for action, label in zip(actions, labels):
@@ -413,7 +402,7 @@ class HumanFeedbackCallback(LabelingCallback):
                     observation,
                     kind=event.kind,
                     trainer=event.trainer,
-                    env_index=int(env_indices[0]),
+                    env_index=env_index,
                     shown_at=event.shown_at,
                     pressed_at=event.pressed_at,
                 )
@@ -495,11 +484,7 @@ class HumanFeedbackCallback(LabelingCallback):
         message: dict[str, Any] = {"type": "frame", "image": image, "done": bool(done), **self._state()}
         sent = None
         if feedback:
-            observations, actions, _ = self.recent_steps.get(np.array([step]))
-            observation = (
-                {key: value[0] for key, value in observations.items()} if isinstance(observations, dict) else observations[0]
-            )
-            action = int(actions[0])
+            observation, action, _ = self.recent_steps.get_step(step)
             sent = (step, action)  # (labels for it are accepted once the frame goes to a page)
             message.update(step=step, action=action, action_name=self.action_names[action], observation=_jsonable(observation))
         else:
