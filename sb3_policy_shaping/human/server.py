@@ -27,6 +27,9 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
+from sb3_policy_shaping.checks import check_positive
+from sb3_policy_shaping.token_bucket import TokenBucket
+
 STATIC_DIR = pathlib.Path(__file__).parent / "static"
 
 #: The files the server serves (path -> file name in ``static/``, content type)
@@ -194,22 +197,16 @@ class RateLimiter:
     """
 
     def __init__(self, rate: float, burst: float) -> None:
-        if not rate > 0 or not burst >= 1:
-            raise ValueError(f"rate must be > 0 and burst >= 1, got {rate} and {burst}")
-        self.rate = float(rate)
-        self.burst = float(burst)
-        self._tokens = float(burst)
+        self.rate = check_positive(rate, "rate")
+        self.bucket = TokenBucket(burst)
         self._last = time.monotonic()
 
     def allow(self) -> bool:
         """Whether one more event is allowed now (and count it if so)."""
         now = time.monotonic()
-        self._tokens = min(self.burst, self._tokens + (now - self._last) * self.rate)
+        self.bucket.add((now - self._last) * self.rate)
         self._last = now
-        if self._tokens >= 1.0:
-            self._tokens -= 1.0
-            return True
-        return False
+        return self.bucket.take()
 
 
 #: What a connection sends: a frame or a state replaces an unsent one of its kind, other messages are kept in order
@@ -283,8 +280,7 @@ class FeedbackServer:
         self.requested_port = int(port)
         self.trainer = check_trainer(trainer)
         self.hello = dict(hello or {})
-        self.max_presses_per_second = float(max_presses_per_second)
-        RateLimiter(self.max_presses_per_second, 2 * self.max_presses_per_second)  # checks the values
+        self.max_presses_per_second = check_positive(max_presses_per_second, "max_presses_per_second")
         self.token = secrets.token_urlsafe(24)
         self.port = self.requested_port
         #: The label and control events from the pages, for the training thread

@@ -15,7 +15,6 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import (
-    check_at_least,
     check_choice,
     check_non_negative,
     check_non_negative_int,
@@ -24,6 +23,7 @@ from sb3_policy_shaping.checks import (
 )
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher
 from sb3_policy_shaping.teachers.oracles import QValueOracle
+from sb3_policy_shaping.token_bucket import TokenBucket
 
 #: The attributes a wrapper answers with the wrapped teacher's, if it has them (a delayed or a panel teacher inside)
 PASSED_THROUGH = ("delays", "last_trainers")
@@ -113,19 +113,15 @@ class RateLimitedTeacher(TeacherWrapper):
         super().__init__(teacher, seed, name)
         self.labels_per_second = check_positive(labels_per_second, "labels_per_second")
         self.fps = check_positive(fps, "fps")
-        self.burst = check_at_least(burst, "burst", 1.0)
-        self.tokens = self.burst
+        self.bucket = TokenBucket(burst)
+        self.burst = self.bucket.burst
         self._fill = self.labels_per_second / self.fps
 
     def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
         labels = _labels_of(self.teacher, observations, actions)
         for index in range(len(labels)):
-            self.tokens = min(self.burst, self.tokens + self._fill)
-            if np.isnan(labels[index]):
-                continue
-            if self.tokens >= 1.0:
-                self.tokens -= 1.0
-            else:
+            self.bucket.add(self._fill)
+            if not np.isnan(labels[index]) and not self.bucket.take():
                 labels[index] = np.nan
         return labels
 
