@@ -78,6 +78,13 @@ def check_consistency(value: Any, name: str = "consistency") -> float:
     return check_probability(value, name, "the probability that a label is right")
 
 
+def check_consistency_prior(value: Any, name: str = "consistency_prior") -> float:
+    """A prior consistency (of a better-than-chance trainer) as a ``float``, if it lies in [0.5, 1)."""
+    if not _is_number(value) or not 0.5 <= value < 1.0:
+        raise ValueError(f"{name} must be in [0.5, 1), got {value!r}")
+    return float(value)
+
+
 def check_attenuation(value: Any, name: str = "attenuation") -> float:
     """An attenuation alpha as a ``float``, if it lies in the open interval (0, 1)."""
     return check_open_unit(value, name)

@@ -58,9 +58,13 @@ def test_settings_reach_the_algorithm_and_the_policy(algo):
         feedback_gradient_steps_after_stop=1,
         feedback_train_freq=3,
         feedback_train_freq_after_stop=11,
+        feedback_query="random",
+        feedback_budget=50,
     )
     if algo in SHAPING_ALGORITHMS:
-        values.update(consistency=0.8, n_feedback_heads=3, feedback_head_arch=[4])
+        values.update(
+            consistency=0.8, consistency_prior=0.7, n_feedback_heads=3, feedback_head_arch=[4], feedback_bootstrap=0.6
+        )
     assert set(values) == {field.name for field in settings_of(algo)}, "a new setting: add it to this test"
     model = algo("MlpPolicy", "CartPole-v1", **values)
     settings_classes = (ShapingSettings, FeedbackSettings) if algo in SHAPING_ALGORITHMS else (FeedbackSettings,)
@@ -71,6 +75,7 @@ def test_settings_reach_the_algorithm_and_the_policy(algo):
     assert model.policy.feedback_optimizer.param_groups[0]["lr"] == pytest.approx(0.02)
     assert model.policy.feedback_net.observation_normalizer is None
     assert isinstance(model, FeedbackLearner)
+    assert (model.query_schedule.strategy, model.query_schedule.budget, model.query_schedule.period) == ("random", 50, 123)
 
 
 @pytest.mark.parametrize(
@@ -85,6 +90,14 @@ def test_settings_reach_the_algorithm_and_the_policy(algo):
         ("attenuation", 1.0, "attenuation must be in the open interval"),
         ("consistency", 1.5, r"consistency must be in \[0, 1\]"),
         ("n_feedback_heads", 0, "n_feedback_heads"),
+        ("feedback_query", "smart", "feedback_query must be one of 'every_step', 'random', 'uncertainty'"),
+        ("feedback_budget", 0, "feedback_budget must be an integer >= 1"),
+        ("feedback_budget", 10_001, r"feedback_budget must be at most the feedback period \(feedback_stop = 10000"),
+        ("feedback_query", "random", "feedback_budget: feedback_query='random' needs a budget"),
+        ("feedback_bootstrap", 0.0, r"feedback_bootstrap must be in \(0, 1\]"),
+        ("feedback_bootstrap", 1.5, r"feedback_bootstrap must be in \(0, 1\]"),
+        ("consistency", "guess", r"consistency must be in \[0, 1\]"),
+        ("consistency_prior", 0.4, r"consistency_prior must be in \[0.5, 1\)"),
     ],
 )
 def test_bad_settings_are_refused_before_anything_is_built(name, value, message, monkeypatch):
@@ -93,6 +106,11 @@ def test_bad_settings_are_refused_before_anything_is_built(name, value, message,
     with pytest.raises(ValueError, match=message):
         PolicyShapingDQN("MlpPolicy", "CartPole-v1", **{name: value})
     assert built == []
+
+
+def test_uncertainty_queries_need_an_ensemble():
+    with pytest.raises(ValueError, match="feedback_query: TamerDQN has no feedback ensemble"):
+        TamerDQN("MlpPolicy", "CartPole-v1", feedback_query="uncertainty", feedback_budget=10)
 
 
 @pytest.mark.parametrize(

@@ -10,6 +10,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import check_non_negative_int, check_positive_int
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer
+from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.recent_steps import RecentSteps
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
 
@@ -25,6 +26,9 @@ class FeedbackLearner(Protocol):
     feedback_buffer: FeedbackBuffer
     feedback_stop: int
     feedback_gradient_steps_after_stop: int | None
+    feedback_query: str
+    feedback_budget: int | None
+    query_schedule: QuerySchedule
 
     def current_observations(self) -> np.ndarray | dict[str, np.ndarray]:
         """The observations the actions of the current step were taken in, as the environment gave them."""
@@ -32,6 +36,10 @@ class FeedbackLearner(Protocol):
 
     def train_feedback(self, gradient_steps: int | None = None, batch_size: int | None = None) -> float | None:
         """Train the feedback network on the feedback buffer; ``None`` if there is no feedback yet."""
+        ...
+
+    def query_scores(self) -> np.ndarray | None:
+        """How little the model knows about the current step's action in each environment; ``None``: nothing."""
         ...
 
 
@@ -129,9 +137,10 @@ class LabelingCallback(FeedbackCallback):
 
 class TeacherFeedbackCallback(LabelingCallback):
     """
-    Asks a teacher about the (observation, action) of every environment step from step 0 until ``feedback_stop``
+    Asks a teacher about the (observation, action) of the environment steps from step 0 until ``feedback_stop``
     and stores its labels in the model's feedback buffer (``deliver_labels``); a teacher may abstain on a step
-    (a NaN label: nothing is stored).
+    (a NaN label: nothing is stored). Which steps it is asked about is the model's ``feedback_query`` within its
+    ``feedback_budget`` (every step by default, as in the paper), or this callback's ``query`` and ``budget``.
 
     The teacher sees the observation the action was taken in, as the environment gave it (before
     ``VecNormalize``). With several environments every environment's step is labelled.
@@ -144,9 +153,10 @@ class TeacherFeedbackCallback(LabelingCallback):
     arrive after training ends are dropped. A teacher with a ``last_trainers`` attribute (``TeacherPanel``) names
     the trainer of each label of its last call, and each label is recorded under its trainer.
 
-    Logs ``feedback/labels`` (labels received so far), ``feedback/positive_rate`` (fraction of them that are
-    positive) and ``feedback/teacher_agreement`` (fraction of the actions taken since the last log that the
-    teacher called optimal, over the last ``agreement_window`` labels).
+    Logs ``feedback/labels`` (labels received so far), ``feedback/queries`` (steps asked about so far),
+    ``feedback/budget_left`` (queries left in the budget, if there is one), ``feedback/positive_rate`` (fraction
+    of the labels that are positive) and ``feedback/teacher_agreement`` (fraction of the actions taken since the
+    last log that the teacher called optimal, over the last ``agreement_window`` labels).
 
     :param teacher: a ``Teacher`` (``label(observations, actions) -> labels``) or a callable with that signature
     :param feedback_stop: number of time steps after which the teacher stops giving feedback (>= 0)
@@ -154,6 +164,9 @@ class TeacherFeedbackCallback(LabelingCallback):
     :param credit_delay: the agent's guess of a late teacher's delay, in steps of an environment (>= 0): a label
         that arrives at step ``t`` is credited to step ``t - credit_delay``; the steps kept (``history``) are
         ``credit_delay + 1``
+    :param query: which steps to ask about (``"every_step"``, ``"random"``, ``"uncertainty"``); ``None``: the
+        model's ``feedback_query`` and ``feedback_budget``
+    :param budget: the number of queries in the feedback period, with ``query`` (``None``: no limit)
     :param verbose: verbosity level
     """
 
@@ -164,12 +177,19 @@ class TeacherFeedbackCallback(LabelingCallback):
         agreement_window: int = 1000,
         verbose: int = 0,
         credit_delay: int = 0,
+        query: str | None = None,
+        budget: int | None = None,
     ) -> None:
         self.credit_delay = check_non_negative_int(credit_delay, "credit_delay")
         super().__init__(history=self.credit_delay + 1, verbose=verbose)
         self.agreement_window = check_positive_int(agreement_window, "agreement_window")
         self.teacher = as_teacher(teacher)
         self.feedback_stop = check_non_negative_int(feedback_stop, "feedback_stop")
+        self.query, self.budget = query, budget
+        if query is not None:
+            QuerySchedule(query, budget, self.feedback_stop)  # (checked now, before training)
+        elif budget is not None:
+            raise ValueError("budget: give the query strategy too (query='every_step', 'random' or 'uncertainty')")
         #: The name its labels are recorded under: the teacher's ``name`` if it has one, else its class name
         self.trainer_name = str(getattr(self.teacher, "name", None) or type(self.teacher).__name__)
         # A late teacher's delays, and whether the teacher names the trainer of each label (a panel)
@@ -182,6 +202,20 @@ class TeacherFeedbackCallback(LabelingCallback):
         super()._init_callback()
         check_teacher_observation_space(self.teacher, self.learner.observation_space)
         self.pending = {}
+        model = self.learner
+        query, budget = (model.feedback_query, model.feedback_budget) if self.query is None else (self.query, self.budget)
+        schedule = model.query_schedule
+        if (query, budget, self.feedback_stop) != (schedule.strategy, schedule.budget, schedule.period):
+            seed = getattr(model, "seed", None)
+            schedule = QuerySchedule(query, budget, self.feedback_stop, seed=None if seed is None else seed + 1)
+        if schedule.strategy == "uncertainty" and not getattr(model, "uncertainty_queries", False):
+            raise ValueError(f"query: {type(model).__name__} has no feedback ensemble to choose queries by uncertainty")
+        #: Which steps the teacher is asked about
+        self.query_schedule = schedule
+
+    def _on_training_start(self) -> None:
+        if self.num_timesteps == 0:  # a new run (not learn(reset_num_timesteps=False)): the whole budget again
+            self.query_schedule.reset()
 
     def _trainers(self) -> str | Sequence[str]:
         return list(self.teacher.last_trainers) if self._names_trainers else self.trainer_name  # type: ignore[attr-defined]
@@ -195,16 +229,24 @@ class TeacherFeedbackCallback(LabelingCallback):
         steps = self.record_current_step()
         if first_step < self.feedback_stop:
             selected = steps < self.feedback_stop
-            observations, actions, _ = self.recent_steps.get(steps[selected])
-            labels = np.asarray(self.teacher.label(observations, actions), dtype=np.float32).reshape(-1)
-            if self._delays is None:
-                self.deliver_labels(steps[selected], actions, labels, trainer=self._trainers())
-            else:
-                self._send(steps[selected], labels, n_envs)
+            schedule = self.query_schedule
+            scores = model.query_scores() if schedule.strategy == "uncertainty" else None
+            asked = schedule.select(steps[selected], None if scores is None else scores[selected])
+            asked_steps = steps[selected][asked]
+            if len(asked_steps):
+                observations, actions, _ = self.recent_steps.get(asked_steps)
+                labels = np.asarray(self.teacher.label(observations, actions), dtype=np.float32).reshape(-1)
+                if self._delays is None:
+                    self.deliver_labels(asked_steps, actions, labels, trainer=self._trainers())
+                else:
+                    self._send(asked_steps, labels, n_envs)
         if self._delays is not None:
             self._arrive(steps, n_envs)
         buffer = model.feedback_buffer
         self.logger.record("feedback/labels", len(buffer))
+        self.logger.record("feedback/queries", self.query_schedule.queries)
+        if self.query_schedule.budget is not None:
+            self.logger.record("feedback/budget_left", self.query_schedule.budget_left)
         self.logger.record("feedback/positive_rate", buffer.positive_rate)
         self.logger.record("feedback/teacher_agreement", buffer.recent_positive_rate(self.agreement_window))
         if self.verbose >= 1 and steps[-1] + 1 >= self.feedback_stop and first_step < self.feedback_stop:

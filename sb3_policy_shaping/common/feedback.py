@@ -13,12 +13,14 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
+from sb3_policy_shaping.common.bootstrap import bootstrap_weights
 from sb3_policy_shaping.common.callbacks import (
     FeedbackTrainingCallback,
     LabelingCallback,
     TeacherFeedbackCallback,
     find_callback,
 )
+from sb3_policy_shaping.common.consistency import ConsistencyEstimator
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
 from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, Settings, ShapingSettings, merge_policy_kwargs
 from sb3_policy_shaping.common.files import atomic_write
@@ -27,6 +29,7 @@ from sb3_policy_shaping.common.policies import (
     PolicyShapingPolicyMixin,
     set_training_flags,
 )
+from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.shaping import consistency_loss, ensemble_mean, head_probabilities, shaping_beta
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
 
@@ -68,6 +71,12 @@ class FeedbackMixin:
     feedback_gradient_steps_after_stop: int | None
     feedback_train_freq: int
     feedback_train_freq_after_stop: int
+    feedback_query: str
+    feedback_budget: int | None
+    #: Which steps the teacher is asked about (kept with the model: a continued run keeps what is left of its budget)
+    query_schedule: QuerySchedule
+    #: Whether the algorithm can choose queries by its uncertainty (``feedback_query="uncertainty"``)
+    uncertainty_queries: bool = False
 
     #: The groups of keyword arguments the algorithm takes on top of its parent's (see ``takes_settings``)
     settings_classes: tuple[type[Settings], ...] = (FeedbackSettings,)
@@ -95,6 +104,11 @@ class FeedbackMixin:
         if unknown:
             raise TypeError(f"{type(self).__name__} got an unexpected keyword argument {unknown[0]!r}")
         self.teacher = None if teacher is None else as_teacher(teacher)
+        if settings[-1].feedback_query == "uncertainty" and not self.uncertainty_queries:  # type: ignore[attr-defined]
+            raise ValueError(
+                f"feedback_query: {type(self).__name__} has no feedback ensemble to be uncertain with: "
+                "use 'every_step' or 'random' (or PolicyShapingDQN for 'uncertainty')"
+            )
         policy_values: dict[str, Any] = {}
         for group in settings:
             for name, value in group.algorithm_values().items():
@@ -112,7 +126,17 @@ class FeedbackMixin:
         # A buffer may already be there: loaded with save(include=["feedback_buffer"])
         if not isinstance(getattr(self, "feedback_buffer", None), FeedbackBuffer):
             self.feedback_buffer = FeedbackBuffer(self.observation_space, self.action_space, self.device)  # type: ignore[attr-defined]
+        if not isinstance(getattr(self, "query_schedule", None), QuerySchedule):  # (a loaded model has its own)
+            seed = None if self.seed is None else self.seed + 1  # type: ignore[attr-defined]
+            self.query_schedule = QuerySchedule(self.feedback_query, self.feedback_budget, self.feedback_stop, seed=seed)
         self._check_teacher()
+
+    def query_scores(self) -> np.ndarray | None:
+        """
+        How little the model knows about the action of the current step in each environment (higher: less), from
+        what acting has computed; ``None`` when it has nothing (see ``feedback_query="uncertainty"``).
+        """
+        return None
 
     def _check_teacher(self) -> None:
         if self.teacher is not None and self.observation_space is not None:  # type: ignore[attr-defined]
@@ -178,6 +202,7 @@ class FeedbackMixin:
         batch_size = self.feedback_batch_size if batch_size is None else batch_size
         policy = self.policy  # type: ignore[attr-defined]
         self._update_observation_statistics()
+        self._before_feedback_training()
         optimizer = policy.feedback_optimizer
         # (the cheap switch of modes: nn.Module.train costs more than a gradient step's forward pass here)
         set_training_flags(policy.feedback_net, True)
@@ -205,6 +230,9 @@ class FeedbackMixin:
             for key, value in scalars.items():
                 logger.record(f"feedback/{key}", value)
         return mean_loss
+
+    def _before_feedback_training(self) -> None:
+        """What to do with the feedback network as it is before a training (it has not trained on the new labels)."""
 
     def _update_observation_statistics(self) -> None:
         """Give the feedback network's observation standardisation (if any) the statistics of the labelled
@@ -297,7 +325,46 @@ class PolicyShapingMixin(FeedbackMixin):
 
     settings_classes: tuple[type[Settings], ...] = (ShapingSettings, FeedbackSettings)
     policy_partner: type = PolicyShapingPolicyMixin
-    consistency: float
+    uncertainty_queries: bool = True
+    consistency: float | str
+    consistency_prior: float
+    feedback_bootstrap: float
+    #: With ``consistency="auto"``: the estimates of each trainer's consistency
+    consistency_estimator: ConsistencyEstimator | None
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if getattr(self, "bootstrap_seed", None) is None:  # (a loaded model keeps its heads' views)
+            #: The seed of the heads' views of the labels (``feedback_bootstrap``)
+            self.bootstrap_seed = int(np.random.default_rng(self.seed).integers(2**62))  # type: ignore[attr-defined]
+        if self.consistency == "auto" and getattr(self, "consistency_estimator", None) is None:
+            self.consistency_estimator = ConsistencyEstimator(self.consistency_prior)
+        elif self.consistency != "auto":
+            self.consistency_estimator = None
+        self._step_feedback_outputs: np.ndarray | None = None
+        self._step_actions: np.ndarray | None = None
+
+    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        # Keep the ensemble's outputs that acting computed on this step (for the queries by uncertainty)
+        policy = self.policy  # type: ignore[attr-defined]
+        policy.last_feedback_outputs = None
+        actions, buffer_actions = super()._sample_action(learning_starts, action_noise, n_envs)  # type: ignore[misc]
+        self._step_feedback_outputs = policy.last_feedback_outputs
+        self._step_actions = actions
+        return actions, buffer_actions
+
+    def query_scores(self) -> np.ndarray | None:
+        """
+        The disagreement of the ensemble's heads (the standard deviation of their probabilities that the action is
+        optimal) on the action taken at the current step in each environment, from the forward pass that chose it;
+        ``None`` when there was none (before the ensemble's first training).
+        """
+        outputs, actions = self._step_feedback_outputs, self._step_actions
+        if outputs is None or actions is None or outputs.shape[1] < 2:
+            return None
+        actions = np.asarray(actions).reshape(-1)
+        head_probs = head_probabilities(outputs[np.arange(len(actions)), :, actions])
+        return head_probs.std(axis=1)
 
     @property
     def beta(self) -> float:
@@ -317,14 +384,69 @@ class PolicyShapingMixin(FeedbackMixin):
         n_heads = logits.shape[1]
         index = samples.actions.long().view(-1, 1, 1).expand(-1, n_heads, 1)
         labelled_logits = logits.gather(2, index).squeeze(2)
-        # Every head learns from every label (the heads differ by their initialisation)
-        loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), self.consistency)
+        # Each head learns from its own view of the labels (all of them with feedback_bootstrap = 1)
+        assert samples.indices is not None and samples.trainers is not None
+        weights = bootstrap_weights(samples.indices, n_heads, self.feedback_bootstrap, self.bootstrap_seed)
+        estimator = self.consistency_estimator
+        consistency: float | th.Tensor = self.consistency  # type: ignore[assignment]
+        if estimator is not None:
+            consistency = th.as_tensor(estimator.loss_consistency(samples.trainers), device=logits.device).view(-1, 1)
+        weights_tensor = None if self.feedback_bootstrap >= 1.0 else th.as_tensor(weights, device=logits.device)
+        loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), consistency, weights_tensor)
         if not with_scalars:
             return loss, {}
         # In NumPy: a handful of small NumPy operations cost less than their torch twins on a CPU
         head_probs = head_probabilities(logits.detach().cpu().numpy())
-        ensemble_std = float(head_probs.std(axis=1, ddof=1).mean()) if n_heads > 1 else 0.0
         actions = samples.actions.cpu().numpy().reshape(-1)
+        labels = samples.labels.cpu().numpy().reshape(-1)
+        labelled_head_probs = head_probs[np.arange(len(actions)), :, actions]
+        ensemble_std = float(labelled_head_probs.std(axis=1, ddof=1).mean()) if n_heads > 1 else 0.0
         labelled_pi_f = ensemble_mean(head_probs)[np.arange(len(actions)), actions]
-        accuracy = (labelled_pi_f > 0.5) == (samples.labels.cpu().numpy().reshape(-1) > 0.5)
-        return loss, {"ensemble_std": ensemble_std, "label_accuracy": float(accuracy.mean())}
+        accuracy = (labelled_pi_f > 0.5) == (labels > 0.5)
+        scalars = {"ensemble_std": ensemble_std, "label_accuracy": float(accuracy.mean())}
+        if estimator is not None:
+            scalars.update(self._consistency_scalars(estimator))
+        return loss, scalars
+
+    def _before_feedback_training(self) -> None:
+        estimator = self.consistency_estimator
+        if estimator is None:
+            return
+        buffer = self.feedback_buffer
+        if len(estimator) > len(buffer):  # another buffer was put in place
+            estimator.reset()
+        if len(estimator) == len(buffer):
+            return
+        # Judge the new labels by the ensemble's predictions before it trains on them, then one EM step over all
+        new = np.arange(len(estimator), len(buffer))
+        samples = buffer._get_samples(new, env=self._vec_normalize_env)  # type: ignore[attr-defined]
+        with th.no_grad():
+            logits = self.policy.feedback_net(samples.observations).cpu().numpy()  # type: ignore[attr-defined]
+        estimator.add_predictions(ensemble_mean(head_probabilities(logits))[np.arange(len(new)), buffer.actions[new]])
+        estimator.update(buffer.trainers[: len(buffer)], buffer.labels[: len(buffer)])
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_step_feedback_outputs", "_step_actions"]
+
+    def _consistency_scalars(self, estimator: ConsistencyEstimator) -> dict[str, float]:
+        names = self.feedback_buffer.trainer_names
+        for message in estimator.check_better_than_chance(names):
+            logger = getattr(self, "_logger", None)
+            if logger is not None:
+                logger.log(message)
+        scalars = {"consistency": estimator.pooled_estimate()}
+        if len(names) > 1:
+            estimates = estimator.estimates(len(names))
+            scalars.update({f"consistency/{name}": float(estimates[index]) for index, name in enumerate(names)})
+        return scalars
+
+    def consistency_estimates(self) -> dict[str, float]:
+        """
+        With ``consistency="auto"``: the current estimate of each trainer's consistency, by name (the prior for a
+        trainer with no label yet).
+        """
+        if self.consistency_estimator is None:
+            raise ValueError(f"consistency_estimates: consistency is {self.consistency!r}, not 'auto'")
+        names = self.feedback_buffer.trainer_names
+        estimates = self.consistency_estimator.estimates(len(names))
+        return {name: float(estimates[index]) for index, name in enumerate(names)}

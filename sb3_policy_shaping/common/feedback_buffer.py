@@ -12,11 +12,16 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 
 class FeedbackSamples(NamedTuple):
-    """A minibatch of labelled pairs, as tensors on the buffer's device."""
+    """
+    A minibatch of labelled pairs, as tensors on the buffer's device; with the labels' indices in the buffer and
+    their trainers (indices into the buffer's ``trainer_names``) as NumPy arrays.
+    """
 
     observations: th.Tensor | TensorDict
     actions: th.Tensor
     labels: th.Tensor
+    indices: np.ndarray | None = None
+    trainers: np.ndarray | None = None
 
 
 class FeedbackBuffer:
@@ -182,4 +187,6 @@ class FeedbackBuffer:
             observations=obs_tensor,
             actions=th.as_tensor(self.actions[indices], device=self.device),
             labels=th.as_tensor(self.labels[indices], device=self.device),
+            indices=indices,
+            trainers=self.trainers[indices],
         )

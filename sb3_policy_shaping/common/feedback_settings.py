@@ -14,12 +14,15 @@ from sb3_policy_shaping.checks import (
     check_attenuation,
     check_bool,
     check_consistency,
+    check_consistency_prior,
     check_layer_sizes,
     check_non_negative,
     check_non_negative_int,
     check_positive,
     check_positive_int,
+    check_rate,
 )
+from sb3_policy_shaping.common.queries import check_query_settings
 
 SettingsT = TypeVar("SettingsT", bound="Settings")
 
@@ -75,6 +78,11 @@ class FeedbackSettings(Settings):
         (default: ``feedback_gradient_steps``; fewer make the long tail of a run cheaper)
     :param feedback_train_freq: train the feedback network every this many steps while feedback comes (>= 1)
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop`` (>= 1)
+    :param feedback_query: which steps of the feedback period the teacher is asked about: ``"every_step"`` (the
+        paper), ``"random"`` (``feedback_budget`` steps drawn at random) or ``"uncertainty"`` (the steps where the
+        feedback ensemble's heads disagree most on the action taken, spread over the period; Deep Policy Shaping only)
+    :param feedback_budget: the number of labels to ask for in the feedback period (1 to ``feedback_stop``;
+        ``None``: no limit, only with ``"every_step"``)
     """
 
     attenuation: float = 0.99999
@@ -88,6 +96,8 @@ class FeedbackSettings(Settings):
     feedback_gradient_steps_after_stop: int | None = None
     feedback_train_freq: int = paper.FEEDBACK_TRAIN_FREQ
     feedback_train_freq_after_stop: int = paper.FEEDBACK_TRAIN_FREQ_AFTER_STOP
+    feedback_query: str = "every_step"
+    feedback_budget: int | None = None
 
     policy_fields: ClassVar[tuple[str, ...]] = (
         "feedback_learning_rate",
@@ -116,6 +126,9 @@ class FeedbackSettings(Settings):
                 self.feedback_train_freq_after_stop, "feedback_train_freq_after_stop"
             ),
         }
+        checked["feedback_query"], checked["feedback_budget"] = check_query_settings(
+            self.feedback_query, self.feedback_budget, checked["feedback_stop"]
+        )
         _set_checked(self, checked)
 
 
@@ -124,14 +137,21 @@ class ShapingSettings(Settings):
     """
     The noise model and the ensemble of Deep Policy Shaping.
 
-    :param consistency: C in [0, 1], the assumed probability that a label is right (the paper sets C = P)
+    :param consistency: C in [0, 1], the assumed probability that a label is right (the paper sets C = P), or
+        ``"auto"``: estimated online from the labels, for each trainer (see ``ConsistencyEstimator``)
+    :param consistency_prior: with ``consistency="auto"``, the consistency assumed before any label, in [0.5, 1)
     :param n_feedback_heads: size of the feedback ensemble (>= 1)
     :param feedback_head_arch: hidden layer sizes of each head (default none: linear heads)
+    :param feedback_bootstrap: the probability, in (0, 1], that a label is in a head's view of the labels: each head
+        trains on its own view (an online bootstrap), so that the heads' spread measures what the agent has not
+        been told. 1: every head trains on every label (the paper, whose heads differ only by their initialisation)
     """
 
-    consistency: float = 1.0
+    consistency: float | str = 1.0
+    consistency_prior: float = 0.8
     n_feedback_heads: int = 5
     feedback_head_arch: list[int] | None = None
+    feedback_bootstrap: float = 0.5
 
     policy_fields: ClassVar[tuple[str, ...]] = ("n_feedback_heads", "feedback_head_arch")
 
@@ -139,9 +159,11 @@ class ShapingSettings(Settings):
         _set_checked(
             self,
             {
-                "consistency": check_consistency(self.consistency),
+                "consistency": "auto" if self.consistency == "auto" else check_consistency(self.consistency),
+                "consistency_prior": check_consistency_prior(self.consistency_prior),
                 "n_feedback_heads": check_positive_int(self.n_feedback_heads, "n_feedback_heads (the ensemble size)"),
                 "feedback_head_arch": check_layer_sizes(self.feedback_head_arch, "feedback_head_arch"),
+                "feedback_bootstrap": check_rate(self.feedback_bootstrap, "feedback_bootstrap"),
             },
         )
 

@@ -283,7 +283,10 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
         """
         if not self.has_feedback:
             return None
-        return feedback_log_probs(self.feedback_outputs_numpy(obs))
+        outputs = self.feedback_outputs_numpy(obs)
+        #: The ensemble's outputs of the last forward pass of acting (for the queries by uncertainty)
+        self.last_feedback_outputs = outputs
+        return feedback_log_probs(outputs)
 
     def action_logits(self, obs: PyTorchObs) -> np.ndarray:
         return shaped_logits_np(

@@ -180,7 +180,9 @@ def feedback_log_probs(logits: np.ndarray) -> np.ndarray:
     return np.log(ensemble_mean(head_probabilities(logits)))
 
 
-def consistency_loss(logits: th.Tensor, labels: th.Tensor, consistency: float) -> th.Tensor:
+def consistency_loss(
+    logits: th.Tensor, labels: th.Tensor, consistency: float | th.Tensor, weights: th.Tensor | None = None
+) -> th.Tensor:
     """
     The noisy-label loss of eq. 2-3, averaged over the batch:
     ``-log(y C^h (1 - C)^(1 - h) + (1 - y) C^(1 - h) (1 - C)^h)`` with ``y = sigmoid(logits)``.
@@ -190,19 +192,28 @@ def consistency_loss(logits: th.Tensor, labels: th.Tensor, consistency: float) -
 
     :param logits: logits of the probability of optimality of the labelled actions, any shape
     :param labels: feedback h in {0, 1}, broadcastable to ``logits``
-    :param consistency: C in [0, 1], the probability that a label is right
+    :param consistency: C in [0, 1], the probability that a label is right: one value, or a tensor of values in
+        [0, 1] broadcastable to ``logits`` (one per label's trainer)
+    :param weights: a weight per term (broadcastable to ``logits``; e.g. each head's bootstrap view of the labels):
+        the result is the mean of ``weight * loss``
     :return: the mean loss (a scalar tensor)
     """
-    check_consistency(consistency)
-    log_c = math.log(consistency) if consistency > 0.0 else -math.inf
-    log_not_c = math.log1p(-consistency) if consistency < 1.0 else -math.inf
+    if isinstance(consistency, th.Tensor):
+        consistency = consistency.to(logits.dtype)
+        log_c_t, log_not_c_t = th.log(consistency), th.log1p(-consistency)
+    else:
+        check_consistency(consistency)
+        log_c = math.log(consistency) if consistency > 0.0 else -math.inf
+        log_not_c = math.log1p(-consistency) if consistency < 1.0 else -math.inf
+        log_c_t = th.full((), log_c, dtype=logits.dtype, device=logits.device)
+        log_not_c_t = th.full((), log_not_c, dtype=logits.dtype, device=logits.device)
     # log c_h = log P(h | optimal): log C if h = 1 else log(1 - C); log P(h | not optimal) = log(1 - c_h)
     positive = labels > 0.5
-    log_c_t = th.full((), log_c, dtype=logits.dtype, device=logits.device)
-    log_not_c_t = th.full((), log_not_c, dtype=logits.dtype, device=logits.device)
     log_c_h = th.where(positive, log_c_t, log_not_c_t)
     log_not_c_h = th.where(positive, log_not_c_t, log_c_t)
     log_y = F.logsigmoid(logits)
     # log(1 - y) = log_y - logits
     log_likelihood = th.logaddexp(log_c_h + log_y, log_not_c_h + (log_y - logits))
+    if weights is not None:
+        return -(log_likelihood * weights).mean()
     return -log_likelihood.mean()

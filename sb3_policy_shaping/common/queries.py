@@ -1,0 +1,134 @@
+"""
+Active queries: which steps of the feedback period the teacher is asked about, within a budget of labels.
+
+- ``"every_step"``: every step (the paper's protocol), until the budget (if any) is spent;
+- ``"random"``: ``budget`` steps drawn uniformly from the feedback period, without replacement;
+- ``"uncertainty"``: the steps where the feedback ensemble knows least about the action taken (its heads'
+  disagreement there, from the forward pass acting has made), spread over the period: the period is cut into
+  ``budget`` blocks of equal length and one step of each block is asked about, chosen online as in the secretary
+  problem (the first step, after the first ``1/e`` of the block, whose score beats every score seen in the block so
+  far; the block's last step if none does). The first ``warmup`` of the blocks, and any block whose scores are not
+  there (before the ensemble's first training), get a step drawn at random. Scores that drift as the ensemble
+  learns are only compared within a block, a few steps apart.
+"""
+
+import math
+
+import numpy as np
+
+from sb3_policy_shaping.checks import check_choice, check_non_negative_int, check_positive_int, check_probability
+
+QUERY_STRATEGIES = ("every_step", "random", "uncertainty")
+
+
+def check_query_settings(strategy: str, budget: int | None, period: int) -> tuple[str, int | None]:
+    """
+    A query strategy and a budget of labels for a feedback period of ``period`` steps, checked.
+
+    :return: the strategy and the budget (``None``: no limit)
+    """
+    strategy = check_choice(strategy, "feedback_query", QUERY_STRATEGIES)
+    if budget is not None:
+        budget = check_positive_int(budget, "feedback_budget")
+        if budget > period:
+            raise ValueError(
+                f"feedback_budget must be at most the feedback period (feedback_stop = {period} steps), got {budget}"
+            )
+    elif strategy != "every_step":
+        raise ValueError(f"feedback_budget: feedback_query={strategy!r} needs a budget of labels (1 to {period})")
+    return strategy, budget
+
+
+class QuerySchedule:
+    """
+    Decides, step by step, which steps of the feedback period ``[0, period)`` the teacher is asked about.
+
+    :param strategy: one of ``QUERY_STRATEGIES``
+    :param budget: the number of queries over the period (``None``: no limit, only with ``"every_step"``)
+    :param period: the feedback period, in time steps (``feedback_stop``)
+    :param seed: seed of the random choices
+    :param warmup: the fraction of the budget asked at random before ``"uncertainty"`` uses its scores, in [0, 1]
+    """
+
+    def __init__(
+        self,
+        strategy: str = "every_step",
+        budget: int | None = None,
+        period: int = 10_000,
+        seed: int | None = None,
+        warmup: float = 0.1,
+    ) -> None:
+        self.period = check_non_negative_int(period, "feedback_stop")
+        self.strategy, self.budget = check_query_settings(strategy, budget, max(self.period, 1))
+        self.warmup = check_probability(warmup, "warmup", "a fraction of the budget")
+        self.seed = seed
+        self.reset()
+
+    def reset(self) -> None:
+        """Start the period again: nothing asked, the whole budget left."""
+        self.rng = np.random.default_rng(self.seed)
+        #: Queries made so far
+        self.queries = 0
+        self._chosen = np.zeros(0, dtype=np.int64)
+        if self.strategy == "random":
+            self._chosen = np.sort(self.rng.choice(self.period, size=self.budget, replace=False))
+        self._block = -1  # the block of "uncertainty" being decided
+        self._block_best = -math.inf
+        self._block_done = False
+        self._block_random_position = 0
+
+    @property
+    def budget_left(self) -> int | None:
+        """Queries left in the budget (``None``: no limit)."""
+        return None if self.budget is None else self.budget - self.queries
+
+    def select(self, timesteps: np.ndarray, scores: np.ndarray | None = None) -> np.ndarray:
+        """
+        Which of the steps ``timesteps`` (those of one ``env.step``, in the feedback period) to ask about.
+
+        :param timesteps: the steps' time steps
+        :param scores: with ``"uncertainty"``: how little the ensemble knows about each step's action (higher: less);
+            ``None`` when there are none (the ensemble has not been trained yet): then the steps are drawn at random
+        :return: a boolean mask over ``timesteps``; never more ``True`` than the budget left
+        """
+        timesteps = np.asarray(timesteps, dtype=np.int64).reshape(-1)
+        if self.strategy == "every_step":
+            asked = np.ones(len(timesteps), dtype=bool)
+        elif self.strategy == "random":
+            position = np.searchsorted(self._chosen, timesteps)
+            asked = (position < len(self._chosen)) & (self._chosen[np.minimum(position, len(self._chosen) - 1)] == timesteps)
+        else:
+            asked = self._select_uncertain(timesteps, scores)
+        if self.budget is not None:
+            left = self.budget - self.queries
+            if asked.sum() > left:
+                asked[np.flatnonzero(asked)[left:]] = False
+        self.queries += int(asked.sum())
+        return asked
+
+    def _block_bounds(self, block: int) -> tuple[int, int]:
+        assert self.budget is not None
+        return -(-block * self.period // self.budget), -(-(block + 1) * self.period // self.budget)
+
+    def _select_uncertain(self, timesteps: np.ndarray, scores: np.ndarray | None) -> np.ndarray:
+        assert self.budget is not None
+        asked = np.zeros(len(timesteps), dtype=bool)
+        for index, timestep in enumerate(timesteps.tolist()):
+            block = min(timestep * self.budget // self.period, self.budget - 1)
+            start, end = self._block_bounds(block)
+            if block != self._block:
+                self._block, self._block_best, self._block_done = block, -math.inf, False
+                self._block_random_position = int(self.rng.integers(start, end))
+            if self._block_done:
+                continue
+            if scores is None or block < self.warmup * self.budget:
+                ask = timestep >= self._block_random_position
+            else:
+                score = float(scores[index])
+                observing = timestep - start < (end - start) / math.e
+                ask = (not observing and score > self._block_best) or timestep >= end - 1
+                self._block_best = max(self._block_best, score)
+            if ask:
+                asked[index] = True
+                self._block_done = True
+        return asked

@@ -1,0 +1,364 @@
+"""Fewer labels, well chosen: the heads' own views of the labels, active queries, and consistency="auto"."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.logger import configure
+
+from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
+from sb3_policy_shaping.common import TeacherFeedbackCallback
+from sb3_policy_shaping.common.bootstrap import bootstrap_weights, out_of_bag_mean
+from sb3_policy_shaping.common.consistency import ConsistencyEstimator, label_posterior
+from sb3_policy_shaping.common.queries import QuerySchedule
+from sb3_policy_shaping.common.shaping import consistency_loss, head_probabilities
+from sb3_policy_shaping.teachers import TeacherPanel
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Each head's view of the labels
+
+
+def test_bootstrap_views_are_fixed_independent_and_keep_the_loss_scale():
+    indices = np.arange(40_000)
+    weights = bootstrap_weights(indices, 5, 0.5, seed=7)
+    assert weights.shape == (40_000, 5) and weights.dtype == np.float32
+    assert set(np.unique(weights)) == {0.0, 2.0}
+    in_view = weights > 0
+    # Each head sees about half the labels, the weights keep a mean of 1, and two heads' views are independent
+    np.testing.assert_allclose(in_view.mean(axis=0), 0.5, atol=0.01)
+    assert weights.mean() == pytest.approx(1.0, abs=0.01)
+    assert (in_view[:, 0] == in_view[:, 1]).mean() == pytest.approx(0.5, abs=0.01)
+    # The same label always gets the same view (whatever batch it comes in), another seed another view
+    shuffled = np.random.default_rng(0).permutation(indices)[:1000]
+    np.testing.assert_array_equal(bootstrap_weights(shuffled, 5, 0.5, seed=7), weights[shuffled])
+    assert (bootstrap_weights(indices, 5, 0.5, seed=8) != weights).mean() > 0.4
+    assert (bootstrap_weights(indices, 3, 0.8, seed=7) > 0).mean() == pytest.approx(0.8, abs=0.01)
+    np.testing.assert_array_equal(bootstrap_weights(indices[:10], 5, 1.0, seed=7), np.ones((10, 5)))
+    np.testing.assert_array_equal(bootstrap_weights(indices[:10], 1, 0.5, seed=7), np.ones((10, 1)))
+
+
+def test_out_of_bag_mean_uses_the_heads_that_did_not_train_on_a_label():
+    head_probs = np.array([[0.1, 0.2, 0.9], [0.4, 0.6, 0.8]])
+    weights = np.array([[2.0, 0.0, 0.0], [2.0, 2.0, 2.0]])
+    np.testing.assert_allclose(out_of_bag_mean(head_probs, weights), [0.55, 0.6])
+
+
+def test_weighted_consistency_loss_and_one_consistency_per_label():
+    logits = th.tensor([[0.3, -1.2], [2.0, 0.5], [-0.7, 0.1]], dtype=th.float64)
+    labels = th.tensor([[1.0], [0.0], [1.0]], dtype=th.float64)
+    weights = th.tensor([[2.0, 0.0], [0.0, 2.0], [2.0, 2.0]], dtype=th.float64)
+    per_label = th.stack([consistency_loss(logits[i : i + 1, j], labels[i], 0.7) for i in range(3) for j in range(2)])
+    expected = (per_label * weights.reshape(-1)).mean()
+    assert consistency_loss(logits, labels, 0.7, weights).item() == pytest.approx(expected.item())
+    consistency = th.tensor([[0.9], [0.6], [0.75]], dtype=th.float64)
+    expected = th.stack([consistency_loss(logits[i], labels[i], float(consistency[i])) for i in range(3)]).mean()
+    assert consistency_loss(logits, labels, consistency).item() == pytest.approx(expected.item())
+
+
+def ensemble_spreads(feedback_bootstrap: float, seed: int) -> tuple[float, float]:
+    """
+    Train the ensemble on noisy labels about observations near 0 (CartPole, the pole's angle decides); the
+    heads' spread on the labelled (observation, action) pairs, and on the same pairs moved along the cart's
+    position, which no label was about.
+    """
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", seed=seed, feedback_bootstrap=feedback_bootstrap, consistency=0.75)
+    rng = np.random.default_rng(seed)
+    observations = (rng.normal(size=(500, 4)) * [0.05, 0.3, 0.05, 0.3]).astype(np.float32)
+    actions = rng.integers(0, 2, 500)
+    labels = ((observations[:, 2] > 0) == (actions == 1)).astype(np.float32)
+    labels = np.where(rng.random(500) < 0.25, 1.0 - labels, labels).astype(np.float32)
+    model.feedback_buffer.add(observations, actions, labels, np.arange(500))
+    for _ in range(50):
+        model.train_feedback()
+
+    def spread(obs: np.ndarray) -> float:
+        head_probs = head_probabilities(model.policy.feedback_net(th.as_tensor(obs)).detach().numpy())
+        return float(head_probs[np.arange(len(actions)), :, actions].std(axis=1).mean())
+
+    far = observations.copy()
+    far[:, 0] += 1.0
+    return spread(observations), spread(far)
+
+
+def test_the_ensemble_spread_is_larger_far_from_the_labels():
+    for seed in range(3):
+        near, far = ensemble_spreads(0.5, seed)
+        assert far > 2.0 * near, (seed, near, far)
+        # Heads that all train on every label agree to three decimals even where no label was (the paper's ensemble)
+        same_view_near, same_view_far = ensemble_spreads(1.0, seed)
+        assert near > 10.0 * same_view_near and far > 5.0 * same_view_far, (seed, near, same_view_near)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Active queries
+
+
+def run_schedule(schedule: QuerySchedule, scores_of=None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(1)
+    asked, all_scores = [], []
+    for start in range(0, schedule.period, n_envs):
+        timesteps = np.arange(start, min(start + n_envs, schedule.period))
+        scores = None if scores_of is None else scores_of(timesteps, rng)
+        mask = schedule.select(timesteps, scores)
+        asked.append(timesteps[mask])
+        all_scores.append(np.zeros(len(timesteps)) if scores is None else scores)
+    return np.concatenate(asked), np.concatenate(all_scores)
+
+
+@pytest.mark.parametrize("budget", [1, 250, 2500])
+def test_random_queries_spend_exactly_the_budget_uniformly(budget):
+    asked, _ = run_schedule(QuerySchedule("random", budget, 10_000, seed=3), n_envs=4)
+    assert len(asked) == len(set(asked.tolist())) == budget
+    if budget >= 250:
+        assert np.mean(asked < 5000) == pytest.approx(0.5, abs=0.1)
+    another, _ = run_schedule(QuerySchedule("random", budget, 10_000, seed=4), n_envs=4)
+    assert budget == 1 or not np.array_equal(asked, another)
+
+
+def test_every_step_queries_stop_at_the_budget():
+    schedule = QuerySchedule("every_step", 300, 1000)
+    asked, _ = run_schedule(schedule, n_envs=8)
+    np.testing.assert_array_equal(asked, np.arange(300))
+    assert schedule.budget_left == 0
+    unlimited = QuerySchedule("every_step", None, 1000)
+    assert len(run_schedule(unlimited)[0]) == 1000 and unlimited.budget_left is None
+
+
+@pytest.mark.parametrize("budget", [100, 1000, 2500])
+def test_uncertainty_queries_ask_where_the_heads_disagree_most_spread_over_the_period(budget):
+    schedule = QuerySchedule("uncertainty", budget, 10_000, seed=0)
+    asked, scores = run_schedule(schedule, lambda timesteps, rng: rng.random(len(timesteps)))
+    assert len(asked) <= budget and schedule.queries == len(asked) and schedule.budget_left == budget - len(asked)
+    assert len(asked) == budget  # one query per block: the budget is spent by the end of the period
+    # Past the warm-up, queries go to the steps of highest disagreement of their block (uniform scores: the
+    # percentile of the step asked about among those of its block)
+    block = 10_000 // budget
+    chosen = asked[int(0.1 * budget) :]
+    percentiles = [np.mean(scores[(t // block) * block : (t // block + 1) * block] <= scores[t]) for t in chosen]
+    random_choice = (block + 1) / (2 * block)  # the mean percentile of a step drawn at random in a block
+    assert np.mean(percentiles) > random_choice + 0.1, np.mean(percentiles)
+    # ... spread over the period: each quarter gets about a quarter of the budget
+    quarters = np.bincount(asked // 2500, minlength=4) / len(asked)
+    np.testing.assert_allclose(quarters, 0.25, atol=0.08)
+
+
+def test_uncertainty_queries_without_scores_are_random_and_never_past_the_budget():
+    schedule = QuerySchedule("uncertainty", 200, 4000, seed=0)
+    asked, _ = run_schedule(schedule, None, n_envs=3)
+    assert len(asked) == 200 and len(set((asked // 20).tolist())) == 200  # one step at random in each block
+    # Scores that rise all the time cannot make it go past the budget or spend it early
+    schedule = QuerySchedule("uncertainty", 200, 4000, seed=0)
+    asked, _ = run_schedule(schedule, lambda timesteps, rng: timesteps.astype(float), n_envs=3)
+    assert len(asked) == 200 and np.mean(asked < 2000) == pytest.approx(0.5, abs=0.02)
+
+
+def test_query_schedule_bad_input():
+    with pytest.raises(ValueError, match="feedback_query must be one of"):
+        QuerySchedule("often", 10, 100)
+    with pytest.raises(ValueError, match=r"feedback_budget must be at most the feedback period \(feedback_stop = 100"):
+        QuerySchedule("random", 101, 100)
+    with pytest.raises(ValueError, match="feedback_query='uncertainty' needs a budget"):
+        QuerySchedule("uncertainty", None, 100)
+    with pytest.raises(ValueError, match="budget: give the query strategy too"):
+        TeacherFeedbackCallback(lambda obs, actions: np.ones(len(actions)), budget=10)
+    with pytest.raises(ValueError, match="feedback_budget must be at most"):
+        TeacherFeedbackCallback(lambda obs, actions: np.ones(len(actions)), feedback_stop=50, query="random", budget=60)
+
+
+class CountingTeacher:
+    def __init__(self) -> None:
+        self.asked: list[int] = []
+
+    def label(self, observations, actions):
+        self.asked.append(len(actions))
+        return (np.asarray(actions) == 0).astype(np.float32)
+
+
+def logged_values(tmp_path):
+    """What the CSV logger in ``tmp_path`` wrote, by key."""
+    import pandas as pd
+
+    return pd.read_csv(tmp_path / "progress.csv")
+
+
+@pytest.mark.parametrize("query", ["random", "uncertainty"])
+def test_a_model_asks_its_teacher_only_within_its_budget(query, tmp_path):
+    teacher = CountingTeacher()
+    model = PolicyShapingDQN(
+        "MlpPolicy", "CartPole-v1", teacher=teacher, seed=0, feedback_stop=600, feedback_query=query, feedback_budget=60
+    )
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(800, log_interval=1)
+    assert sum(teacher.asked) == len(model.feedback_buffer) == model.query_schedule.queries
+    assert 50 <= len(model.feedback_buffer) <= 60 and model.query_schedule.budget_left == 60 - len(model.feedback_buffer)
+    assert model.feedback_buffer.timesteps[: len(model.feedback_buffer)].max() < 600
+    progress = logged_values(tmp_path)
+    # (logged while feedback comes)
+    assert progress["feedback/queries"].dropna().iloc[-1] == len(model.feedback_buffer)
+    assert progress["feedback/budget_left"].dropna().iloc[-1] == 60 - len(model.feedback_buffer)
+    assert progress["feedback/labels"].dropna().iloc[-1] == len(model.feedback_buffer)
+    assert progress["feedback/budget_left"].dropna().is_monotonic_decreasing
+
+
+def test_uncertainty_queries_use_the_disagreement_acting_computed(monkeypatch):
+    teacher = CountingTeacher()
+    model = PolicyShapingDQN(
+        "MlpPolicy",
+        "CartPole-v1",
+        teacher=teacher,
+        seed=1,
+        feedback_stop=3000,
+        feedback_query="uncertainty",
+        feedback_budget=300,
+    )
+    seen: list[tuple[np.ndarray | None, np.ndarray]] = []
+    select = model.query_schedule.select
+
+    def recording_select(timesteps, scores=None):
+        asked = select(timesteps, scores)
+        seen.append((None if scores is None else scores.copy(), asked.copy()))
+        return asked
+
+    monkeypatch.setattr(model.query_schedule, "select", recording_select)
+    forward_passes = []
+    twin = model.policy.feedback_net.numpy_twin
+    monkeypatch.setattr(model.policy.feedback_net, "numpy_twin", lambda obs: forward_passes.append(1) or twin(obs))
+    model.learn(3000)
+    # Scores come once the ensemble has trained, from the one forward pass acting makes per step
+    with_scores = [(scores, asked) for scores, asked in seen if scores is not None]
+    assert len(with_scores) > 2500 and len(forward_passes) == len(with_scores)
+    scores = np.concatenate([s for s, _ in with_scores])
+    asked = np.concatenate([a for _, a in with_scores])
+    # Each query's score against those of its block of 10 steps (what it competed with): queries go to the
+    # highest ones, where a random choice would be at 0.5 on average
+    percentiles = [np.mean(scores[i - i % 10 : i - i % 10 + 10] <= scores[i]) for i in np.flatnonzero(asked)]
+    assert np.mean(percentiles) > 0.7, np.mean(percentiles)
+    # The score is the heads' spread on the action taken: checked on the last step
+    outputs, actions = model._step_feedback_outputs, model._step_actions
+    probs = head_probabilities(outputs)[0, :, actions[0]]
+    assert model.query_scores()[0] == pytest.approx(probs.std())
+
+
+def test_a_callback_may_bring_its_own_queries_and_a_new_run_gets_its_budget_again():
+    teacher = CountingTeacher()
+    model = TamerDQN("MlpPolicy", "CartPole-v1", seed=0, feedback_stop=400)
+    callback = TeacherFeedbackCallback(teacher, feedback_stop=400, query="random", budget=25)
+    model.learn(500, callback=callback)
+    assert len(model.feedback_buffer) == 25 and callback.query_schedule.budget_left == 0
+    model.learn(500, callback=callback)  # reset_num_timesteps=True: a new run
+    assert len(model.feedback_buffer) == 50
+    with pytest.raises(ValueError, match="query: TamerDQN has no feedback ensemble"):
+        model.learn(10, callback=TeacherFeedbackCallback(teacher, feedback_stop=400, query="uncertainty", budget=5))
+
+
+def test_a_saved_model_keeps_its_views_estimates_and_budget(tmp_path):
+    model = PolicyShapingDQN(
+        "MlpPolicy",
+        "CartPole-v1",
+        teacher=CountingTeacher(),
+        seed=0,
+        feedback_stop=300,
+        feedback_query="random",
+        feedback_budget=100,
+        consistency="auto",
+    )
+    model.learn(200)
+    model.save(tmp_path / "model")
+    loaded = PolicyShapingDQN.load(tmp_path / "model")
+    assert loaded.bootstrap_seed == model.bootstrap_seed
+    assert loaded.query_schedule.queries == model.query_schedule.queries
+    np.testing.assert_array_equal(loaded.query_schedule._chosen, model.query_schedule._chosen)
+    np.testing.assert_allclose(loaded.consistency_estimator.estimates(), model.consistency_estimator.estimates())
+    np.testing.assert_allclose(loaded.consistency_estimator.predictions, model.consistency_estimator.predictions)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# consistency="auto"
+
+
+def synthetic_labels(consistency: list[float], n: int, seed: int):
+    """
+    Labels of trainers of known consistency on actions a model knows something about: the truth is optimal
+    with probability 0.3, the model's probability is a noisy, calibrated guess of it.
+    """
+    rng = np.random.default_rng(seed)
+    optimal = rng.random(n) < 0.3
+    # A calibrated model: p = P(optimal | what it sees), from a noisy score
+    score = np.where(optimal, 1.0, -1.0) + rng.normal(size=n)
+    prior_odds = 0.3 / 0.7
+    probabilities = 1.0 / (1.0 + np.exp(-2.0 * score) / prior_odds)
+    trainers = rng.integers(0, len(consistency), n)
+    right = rng.random(n) < np.asarray(consistency)[trainers]
+    labels = np.where(right, optimal, ~optimal).astype(np.float64)
+    return trainers, labels, probabilities
+
+
+def estimate(consistency: list[float], n: int, seed: int, prior: float = 0.8, iterations: int = 30) -> ConsistencyEstimator:
+    trainers, labels, probabilities = synthetic_labels(consistency, n, seed)
+    estimator = ConsistencyEstimator(prior=prior)
+    # As in training: the labels arrive in batches, each judged by a prediction, then EM steps over all of them
+    for start in range(0, n, 500):
+        estimator.add_predictions(probabilities[start : start + 500])
+        estimator.update(trainers, labels, iterations=iterations if start + 500 >= n else 1)
+    return estimator
+
+
+@pytest.mark.parametrize("consistency", [[0.6], [0.75], [0.9], [0.9, 0.7, 0.55]])
+def test_the_estimator_finds_known_consistencies(consistency):
+    estimator = estimate(consistency, 5000 * len(consistency), seed=0)
+    np.testing.assert_allclose(estimator.estimates(len(consistency)), consistency, atol=0.03)
+    assert estimator.loss_consistency(np.arange(len(consistency))).min() >= 0.5
+    # The prior is a starting point, not a bias: from 0.95 the estimates end in the same place
+    np.testing.assert_allclose(
+        estimate(consistency, 5000 * len(consistency), seed=0, prior=0.95).estimates(), consistency, atol=0.03
+    )
+
+
+def test_the_posterior_is_bayes_rule():
+    # p = 0.5, C = 0.8: a positive label makes it 0.8, a negative one 0.2; C = 0.5 leaves the prior
+    posterior = label_posterior(np.array([0.5, 0.5, 0.3]), np.array([1, 0, 1]), np.array([0.8, 0.8, 0.5]))
+    np.testing.assert_allclose(posterior, [0.8, 0.2, 0.3])
+
+
+def test_a_worse_than_chance_trainer_is_flagged_not_learnt_from_in_reverse():
+    estimator = estimate([0.85, 0.3], 10_000, seed=2)
+    estimates = estimator.estimates(2)
+    assert estimates[0] == pytest.approx(0.85, abs=0.03) and estimates[1] < 0.4
+    with pytest.warns(UserWarning, match="trainer 'liar' agree with the feedback network less often than chance"):
+        messages = estimator.check_better_than_chance(["honest", "liar"])
+    assert len(messages) == 1 and estimator.check_better_than_chance(["honest", "liar"]) == []  # said once
+    np.testing.assert_allclose(estimator.loss_consistency(np.array([0, 1])), [estimates[0], 0.5])
+
+
+def test_the_estimator_stays_at_its_prior_without_information():
+    estimator = ConsistencyEstimator(prior=0.7)
+    labels = np.random.default_rng(0).integers(0, 2, 5000)
+    estimator.add_predictions(np.full(5000, 0.5))  # a model that knows nothing
+    estimator.update(np.zeros(5000, dtype=int), labels, iterations=20)
+    assert estimator.estimates(1)[0] == pytest.approx(0.7, abs=1e-9)
+    with pytest.raises(ValueError, match=r"consistency_prior must be in \[0.5, 1\)"):
+        ConsistencyEstimator(prior=1.0)
+
+
+def test_automatic_consistency_per_trainer_is_logged(tmp_path):
+    def teacher(correctness, seed):
+        rng = np.random.default_rng(seed)
+
+        def label(observations, actions):
+            right = (np.asarray(actions) == (np.asarray(observations)[:, 2] > 0)).astype(np.float32)
+            return np.where(rng.random(len(right)) < correctness, right, 1.0 - right).astype(np.float32)
+
+        return label
+
+    panel = TeacherPanel([teacher(0.95, 0), teacher(0.6, 1)])
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", teacher=panel, seed=0, consistency="auto", feedback_stop=4000)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(4000, log_interval=1)
+    estimates = model.consistency_estimates()
+    assert list(estimates) == model.feedback_buffer.trainer_names and len(estimates) == 2
+    first, second = estimates.values()
+    assert first > second + 0.1 and 0.5 <= second < 1.0
+    progress = logged_values(tmp_path)
+    names = model.feedback_buffer.trainer_names
+    assert {"feedback/consistency", f"feedback/consistency/{names[0]}", f"feedback/consistency/{names[1]}"} <= set(progress)
+    with pytest.raises(ValueError, match=r"consistency_estimates: consistency is 1\.0, not 'auto'"):
+        PolicyShapingDQN("MlpPolicy", "CartPole-v1").consistency_estimates()
