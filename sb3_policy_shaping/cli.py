@@ -18,9 +18,40 @@ import pathlib
 import sys
 from typing import Any
 
+from sb3_policy_shaping.common.queries import QUERY_STRATEGIES
 from sb3_policy_shaping.experiments.protocol import EXPERIMENTS, SCALES, Protocol
 from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry, parse_hyperparameters
 from sb3_policy_shaping.paper import FEEDBACK_STOP, SEARCH_RANGES, STEPS
+
+
+def consistency_argument(text: str) -> float | str:
+    """``--consistency``: a number in [0, 1], or ``auto`` (estimated from the labels)."""
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1] or 'auto', got {text!r}") from None
+
+
+def query_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The algorithm's query settings given on the command line (``--query``, ``--budget``)."""
+    kwargs: dict[str, Any] = {}
+    if args.query is not None:
+        kwargs["feedback_query"] = args.query
+    if args.budget is not None:
+        kwargs["feedback_budget"] = args.budget
+    return kwargs
+
+
+def add_query_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--query",
+        choices=QUERY_STRATEGIES,
+        default=None,
+        help="which steps are asked about: every_step (default), random or uncertainty (DPS), within --budget",
+    )
+    parser.add_argument("--budget", type=int, default=None, help="labels asked for in the feedback period (default: no limit)")
 
 
 def command_train(args: argparse.Namespace) -> int:
@@ -32,6 +63,7 @@ def command_train(args: argparse.Namespace) -> int:
         raise SystemExit(str(error)) from error
     if args.consistency is not None:
         hyperparameters["consistency"] = args.consistency
+    hyperparameters.update(query_kwargs(args))
     spec = RunSpec(
         args.algorithm,
         seed=args.seed,
@@ -41,12 +73,21 @@ def command_train(args: argparse.Namespace) -> int:
         hyperparameters=tuple(sorted(hyperparameters.items())),
         tensorboard_log=args.tensorboard_log,
     )
-    result = train_run(spec, keep_model=args.save is not None)
+    try:
+        result = train_run(spec, keep_model=args.save is not None)
+    except ValueError as error:  # a bad setting, named, before training starts
+        raise SystemExit(f"train: {error}") from error
     print(
         f"{algorithm_registry()[args.algorithm][0]}, P = {args.correctness}, seed {args.seed}: "
         f"cumulative reward {result.final_reward:.0f}, AUC {result.auc:.6g}, {result.wall_time:.0f} s "
         f"({args.steps / result.wall_time:.0f} steps/s)"
     )
+    if result.feedback:
+        feedback = result.feedback
+        line = f"feedback: {feedback['labels']} labels, {feedback['queries']} queries"
+        if "consistency" in feedback:
+            line += ", estimated consistency " + ", ".join(f"{name} {c:.3f}" for name, c in feedback["consistency"].items())
+        print(line)
     if args.save is not None:
         result.model.save(args.save)
         print(f"model saved to {args.save}")
@@ -172,6 +213,7 @@ def command_teach(args: argparse.Namespace) -> int:
         kwargs: dict[str, Any] = dict(feedback_stop=args.feedback_steps, seed=args.seed, verbose=0)
         if args.consistency is not None:
             kwargs["consistency"] = args.consistency
+        kwargs.update(query_kwargs(args))
         model = algorithm("MlpPolicy", env, **kwargs)
     except (ValueError, TypeError) as error:
         raise SystemExit(f"teach: {error}") from error  # (a bad --trainer is named: "trainer must be ...")
@@ -262,7 +304,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--steps", type=int, default=STEPS, help=f"training steps (default: {STEPS})")
     train.add_argument("--seed", type=int, default=0, help="seed of the agent and of the label noise (default: 0)")
     train.add_argument("--correctness", type=float, default=1.0, help="P, the oracle's label correctness (default: 1.0)")
-    train.add_argument("--consistency", type=float, default=None, help="C for DPS (default: C = P)")
+    train.add_argument(
+        "--consistency", type=consistency_argument, default=None, help="C for DPS, or auto: estimated (default: C = P)"
+    )
+    add_query_arguments(train)
     train.add_argument(
         "--feedback-stop", type=int, default=FEEDBACK_STOP, help=f"steps with feedback (default: {FEEDBACK_STOP})"
     )
@@ -324,7 +369,13 @@ def build_parser() -> argparse.ArgumentParser:
     teach.add_argument("--feedback-steps", type=int, default=3000, help="steps during which you give feedback (default: 3000)")
     teach.add_argument("--fps", type=float, default=10.0, help="steps shown per second while you teach (default: 10)")
     teach.add_argument("--reaction-time", type=float, default=0.2, help="seconds from what you saw to your key press (0.2)")
-    teach.add_argument("--consistency", type=float, default=None, help="C: how often you think you are right (DPS; default 1)")
+    teach.add_argument(
+        "--consistency",
+        type=consistency_argument,
+        default=None,
+        help="C: how often you think you are right (DPS; default 1), or auto: estimated from your labels",
+    )
+    add_query_arguments(teach)
     teach.add_argument("--trainer", default="anonymous", help="your name in the recorded labels")
     teach.add_argument("--seed", type=int, default=0, help="seed of the agent (default: 0)")
     teach.add_argument("--save", default=None, help="save the trained model there")

@@ -288,5 +288,40 @@ def test_cli_help_and_train(tmp_path, capsys):
         == 0
     )
     assert "cumulative reward" in capsys.readouterr().out and (tmp_path / "m.zip").exists()
+    queried = ["train", "--steps", "150", "--feedback-stop", "100", "--query", "random", "--budget", "30"]
+    assert cli_main([*queried, "--correctness", "0.8", "--consistency", "auto"]) == 0
+    out = capsys.readouterr().out
+    assert "feedback: 30 labels, 30 queries, estimated consistency NoisyTeacher 0." in out
+    with pytest.raises(SystemExit, match=r"train: feedback_budget must be at most the feedback period \(feedback_stop = 100"):
+        cli_main([*queried[:-1], "300"])
+    with pytest.raises(SystemExit):
+        cli_main(["train", "--consistency", "sometimes"])
+    assert "expected a number in [0, 1] or 'auto'" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="no sweep"):
         cli_main(["report", "--output", str(tmp_path / "nothing")])
+
+
+def test_runs_with_people_like_teachers_and_panels(reacher_oracle):
+    from sb3_policy_shaping.experiments.runs import build_teacher
+    from sb3_policy_shaping.teachers import BoltzmannRationalTeacher, DelayedTeacher, SparseTeacher, TeacherPanel
+
+    options = (("credit_delay", 2), ("delay_steps", 2), ("jitter_steps", 1), ("rationality", 1.0), ("sparse_rate", 0.3))
+    spec = RunSpec("dps", 3, 400, 0.75, feedback_stop=300, teacher=options)
+    assert RunSpec.from_dict(json.loads(json.dumps(spec.to_dict()))) == spec
+    # Records made before runs had a teacher option read back as the plain noisy oracle
+    old = spec.to_dict()
+    del old["teacher"]
+    assert RunSpec.from_dict(old).teacher == ()
+    teacher = build_teacher(spec, reacher_oracle)
+    assert isinstance(teacher, DelayedTeacher) and isinstance(teacher.teacher, SparseTeacher)
+    assert isinstance(teacher.teacher.teacher, BoltzmannRationalTeacher)
+    panel = build_teacher(RunSpec("dps", 0, teacher=(("panel", [0.9, 0.6]),)), reacher_oracle)
+    assert isinstance(panel, TeacherPanel) and [t.correctness for t in panel.teachers] == [0.9, 0.6]
+    with pytest.raises(ValueError, match="teacher: unknown option 'rate'"):
+        build_teacher(RunSpec("dps", 0, teacher=(("rate", 0.3),)), reacher_oracle)
+    record = execute_run(spec)
+    assert record["status"] == "ok", record.get("error")
+    feedback = record["feedback"]
+    # About 30% of the 300 steps labelled, by a teacher about 75% right on them
+    assert 50 <= feedback["labels"] <= 130 and feedback["queries"] == 300
+    assert 0.55 <= feedback["teacher_correctness"] <= 0.95

@@ -27,6 +27,11 @@ class RunSpec:
     :param tensorboard_log: TensorBoard folder, if any
     :param experiment: the experiment of a sweep it belongs to ("best", "average"), if any
     :param setting: index of its hyper-parameter setting in the experiment
+    :param teacher: how the simulated teacher departs from the bundled oracle flipped with probability 1 - P
+        (see ``build_teacher``): ``panel`` (a list of correctness values: a ``TeacherPanel`` of noisy oracles, taking
+        turns), ``rationality`` (a ``BoltzmannRationalTeacher`` instead of the flips), ``sparse_rate``
+        (``SparseTeacher``), ``delay_steps`` and ``jitter_steps`` (``DelayedTeacher``), ``credit_delay`` (the agent's
+        guess of the delay, ``TeacherFeedbackCallback``)
     """
 
     algorithm: str
@@ -39,6 +44,7 @@ class RunSpec:
     tensorboard_log: str | None = None
     experiment: str = ""
     setting: int = 0
+    teacher: tuple[tuple[str, Any], ...] = ()
 
     @property
     def run_id(self) -> str:
@@ -49,12 +55,14 @@ class RunSpec:
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["hyperparameters"] = dict(self.hyperparameters)
+        data["teacher"] = dict(self.teacher)
         return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "RunSpec":
         data = dict(data)
         data["hyperparameters"] = tuple(sorted(dict(data.get("hyperparameters", {})).items()))
+        data["teacher"] = tuple(sorted(dict(data.get("teacher", {})).items()))
         return cls(**data)
 
 
@@ -64,6 +72,9 @@ class RunResult:
     cumulative_rewards: np.ndarray
     wall_time: float
     model: Any = None
+    #: What the run's feedback was: labels, queries, the consistency estimates (``consistency="auto"``), the
+    #: measured correctness of a Boltzmann-rational teacher
+    feedback: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def auc(self) -> float:
@@ -114,6 +125,39 @@ def parse_hyperparameters(pairs: list[str], option: str = "--hp") -> dict[str, A
     return values
 
 
+TEACHER_OPTIONS = ("panel", "rationality", "sparse_rate", "delay_steps", "jitter_steps", "credit_delay")
+
+
+def build_teacher(spec: RunSpec, oracle: Any) -> Any:
+    """
+    The simulated teacher of a run: the oracle flipped with probability ``1 - spec.correctness``, or what
+    ``spec.teacher`` says (see ``RunSpec``), each seeded from the run's seed.
+
+    :param spec: the run
+    :param oracle: the oracle (a ``QValueOracle``)
+    """
+    from sb3_policy_shaping.teachers import BoltzmannRationalTeacher, DelayedTeacher, NoisyTeacher, SparseTeacher, TeacherPanel
+
+    options = dict(spec.teacher)
+    unknown = sorted(set(options) - set(TEACHER_OPTIONS))
+    if unknown:
+        raise ValueError(f"teacher: unknown option {unknown[0]!r} (known: {', '.join(TEACHER_OPTIONS)})")
+    if "panel" in options:
+        # (trainer0, trainer1, ... in the order given)
+        teacher: Any = TeacherPanel(
+            [NoisyTeacher(oracle, correctness=p, seed=spec.seed * 100 + index) for index, p in enumerate(options["panel"])]
+        )
+    elif "rationality" in options:
+        teacher = BoltzmannRationalTeacher(oracle, options["rationality"], seed=spec.seed)
+    else:
+        teacher = NoisyTeacher(oracle, correctness=spec.correctness, seed=spec.seed)
+    if "sparse_rate" in options:
+        teacher = SparseTeacher(teacher, options["sparse_rate"], seed=spec.seed + 1)
+    if "delay_steps" in options:
+        teacher = DelayedTeacher(teacher, options["delay_steps"], options.get("jitter_steps", 0), seed=spec.seed + 2)
+    return teacher
+
+
 def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:
     """
     Train one run (one torch thread) and return its cumulative reward at every step.
@@ -123,22 +167,48 @@ def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:
     """
     import torch as th
 
+    from sb3_policy_shaping.common.callbacks import TeacherFeedbackCallback
     from sb3_policy_shaping.common.monitoring import RewardCurveCallback
-    from sb3_policy_shaping.teachers import NoisyTeacher, load_reacher_oracle
+    from sb3_policy_shaping.teachers import load_reacher_oracle
 
     th.set_num_threads(1)
     _, algorithm, uses_feedback = algorithm_registry()[spec.algorithm]
     kwargs: dict[str, Any] = copy.deepcopy(dict(spec.hyperparameters))  # an algorithm may change what it is given
+    callbacks: list[Any] = []
+    teacher = None
     if uses_feedback:
-        kwargs["teacher"] = NoisyTeacher(load_reacher_oracle(), correctness=spec.correctness, seed=spec.seed)
+        teacher = build_teacher(spec, load_reacher_oracle())
+        credit_delay = dict(spec.teacher).get("credit_delay")
+        if credit_delay is None:
+            kwargs["teacher"] = teacher
+        else:
+            callbacks.append(TeacherFeedbackCallback(teacher, spec.feedback_stop, credit_delay=credit_delay))
         kwargs["feedback_stop"] = spec.feedback_stop
         if "consistency" in _parameters(algorithm):
             kwargs.setdefault("consistency", spec.correctness)  # the paper: C = P
     model = algorithm("MlpPolicy", spec.env_id, seed=spec.seed, tensorboard_log=spec.tensorboard_log, **kwargs)
     curve = RewardCurveCallback()
     start = time.perf_counter()
-    model.learn(spec.steps, callback=curve, tb_log_name=spec.run_id)
-    return RunResult(spec, curve.cumulative_rewards, time.perf_counter() - start, model if keep_model else None)
+    model.learn(spec.steps, callback=[curve, *callbacks], tb_log_name=spec.run_id)
+    wall_time = time.perf_counter() - start
+    return RunResult(
+        spec, curve.cumulative_rewards, wall_time, model if keep_model else None, feedback_summary(model, teacher)
+    )
+
+
+def feedback_summary(model: Any, teacher: Any = None) -> dict[str, Any]:
+    """What a trained model's feedback was (empty for an algorithm without feedback), and its teacher's accuracy."""
+    buffer = getattr(model, "feedback_buffer", None)
+    if buffer is None:
+        return {}
+    summary: dict[str, Any] = {"labels": len(buffer), "queries": model.query_schedule.queries}
+    if getattr(model, "consistency_estimator", None) is not None:
+        summary["consistency"] = model.consistency_estimates()
+    while teacher is not None and not hasattr(teacher, "n_right") and hasattr(teacher, "teacher"):
+        teacher = teacher.teacher  # (the wrapped teacher)
+    if teacher is not None and hasattr(teacher, "n_right"):
+        summary["teacher_correctness"] = float(teacher.correctness)
+    return summary
 
 
 def _parameters(algorithm: Callable[..., Any]) -> set[str]:

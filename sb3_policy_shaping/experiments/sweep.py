@@ -29,6 +29,8 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         final_reward=result.final_reward,
         curve={"steps": steps, "cumulative_reward": values},
     )
+    if result.feedback:
+        record["feedback"] = result.feedback
     return record
 
 

@@ -1,0 +1,219 @@
+"""
+Feedback efficiency: how well DPS learns from the feedback a person can give (issue "Fewer, realistic labels").
+
+    python benchmarks/feedback_efficiency.py [--steps 100000] [--seeds 5] [--budgets 250 1000 2500] [--parts 1 2 3]
+
+On the paper's protocol (DiscreteSparseReacher-v0, ``--steps`` steps, feedback period 10,000 steps, default
+hyper-parameters), each comparison's AUC (area under the cumulative-reward curve) as a ratio to the Boltzmann DQN's
+(no feedback), measured in the same benchmark:
+
+1. Labels needed, at P = 0.75 (C = P): ``feedback_query="random"`` and ``"uncertainty"`` with each budget of
+   ``--budgets``, and the paper's every-step protocol (10,000 labels). Printed: the AUC ratios, the fraction of the
+   every-step AUC that each budget reaches, and a one-sided Welch test of "uncertainty beats random" per budget.
+2. Unknown consistency: ``consistency="auto"`` against the true C at P = 0.75 and 0.6 (fraction of the true C's
+   AUC, final estimate), and a ``TeacherPanel`` of three trainers at P = 0.9, 0.7 and 0.55 taking turns (each
+   trainer's final estimate).
+3. People-like feedback: a Boltzmann-rational teacher (rationality 1: about 75% right on the states it labels,
+   wrong mostly where actions are close to the optimality threshold) that labels 30% of the steps (sparse), each
+   label 2 +- 1 steps late, with the agent crediting labels 2 steps back (``credit_delay=2``) or not at all.
+
+The runs are those of the experiments command, shared with ``benchmarks/learning.py`` (same ``--output``: its
+Boltzmann DQN and every-step DPS runs are reused, and the other way round). ``--results`` gets one JSON line per
+run, ``--plot`` the figure of part 1.
+"""
+
+import argparse
+import json
+import os
+import pathlib
+
+import numpy as np
+from learning import run_tag, summary_line
+from scipy import stats
+
+from sb3_policy_shaping.common.files import atomic_write
+from sb3_policy_shaping.experiments import RunSpec
+from sb3_policy_shaping.experiments.store import ResultStore
+from sb3_policy_shaping.experiments.sweep import run_sweep
+
+PEOPLE_LIKE = {"rationality": 1.0, "sparse_rate": 0.3, "delay_steps": 2, "jitter_steps": 1}
+PANEL = [0.9, 0.7, 0.55]
+
+
+class Benchmark:
+    def __init__(self, steps: int, seeds: int, store: ResultStore, workers: int) -> None:
+        self.steps, self.seeds, self.store, self.workers = steps, seeds, store, workers
+
+    def specs(self, algorithm: str, p: float = 1.0, hp: dict | None = None, teacher: dict | None = None) -> list[RunSpec]:
+        hp = dict(hp or {})
+        teacher = dict(teacher or {})
+        tagged = {**hp, "teacher": teacher} if teacher else hp  # (as benchmarks/learning.py names the same runs)
+        return [
+            RunSpec(
+                algorithm,
+                seed,
+                self.steps,
+                p,
+                hyperparameters=tuple(sorted(hp.items())),
+                experiment=run_tag(algorithm, tagged),
+                teacher=tuple(sorted(teacher.items())),
+            )
+            for seed in range(self.seeds)
+        ]
+
+    def run(self, groups: list[list[RunSpec]]) -> None:
+        specs = [spec for group in groups for spec in group]
+        counts = run_sweep(specs, self.store, workers=self.workers)
+        print(f"{counts['total']} runs: {counts['skipped']} already done, {counts['ok']} done, {counts['error']} crashed")
+        if counts["error"]:
+            raise SystemExit(f"runs crashed (their errors are in {self.store.root}/runs); run again to retry")
+
+    def records(self, group: list[RunSpec]) -> list[dict]:
+        return [record for record in (self.store.read(spec) for spec in group) if record and record["status"] == "ok"]
+
+    def aucs(self, group: list[RunSpec]) -> np.ndarray:
+        return np.array([record["auc"] for record in self.records(group)])
+
+
+def welch(a: np.ndarray, b: np.ndarray) -> float:
+    return float(stats.ttest_ind(a, b, equal_var=False, alternative="greater").pvalue)
+
+
+def labels_needed(bench: Benchmark, budgets: list[int], plot: pathlib.Path | None) -> list[list[RunSpec]]:
+    p = 0.75
+    baseline = bench.specs("dqn")
+    every_step = bench.specs("dps", p)
+    by_query = {
+        (query, budget): bench.specs("dps", p, {"feedback_query": query, "feedback_budget": budget})
+        for query in ("random", "uncertainty")
+        for budget in budgets
+    }
+    groups = [baseline, every_step, *by_query.values()]
+    bench.run(groups)
+    reference = bench.aucs(baseline).mean()
+    full = bench.aucs(every_step)
+    print(f"\n1. Labels needed (P = C = 0.75, {bench.steps} steps, {bench.seeds} seeds; AUC / Boltzmann DQN's)")
+    print("| queries | labels | AUC ratio (sd) | of every-step AUC | uncertainty > random: one-sided Welch p |")
+    print("|---|---:|---:|---:|---:|")
+    print(f"| every step (the paper) | 10000 | {full.mean() / reference:.2f} ({full.std(ddof=1) / reference:.2f}) | 100% | |")
+    curves: dict[str, list[tuple[int, float, float]]] = {"random": [], "uncertainty": []}
+    for budget in budgets:
+        for query in ("random", "uncertainty"):
+            values = bench.aucs(by_query[(query, budget)])
+            p_value = welch(values, bench.aucs(by_query[("random", budget)])) if query == "uncertainty" else None
+            print(
+                f"| {query} | {budget} | {values.mean() / reference:.2f} ({values.std(ddof=1) / reference:.2f}) | "
+                f"{values.mean() / full.mean():.0%} | {'' if p_value is None else f'{p_value:.2g}'} |"
+            )
+            curves[query].append((budget, values.mean() / reference, values.std(ddof=1) / reference / np.sqrt(len(values))))
+    if plot is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        figure, axes = plt.subplots(figsize=(6, 4))
+        for query, points in curves.items():
+            x, y, error = zip(*points)
+            axes.errorbar(x, y, yerr=error, marker="o", capsize=3, label=f'feedback_query="{query}"')
+        error = full.std(ddof=1) / reference / np.sqrt(len(full))
+        axes.errorbar([10_000], [full.mean() / reference], yerr=[error], marker="s", color="black", label="every step (paper)")
+        axes.axhline(1.0, color="grey", linestyle=":", label="Boltzmann DQN (no feedback)")
+        axes.set_xscale("log")
+        axes.set_xlabel("labels asked for in the feedback period (10,000 steps)")
+        axes.set_ylabel("AUC / Boltzmann DQN's AUC")
+        axes.set_title(f"DPS at P = 0.75, {bench.steps:,} steps, {bench.seeds} seeds (mean +- s.e.)")
+        axes.legend()
+        figure.tight_layout()
+        plot.parent.mkdir(parents=True, exist_ok=True)
+        figure.savefig(plot, dpi=120)
+        print(f"plot: {plot}")
+    return groups
+
+
+def unknown_consistency(bench: Benchmark) -> list[list[RunSpec]]:
+    baseline = bench.specs("dqn")
+    pairs = {p: (bench.specs("dps", p), bench.specs("dps", p, {"consistency": "auto"})) for p in (0.75, 0.6)}
+    panel = bench.specs("dps", round(float(np.mean(PANEL)), 4), {"consistency": "auto"}, {"panel": PANEL})
+    groups = [baseline, *(group for pair in pairs.values() for group in pair), panel]
+    bench.run(groups)
+    reference = bench.aucs(baseline).mean()
+    print(f"\n2. Unknown consistency ({bench.steps} steps, {bench.seeds} seeds)")
+    print("| teacher | C | AUC ratio | of the true C's AUC | final estimate of C (sd) |")
+    print("|---|---|---:|---:|---:|")
+    for p, (true_c, auto) in pairs.items():
+        true_values, auto_values = bench.aucs(true_c), bench.aucs(auto)
+        estimates = np.array([next(iter(r["feedback"]["consistency"].values())) for r in bench.records(auto)])
+        print(f"| P = {p} | C = P | {true_values.mean() / reference:.2f} | 100% | |")
+        print(
+            f"| P = {p} | auto | {auto_values.mean() / reference:.2f} | {auto_values.mean() / true_values.mean():.0%} | "
+            f"{estimates.mean():.3f} ({estimates.std(ddof=1):.3f}) |"
+        )
+    records = bench.records(panel)
+    estimates = np.array([[r["feedback"]["consistency"][f"trainer{i}"] for i in range(len(PANEL))] for r in records])
+    ordered = np.mean([bool(np.all(np.diff(row) < 0)) for row in estimates])
+    described = ", ".join(f"P = {p}: {m:.3f} ({s:.3f})" for p, m, s in zip(PANEL, estimates.mean(0), estimates.std(0, ddof=1)))
+    print(
+        f"| panel {PANEL}, round robin | auto | {bench.aucs(panel).mean() / reference:.2f} | | {described}; "
+        f"ordered rightly in {ordered:.0%} of the runs |"
+    )
+    return groups
+
+
+def people_like(bench: Benchmark) -> list[list[RunSpec]]:
+    baseline = bench.specs("dqn")
+    p = 0.75  # C given to the agent: the teacher's mean correctness
+    with_credit = bench.specs("dps", p, {}, {**PEOPLE_LIKE, "credit_delay": 2})
+    without_credit = bench.specs("dps", p, {}, {**PEOPLE_LIKE, "credit_delay": 0})
+    groups = [baseline, with_credit, without_credit]
+    bench.run(groups)
+    reference = bench.aucs(baseline)
+    print(f"\n3. People-like feedback: {PEOPLE_LIKE}, C = 0.75 ({bench.steps} steps, {bench.seeds} seeds)")
+    print("| credit assignment | labels | teacher's measured correctness | AUC ratio (sd) | > Boltzmann DQN: p |")
+    print("|---|---:|---:|---:|---:|")
+    for name, group in (("credit_delay = 2 (the true mean delay)", with_credit), ("none (credit_delay = 0)", without_credit)):
+        records = bench.records(group)
+        values = np.array([r["auc"] for r in records])
+        labels = np.mean([r["feedback"]["labels"] for r in records])
+        correctness = np.mean([r["feedback"]["teacher_correctness"] for r in records])
+        print(
+            f"| {name} | {labels:.0f} | {correctness:.3f} | {values.mean() / reference.mean():.2f} "
+            f"({values.std(ddof=1) / reference.mean():.2f}) | {welch(values, reference):.2g} |"
+        )
+    return groups
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=100_000, help="steps per run (default: 100000)")
+    parser.add_argument("--seeds", type=int, default=5, help="seeds per configuration (default: 5)")
+    parser.add_argument("--budgets", type=int, nargs="+", default=[250, 1000, 2500], help="label budgets of part 1")
+    parser.add_argument("--parts", type=int, nargs="+", default=[1, 2, 3], choices=[1, 2, 3], help="parts to run")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes")
+    parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("benchmark_runs/learning"), help="run records")
+    parser.add_argument("--results", type=pathlib.Path, default=None, help="also write one JSON line per run there")
+    parser.add_argument("--plot", type=pathlib.Path, default=None, help="where to save the figure of part 1 (PNG)")
+    args = parser.parse_args()
+    if any(budget < 1 or budget > 10_000 for budget in args.budgets):
+        parser.error("--budgets: each budget must be in [1, 10000] (the feedback period)")
+    bench = Benchmark(args.steps, args.seeds, ResultStore(args.output), args.workers)
+    groups: list[list[RunSpec]] = []
+    if 1 in args.parts:
+        groups += labels_needed(bench, args.budgets, args.plot)
+    if 2 in args.parts:
+        groups += unknown_consistency(bench)
+    if 3 in args.parts:
+        groups += people_like(bench)
+    if args.results is not None:
+        seen: set[str] = set()
+        lines = []
+        for record in (record for group in groups for record in bench.records(group)):
+            if record["run_id"] not in seen:
+                seen.add(record["run_id"])
+                lines.append(json.dumps({**summary_line(record), "feedback": record.get("feedback")}) + "\n")
+        atomic_write(args.results, lambda file: file.write("".join(lines).encode()))
+        print(f"{len(lines)} runs written to {args.results}")
+
+
+if __name__ == "__main__":
+    main()
