@@ -127,7 +127,7 @@ class ConsistencyEstimator:
                 self.warned.add(index)
                 message = (
                     f"consistency='auto': the labels of trainer {name!r} agree with the feedback network less often than "
-                    f"chance (estimated C = {estimates[index]:.2f} < 0.5): an adversarial or confused trainer; their "
+                    f"chance (estimated C = {estimates[index]:.3f} < 0.5): an adversarial or confused trainer; their "
                     "labels are treated as uninformative (C = 0.5 in the loss)"
                 )
                 warnings.warn(message)
