@@ -252,6 +252,22 @@ def test_model_saved_before_observation_standardisation_loads(tmp_path):
         assert (reloaded.observation_normalizer is not None) is normalize
 
 
+def test_model_saved_before_bootstrap_views_keeps_heads_that_see_every_label(tmp_path):
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", **SMALL)
+    assert model.feedback_format == 2 and model.feedback_bootstrap == 0.5
+    model.save(tmp_path / "new")
+    assert PolicyShapingDQN.load(tmp_path / "new").feedback_bootstrap == 0.5
+    # A file of the earlier format: none of the attributes added with the bootstrap views and the queries
+    for name in ("feedback_format", "feedback_bootstrap", "bootstrap_seed", "query_schedule", "consistency_estimator"):
+        delattr(model, name)
+    model.save(tmp_path / "old")
+    loaded = PolicyShapingDQN.load(tmp_path / "old")
+    assert loaded.feedback_bootstrap == 1.0 and loaded.feedback_format == 2
+    assert loaded.query_schedule.strategy == "every_step" and loaded.query_schedule.budget is None
+    loaded.save(tmp_path / "again")
+    assert PolicyShapingDQN.load(tmp_path / "again").feedback_bootstrap == 1.0
+
+
 def test_loading_a_feedback_buffer_takes_its_statistics(tmp_path):
     model = trained_dps()
     model.save_feedback_buffer(tmp_path / "feedback")

@@ -33,6 +33,10 @@ from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.shaping import consistency_loss, ensemble_mean, head_probabilities, shaping_beta
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
 
+#: The version of the feedback settings of saved models (1: before ``feedback_bootstrap``, the queries and
+#: ``consistency="auto"``, read as ``feedback_format = None``)
+FEEDBACK_FORMAT = 2
+
 
 def accepted_keywords(cls: type, after: type) -> set[str]:
     """
@@ -77,6 +81,9 @@ class FeedbackMixin:
     query_schedule: QuerySchedule
     #: Whether the algorithm can choose queries by its uncertainty (``feedback_query="uncertainty"``)
     uncertainty_queries: bool = False
+    #: The version of the settings a saved model has (files saved before there was one read as ``None``: their
+    #: settings added since then take the values that give the earlier behaviour, see ``_upgrade_old_model``)
+    feedback_format: int | None
 
     #: The groups of keyword arguments the algorithm takes on top of its parent's (see ``takes_settings``)
     settings_classes: tuple[type[Settings], ...] = (FeedbackSettings,)
@@ -115,6 +122,8 @@ class FeedbackMixin:
                 setattr(self, name, value)
             policy_values.update(group.policy_values())
         self._logged_no_teacher = False
+        # SB3's load() builds the model with _init_setup_model=False, then puts the saved attributes in place
+        self.feedback_format = FEEDBACK_FORMAT if _init_setup_model else None
         self._statistics_size = -1  # labels behind the feedback network's observation statistics (-1: none yet)
         policy_kwargs = merge_policy_kwargs(policy_kwargs, type(self).__name__, **policy_values)
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=_init_setup_model, **kwargs)  # type: ignore[call-arg]
@@ -122,6 +131,9 @@ class FeedbackMixin:
     def _setup_model(self) -> None:
         # Feedback networks of models saved without this setting did not standardise observations
         self.policy_kwargs.setdefault("feedback_normalize_observations", False)  # type: ignore[attr-defined]
+        if self.feedback_format is None:
+            self._upgrade_old_model()
+        self.feedback_format = FEEDBACK_FORMAT
         super()._setup_model()  # type: ignore[misc]
         # A buffer may already be there: loaded with save(include=["feedback_buffer"])
         if not isinstance(getattr(self, "feedback_buffer", None), FeedbackBuffer):
@@ -130,6 +142,9 @@ class FeedbackMixin:
             seed = None if self.seed is None else self.seed + 1  # type: ignore[attr-defined]
             self.query_schedule = QuerySchedule(self.feedback_query, self.feedback_budget, self.feedback_stop, seed=seed)
         self._check_teacher()
+
+    def _upgrade_old_model(self) -> None:
+        """Give a model loaded from a file saved before ``feedback_format`` the earlier behaviour of later settings."""
 
     def query_scores(self) -> np.ndarray | None:
         """
@@ -331,6 +346,10 @@ class PolicyShapingMixin(FeedbackMixin):
     feedback_bootstrap: float
     #: With ``consistency="auto"``: the estimates of each trainer's consistency
     consistency_estimator: ConsistencyEstimator | None
+
+    def _upgrade_old_model(self) -> None:
+        super()._upgrade_old_model()
+        self.feedback_bootstrap = 1.0  # its heads trained on every label
 
     def _setup_model(self) -> None:
         super()._setup_model()
