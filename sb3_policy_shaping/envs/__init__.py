@@ -1,5 +1,6 @@
 import gymnasium as gym
 
+from sb3_policy_shaping.envs.batched_reacher import BatchedSparseReacher
 from sb3_policy_shaping.envs.sparse_reacher import ACTION_NAMES, DiscreteSparseReacherEnv
 
 SPARSE_REACHER_ID = "DiscreteSparseReacher-v0"
@@ -15,4 +16,4 @@ def register_envs() -> None:
         )
 
 
-__all__ = ["ACTION_NAMES", "SPARSE_REACHER_ID", "DiscreteSparseReacherEnv", "register_envs"]
+__all__ = ["ACTION_NAMES", "SPARSE_REACHER_ID", "BatchedSparseReacher", "DiscreteSparseReacherEnv", "register_envs"]
