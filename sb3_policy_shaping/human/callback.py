@@ -13,8 +13,15 @@ from typing import Any
 import numpy as np
 
 from sb3_policy_shaping import paper
-from sb3_policy_shaping.checks import check_non_negative, check_non_negative_int, check_positive, check_positive_int
+from sb3_policy_shaping.checks import (
+    check_choice,
+    check_non_negative,
+    check_non_negative_int,
+    check_positive,
+    check_positive_int,
+)
 from sb3_policy_shaping.common.callbacks import LabelingCallback
+from sb3_policy_shaping.common.queries import QUERY_STRATEGIES, QuerySchedule
 from sb3_policy_shaping.human.feedback_log import FeedbackLogWriter, make_record
 from sb3_policy_shaping.human.rendering import check_frame, jpeg_data_url
 from sb3_policy_shaping.human.server import FRAME, ControlEvent, FeedbackServer, LabelEvent, action_labels, check_trainer
@@ -47,6 +54,28 @@ def _finite_or_none(value: Any) -> float | None:
     return number if math.isfinite(number) else None
 
 
+def check_human_queries(query: str | None, budget: int | None, feedback_stop: int) -> None:
+    """
+    The ``query`` and ``budget`` of a ``HumanFeedbackCallback``, checked before training.
+
+    :raises ValueError: naming ``query`` or ``budget``: a budget without a query strategy, an unknown strategy, a
+        budget that is not an integer in [1, ``feedback_stop``], or a strategy other than ``"every_step"`` without one
+    """
+    if query is None:
+        if budget is not None:
+            raise ValueError("budget: give the query strategy too (query='every_step', 'random' or 'uncertainty')")
+        return
+    check_choice(query, "query", QUERY_STRATEGIES)
+    if budget is None:
+        if query != "every_step":
+            raise ValueError(f"budget: query={query!r} needs a budget of queries (1 to feedback_stop = {feedback_stop})")
+        return
+    budget = check_positive_int(budget, "budget")
+    if budget > feedback_stop:
+        raise ValueError(f"budget must be at most the feedback period (feedback_stop = {feedback_stop} steps), got {budget}")
+    QuerySchedule(query, budget, feedback_stop)  # (anything else the schedule checks)
+
+
 class HumanFeedbackCallback(LabelingCallback):
     """
     A person teaches the agent from a web browser. On training start it serves a page (``url``, with its access
@@ -72,6 +101,21 @@ class HumanFeedbackCallback(LabelingCallback):
     ``feedback/refused_labels`` and ``feedback/rejected_messages`` (messages from pages that were refused: malformed,
     too many, wrong origin).
 
+    The agent asks: which steps the person is asked about is the model's ``feedback_query`` within its
+    ``feedback_budget`` (every step by default, as in the paper), or this callback's ``query`` and ``budget``, as for
+    ``TeacherFeedbackCallback``. The page shows environment 0 only, so only its steps are asked about: each step of
+    environment 0 in the feedback period whose frame goes to the pages is put to the query schedule (``select``,
+    with environment 0's uncertainty score for ``"uncertainty"``), and the frame of a step it selects says
+    ``"asks": true``; the page marks that frame ("The agent asks: is this action right?") while it is on screen,
+    and no other. With ``"every_step"`` and no budget every step is open and no frame is marked. A person may still
+    label any frame shown, asked or not. Queries are counted as the schedule counts them: a selected step is a query
+    whether or not a label comes, and also when its frame never reached a page (a page that does not keep up with
+    ``fps`` gets only the newest frame; a frame replaced before it went out is a query lost); the steps that run
+    while no page is connected (``wait_for_viewer=False``) are not put to the schedule and spend nothing. (With
+    several environments the steps of the others are never asked about: a ``"random"`` schedule then asks about
+    those of its steps that fall on environment 0.) Logs ``feedback/queries`` and, with a budget,
+    ``feedback/budget_left`` while feedback is on; the page shows both.
+
     Security: the server listens on ``host`` (this machine only, by default); every request needs the random token
     of ``url``, and the websocket an ``Origin`` of the server's own address.
 
@@ -92,6 +136,9 @@ class HumanFeedbackCallback(LabelingCallback):
     :param progress_interval: seconds between the frames shown after ``feedback_stop``
     :param jpeg_quality: JPEG quality of the frames (1 to 95)
     :param verbose: verbosity level (1: say when the feedback starts, pauses and stops)
+    :param query: which steps to ask about (``"every_step"``, ``"random"``, ``"uncertainty"``); ``None``: the
+        model's ``feedback_query`` and ``feedback_budget``
+    :param budget: the number of queries in the feedback period, with ``query`` (``None``: no limit)
     """
 
     def __init__(
@@ -109,6 +156,8 @@ class HumanFeedbackCallback(LabelingCallback):
         progress_interval: float = 1.0,
         jpeg_quality: int = 80,
         verbose: int = 0,
+        query: str | None = None,
+        budget: int | None = None,
     ) -> None:
         fps = check_positive(fps, "fps")
         history = max(check_positive_int(history, "history"), math.ceil(HISTORY_SECONDS * fps * MAX_SPEEDUP))
@@ -126,6 +175,10 @@ class HumanFeedbackCallback(LabelingCallback):
         if not 1 <= int(jpeg_quality) <= 95:
             raise ValueError(f"jpeg_quality must be in [1, 95], got {jpeg_quality}")
         self.jpeg_quality = int(jpeg_quality)
+        check_human_queries(query, budget, self.feedback_stop)
+        self.query, self.budget = query, budget
+        #: Which steps of environment 0 the person is asked about (set when training starts)
+        self.query_schedule: QuerySchedule | None = None
         if self.host not in LOOPBACK_HOSTS:
             warnings.warn(
                 f"HumanFeedbackCallback listens on {self.host!r}, not only on this machine: anyone who can reach it "
@@ -187,6 +240,28 @@ class HumanFeedbackCallback(LabelingCallback):
         except AttributeError:
             names = None
         self.action_names = action_labels(names, n_actions)
+        model = self.learner
+        query, budget = (model.feedback_query, model.feedback_budget) if self.query is None else (self.query, self.budget)
+        wanted = (query, budget, self.feedback_stop)
+
+        def fits(schedule: QuerySchedule | None) -> bool:
+            return schedule is not None and (schedule.strategy, schedule.budget, schedule.period) == wanted
+
+        # The model's schedule if it fits, else this callback's own (kept for a continued learn(), which goes on
+        # spending its budget; a new run resets it when training starts)
+        schedule = model.query_schedule if fits(model.query_schedule) else self.query_schedule
+        if not fits(schedule):
+            seed = getattr(model, "seed", None)
+            schedule = QuerySchedule(query, budget, self.feedback_stop, seed=None if seed is None else seed + 1)
+        if schedule.strategy == "uncertainty" and not getattr(model, "uncertainty_queries", False):
+            raise ValueError(f"query: {type(model).__name__} has no feedback ensemble to choose queries by uncertainty")
+        self.query_schedule = schedule
+
+    @property
+    def marks_queries(self) -> bool:
+        """Whether the page marks the steps asked about (not with ``"every_step"`` and no budget: all are open)."""
+        schedule = self.query_schedule
+        return schedule is not None and not (schedule.strategy == "every_step" and schedule.budget is None)
 
     def _render(self) -> np.ndarray:
         # Once when training starts (the check), then only while a page watches
@@ -201,6 +276,9 @@ class HumanFeedbackCallback(LabelingCallback):
     def _on_training_start(self) -> None:
         self._shutdown()  # a server left by an earlier learn() that failed
         self._reset_run_state()
+        assert self.query_schedule is not None
+        if self.num_timesteps == 0:  # a new run (not learn(reset_num_timesteps=False)): the whole budget again
+            self.query_schedule.reset()
         self._render()  # an env that cannot render fails now, not when a page connects mid-training
         self._find_learn_frame()
         server = FeedbackServer(
@@ -309,14 +387,21 @@ class HumanFeedbackCallback(LabelingCallback):
                 self._wait()
             if server.n_viewers > 0:
                 self._wait(until=self._next_frame)  # the pace (and a pause)
-                self._send_frame(int(steps[0]), feedback=True, done=done)
+                asks = self._ask(int(steps[0])) if server.n_viewers > 0 else False
+                self._send_frame(int(steps[0]), feedback=True, done=done, asks=asks)
                 self._next_frame = max(time.perf_counter(), self._next_frame) + 1.0 / self.current_fps
+            self._log_queries()
         else:
             if not self._announced_finish:
                 self._announced_finish = True
                 server.publish_state({"type": "state", **self._state()})
                 if self.verbose >= 1:
-                    print(f"HumanFeedbackCallback: feedback stopped at {self.feedback_stop} steps, {self.labels_given} labels")
+                    schedule = self.query_schedule
+                    asked = f", {schedule.queries} queries" if schedule is not None and self.marks_queries else ""
+                    print(
+                        f"HumanFeedbackCallback: feedback stopped at {self.feedback_stop} steps, {self.labels_given} labels"
+                        f"{asked}"
+                    )
             if self.paused:
                 self._wait()  # (a pause works after feedback_stop too)
             if server.n_viewers > 0 and time.perf_counter() - self._last_progress >= self.progress_interval:
@@ -326,6 +411,24 @@ class HumanFeedbackCallback(LabelingCallback):
             self._logged_rejected = server.rejected_messages
             self.logger.record("feedback/rejected_messages", server.rejected_messages)
         return True
+
+    def _ask(self, step: int) -> bool:
+        """Whether the step ``step`` of environment 0, about to be shown, is asked about (counted by the schedule)."""
+        schedule = self.query_schedule
+        assert schedule is not None
+        scores = None
+        if schedule.strategy == "uncertainty":
+            all_scores = self.learner.query_scores()
+            scores = None if all_scores is None else np.asarray(all_scores).reshape(-1)[0:1]  # environment 0's
+        asked = bool(schedule.select(np.array([step], dtype=np.int64), scores)[0])
+        return asked and self.marks_queries
+
+    def _log_queries(self) -> None:
+        schedule = self.query_schedule
+        assert schedule is not None
+        self.logger.record("feedback/queries", schedule.queries)
+        if schedule.budget is not None:
+            self.logger.record("feedback/budget_left", schedule.budget_left)
 
     def _wait(self, until: float | None = None) -> None:
         """Wait (handling the pages' events) while paused, while no page watches (``wait_for_viewer``), and until
@@ -460,6 +563,7 @@ class HumanFeedbackCallback(LabelingCallback):
         except Exception:
             temperature = None
         feedback = self.server is not None and self.model is not None and self.feedback_on
+        schedule = self.query_schedule
         return {
             "num_timesteps": int(self.num_timesteps),
             "labels": self.labels_given,
@@ -474,14 +578,27 @@ class HumanFeedbackCallback(LabelingCallback):
             "paused": self.paused,
             "fps": self.current_fps,
             "feedback_stop": self.feedback_stop,
+            # The agent's queries: marked on the page unless every step is open ("every_step", no budget)
+            "marks_queries": self.marks_queries,
+            "query": None if schedule is None else schedule.strategy,
+            "queries": 0 if schedule is None else schedule.queries,
+            "budget": None if schedule is None else schedule.budget,
+            "budget_left": None if schedule is None else schedule.budget_left,
         }
 
-    def _send_frame(self, step: int, feedback: bool, done: bool = False) -> None:
+    def _send_frame(self, step: int, feedback: bool, done: bool = False, asks: bool = False) -> None:
         server = self.server
         assert server is not None
         image = jpeg_data_url(self._render(), self.jpeg_quality)
-        # done: the step ended an episode, and the frame already shows the next episode's first state
-        message: dict[str, Any] = {"type": "frame", "image": image, "done": bool(done), **self._state()}
+        # done: the step ended an episode, and the frame already shows the next episode's first state;
+        # asks: the step was selected by the query schedule (the page marks the frame: "the agent asks")
+        message: dict[str, Any] = {
+            "type": "frame",
+            "image": image,
+            "done": bool(done),
+            "asks": bool(asks and feedback),
+            **self._state(),
+        }
         sent = None
         if feedback:
             observation, action, _ = self.recent_steps.get_step(step)

@@ -55,6 +55,14 @@
     $("schedule").textContent = format(message.schedule, 4);
     $("fps").textContent = format(message.fps, 1);
     $("feedback-stop").textContent = String(message.feedback_stop);
+    // The agent's queries (not with every step open: "every_step" without a budget)
+    const marks = message.marks_queries === true;
+    const hasBudget = marks && message.budget !== null && message.budget !== undefined;
+    $("queries-row").hidden = !marks;
+    $("queries").textContent = String(message.queries === undefined ? 0 : message.queries);
+    $("budget-row").hidden = !hasBudget;
+    $("budget-left").textContent = hasBudget ? message.budget_left + " of " + message.budget : "–";
+    if (!state.feedback) showAsks(null); // (feedback finished: nothing is asked)
     if (Array.isArray(message.returns)) drawReturns(message.returns);
     updateStatus();
   }
@@ -81,6 +89,19 @@
     });
     context.stroke();
     context.fillText("max " + high.toFixed(1), width - 70, 14);
+  }
+
+  // "The agent asks": the frame shown is of a step the agent asks about (null: not asked)
+  function showAsks(message) {
+    const asks = message !== null && message.asks === true && message.action !== null && message.action !== undefined;
+    $("asks").hidden = !asks;
+    $("frame-box").classList.toggle("asked", asks);
+    if (!asks) { $("asks-detail").textContent = ""; return; }
+    let detail = "“" + message.action_name + "” at step " + message.step + ": → right or ← wrong";
+    if (message.budget !== null && message.budget !== undefined) {
+      detail += " · query " + message.queries + " of " + message.budget;
+    }
+    $("asks-detail").textContent = detail;
   }
 
   function showImage(src) {
@@ -150,6 +171,7 @@
         $("action").dataset.action = "";
       }
       showObservation(message.observation);
+      showAsks(message);
       // The step ended an episode: the environment has reset, the frame shows the next episode's first state
       const episodeEnd = $("episode-end");
       episodeEnd.hidden = !message.done;
@@ -164,6 +186,7 @@
       showMessage(message.message, true);
     } else if (message.type === "end") {
       ended = true;
+      showAsks(null);
       applyState(message);
     }
   }
