@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 import torch as th
@@ -17,3 +19,28 @@ def reacher_oracle():
     from sb3_policy_shaping.teachers import load_reacher_oracle
 
     return load_reacher_oracle()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Debian's Chromium driven by Playwright (the browser tests of the teaching page)."""
+    from playwright.sync_api import sync_playwright
+
+    from sb3_policy_shaping.human.browser import launch_chromium
+
+    with sync_playwright() as playwright:
+        browser = launch_chromium(playwright, os.environ.get("SB3PS_CHROMIUM", "/usr/bin/chromium"))
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser):
+    """A fresh page of ``browser`` (1280 x 800); a JavaScript error on it fails the test."""
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda error: errors.append(str(error)))
+    yield page
+    context.close()
+    assert not errors, errors

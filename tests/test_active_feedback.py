@@ -160,8 +160,10 @@ def test_query_schedule_bad_input():
         QuerySchedule("uncertainty", None, 100)
     with pytest.raises(ValueError, match="budget: give the query strategy too"):
         TeacherFeedbackCallback(lambda obs, actions: np.ones(len(actions)), budget=10)
-    with pytest.raises(ValueError, match="feedback_budget must be at most"):
+    with pytest.raises(ValueError, match=r"budget must be at most the feedback period \(feedback_stop = 50"):
         TeacherFeedbackCallback(lambda obs, actions: np.ones(len(actions)), feedback_stop=50, query="random", budget=60)
+    with pytest.raises(ValueError, match="query must be one of"):
+        TeacherFeedbackCallback(lambda obs, actions: np.ones(len(actions)), query="often", budget=6)
 
 
 class CountingTeacher:
@@ -246,6 +248,9 @@ def test_a_callback_may_bring_its_own_queries_and_a_new_run_gets_its_budget_agai
     assert len(model.feedback_buffer) == 25 and callback.query_schedule.budget_left == 0
     model.learn(500, callback=callback)  # reset_num_timesteps=True: a new run
     assert len(model.feedback_buffer) == 50
+    # A continued run goes on spending the callback's own budget (here: none left)
+    model.learn(200, callback=callback, reset_num_timesteps=False)
+    assert len(model.feedback_buffer) == 50 and callback.query_schedule.budget_left == 0
     with pytest.raises(ValueError, match="query: TamerDQN has no feedback ensemble"):
         model.learn(10, callback=TeacherFeedbackCallback(teacher, feedback_stop=400, query="uncertainty", budget=5))
 

@@ -8,37 +8,14 @@ import shutil
 import time
 
 import numpy as np
-import pytest
 from PIL import Image
-from playwright.sync_api import sync_playwright
 
 from sb3_policy_shaping.human import FeedbackLog, FeedbackServer, HumanFeedbackCallback
-from sb3_policy_shaping.human.browser import launch_chromium
 from sb3_policy_shaping.human.server import LabelEvent
 
 from .test_human_server import Training, port_is_closed, server_threads, small_model
 
-CHROMIUM = os.environ.get("SB3PS_CHROMIUM", "/usr/bin/chromium")
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_playwright() as playwright:
-        browser = launch_chromium(playwright, CHROMIUM)
-        yield browser
-        browser.close()
-
-
-@pytest.fixture
-def page(browser):
-    context = browser.new_context(viewport={"width": 1280, "height": 800})
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda error: errors.append(str(error)))
-    yield page
-    context.close()
-    assert not errors, errors
 
 
 def text(page, element_id: str) -> str:

@@ -8,16 +8,14 @@ import threading
 
 import numpy as np
 import pytest
-from playwright.sync_api import sync_playwright
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from websockets.sync.client import connect
 
 from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.human import HumanFeedbackCallback
-from sb3_policy_shaping.human.browser import launch_chromium
 
-from .test_human_page import CHROMIUM, text
+from .test_human_page import text
 from .test_human_server import Training, origin, server_threads, small_model, ws_url
 
 #: Records, in the page, the step shown and whether the marker is up, every time either changes (a frame is handled
@@ -32,25 +30,6 @@ new MutationObserver(() => {
     if (!last || last[0] !== record[0] || last[1] !== record[1]) window.__frames.push(record);
 }).observe(document, {subtree: true, childList: true, characterData: true, attributes: true});
 """
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_playwright() as playwright:
-        browser = launch_chromium(playwright, CHROMIUM)
-        yield browser
-        browser.close()
-
-
-@pytest.fixture
-def page(browser):
-    context = browser.new_context(viewport={"width": 1280, "height": 800})
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda error: errors.append(str(error)))
-    yield page
-    context.close()
-    assert not errors, errors
 
 
 def record_selections(monkeypatch, schedule, model=None):

@@ -10,7 +10,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import check_non_negative_int, check_positive_int
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer
-from sb3_policy_shaping.common.queries import QuerySchedule
+from sb3_policy_shaping.common.queries import QuerySchedule, check_callback_queries, choose_schedule
 from sb3_policy_shaping.common.recent_steps import RecentSteps
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
 
@@ -185,11 +185,10 @@ class TeacherFeedbackCallback(LabelingCallback):
         self.agreement_window = check_positive_int(agreement_window, "agreement_window")
         self.teacher = as_teacher(teacher)
         self.feedback_stop = check_non_negative_int(feedback_stop, "feedback_stop")
+        check_callback_queries(query, budget, self.feedback_stop)
         self.query, self.budget = query, budget
-        if query is not None:
-            QuerySchedule(query, budget, self.feedback_stop)  # (checked now, before training)
-        elif budget is not None:
-            raise ValueError("budget: give the query strategy too (query='every_step', 'random' or 'uncertainty')")
+        #: Which steps the teacher is asked about (the model's schedule, or this callback's own)
+        self.query_schedule: QuerySchedule | None = None
         #: The name its labels are recorded under: the teacher's ``name`` if it has one, else its class name
         self.trainer_name = str(getattr(self.teacher, "name", None) or type(self.teacher).__name__)
         # A late teacher's delays, and whether the teacher names the trainer of each label (a panel)
@@ -202,18 +201,10 @@ class TeacherFeedbackCallback(LabelingCallback):
         super()._init_callback()
         check_teacher_observation_space(self.teacher, self.learner.observation_space)
         self.pending = {}
-        model = self.learner
-        query, budget = (model.feedback_query, model.feedback_budget) if self.query is None else (self.query, self.budget)
-        schedule = model.query_schedule
-        if (query, budget, self.feedback_stop) != (schedule.strategy, schedule.budget, schedule.period):
-            seed = getattr(model, "seed", None)
-            schedule = QuerySchedule(query, budget, self.feedback_stop, seed=None if seed is None else seed + 1)
-        if schedule.strategy == "uncertainty" and not getattr(model, "uncertainty_queries", False):
-            raise ValueError(f"query: {type(model).__name__} has no feedback ensemble to choose queries by uncertainty")
-        #: Which steps the teacher is asked about
-        self.query_schedule = schedule
+        self.query_schedule = choose_schedule(self.learner, self.query, self.budget, self.feedback_stop, self.query_schedule)
 
     def _on_training_start(self) -> None:
+        assert self.query_schedule is not None
         if self.num_timesteps == 0:  # a new run (not learn(reset_num_timesteps=False)): the whole budget again
             self.query_schedule.reset()
 
@@ -226,10 +217,11 @@ class TeacherFeedbackCallback(LabelingCallback):
         if first_step >= self.feedback_stop and not self.pending:
             return True
         model = self.learner
+        schedule = self.query_schedule
+        assert schedule is not None
         steps = self.record_current_step()
         if first_step < self.feedback_stop:
             selected = steps < self.feedback_stop
-            schedule = self.query_schedule
             scores = model.query_scores() if schedule.strategy == "uncertainty" else None
             asked = schedule.select(steps[selected], None if scores is None else scores[selected])
             asked_steps = steps[selected][asked]
@@ -244,9 +236,9 @@ class TeacherFeedbackCallback(LabelingCallback):
             self._arrive(steps, n_envs)
         buffer = model.feedback_buffer
         self.logger.record("feedback/labels", len(buffer))
-        self.logger.record("feedback/queries", self.query_schedule.queries)
-        if self.query_schedule.budget is not None:
-            self.logger.record("feedback/budget_left", self.query_schedule.budget_left)
+        self.logger.record("feedback/queries", schedule.queries)
+        if schedule.budget is not None:
+            self.logger.record("feedback/budget_left", schedule.budget_left)
         self.logger.record("feedback/positive_rate", buffer.positive_rate)
         self.logger.record("feedback/teacher_agreement", buffer.recent_positive_rate(self.agreement_window))
         if self.verbose >= 1 and steps[-1] + 1 >= self.feedback_stop and first_step < self.feedback_stop:

@@ -13,6 +13,7 @@ Active queries: which steps of the feedback period the teacher is asked about, w
 """
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -132,3 +133,51 @@ class QuerySchedule:
                 asked[index] = True
                 self._block_done = True
         return asked
+
+
+def check_callback_queries(query: str | None, budget: int | None, feedback_stop: int) -> None:
+    """
+    The ``query`` and ``budget`` of a feedback callback (``None``, ``None``: the model's), checked before training.
+
+    :raises ValueError: naming ``query`` or ``budget``: a budget without a query strategy, an unknown strategy, a
+        budget that is not an integer in [1, ``feedback_stop``], or a strategy other than ``"every_step"`` without one
+    """
+    if query is None:
+        if budget is not None:
+            raise ValueError("budget: give the query strategy too (query='every_step', 'random' or 'uncertainty')")
+        return
+    check_choice(query, "query", QUERY_STRATEGIES)
+    if budget is None:
+        if query != "every_step":
+            raise ValueError(f"budget: query={query!r} needs a budget of queries (1 to feedback_stop = {feedback_stop})")
+        return
+    budget = check_positive_int(budget, "budget")
+    if budget > feedback_stop:
+        raise ValueError(f"budget must be at most the feedback period (feedback_stop = {feedback_stop} steps), got {budget}")
+
+
+def choose_schedule(
+    model: Any, query: str | None, budget: int | None, feedback_stop: int, current: QuerySchedule | None
+) -> QuerySchedule:
+    """
+    The query schedule of a feedback callback: the model's if the callback asks for the same thing (its ``query``
+    and ``budget``, ``None`` for the model's, over its ``feedback_stop``), else the callback's ``current`` one if it
+    fits (kept for a continued ``learn()``, which goes on spending its budget), else a new one.
+
+    :param model: the algorithm (with ``feedback_query``, ``feedback_budget``, ``query_schedule``, ``seed``)
+    :raises ValueError: naming ``query``, for ``"uncertainty"`` with a model that has no feedback ensemble
+    """
+    if query is None:
+        query, budget = model.feedback_query, model.feedback_budget
+    wanted = (query, budget, feedback_stop)
+
+    def fits(schedule: QuerySchedule | None) -> bool:
+        return schedule is not None and (schedule.strategy, schedule.budget, schedule.period) == wanted
+
+    schedule = model.query_schedule if fits(model.query_schedule) else current
+    if schedule is None or not fits(schedule):
+        seed = getattr(model, "seed", None)
+        schedule = QuerySchedule(query, budget, feedback_stop, seed=None if seed is None else seed + 1)
+    if schedule.strategy == "uncertainty" and not getattr(model, "uncertainty_queries", False):
+        raise ValueError(f"query: {type(model).__name__} has no feedback ensemble to choose queries by uncertainty")
+    return schedule

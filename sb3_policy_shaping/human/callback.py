@@ -14,14 +14,13 @@ import numpy as np
 
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import (
-    check_choice,
     check_non_negative,
     check_non_negative_int,
     check_positive,
     check_positive_int,
 )
 from sb3_policy_shaping.common.callbacks import LabelingCallback
-from sb3_policy_shaping.common.queries import QUERY_STRATEGIES, QuerySchedule
+from sb3_policy_shaping.common.queries import QuerySchedule, check_callback_queries, choose_schedule
 from sb3_policy_shaping.human.feedback_log import FeedbackLogWriter, make_record
 from sb3_policy_shaping.human.rendering import check_frame, jpeg_data_url
 from sb3_policy_shaping.human.server import FRAME, ControlEvent, FeedbackServer, LabelEvent, action_labels, check_trainer
@@ -52,28 +51,6 @@ def _finite_or_none(value: Any) -> float | None:
     except (TypeError, ValueError):
         return None
     return number if math.isfinite(number) else None
-
-
-def check_human_queries(query: str | None, budget: int | None, feedback_stop: int) -> None:
-    """
-    The ``query`` and ``budget`` of a ``HumanFeedbackCallback``, checked before training.
-
-    :raises ValueError: naming ``query`` or ``budget``: a budget without a query strategy, an unknown strategy, a
-        budget that is not an integer in [1, ``feedback_stop``], or a strategy other than ``"every_step"`` without one
-    """
-    if query is None:
-        if budget is not None:
-            raise ValueError("budget: give the query strategy too (query='every_step', 'random' or 'uncertainty')")
-        return
-    check_choice(query, "query", QUERY_STRATEGIES)
-    if budget is None:
-        if query != "every_step":
-            raise ValueError(f"budget: query={query!r} needs a budget of queries (1 to feedback_stop = {feedback_stop})")
-        return
-    budget = check_positive_int(budget, "budget")
-    if budget > feedback_stop:
-        raise ValueError(f"budget must be at most the feedback period (feedback_stop = {feedback_stop} steps), got {budget}")
-    QuerySchedule(query, budget, feedback_stop)  # (anything else the schedule checks)
 
 
 class HumanFeedbackCallback(LabelingCallback):
@@ -175,7 +152,7 @@ class HumanFeedbackCallback(LabelingCallback):
         if not 1 <= int(jpeg_quality) <= 95:
             raise ValueError(f"jpeg_quality must be in [1, 95], got {jpeg_quality}")
         self.jpeg_quality = int(jpeg_quality)
-        check_human_queries(query, budget, self.feedback_stop)
+        check_callback_queries(query, budget, self.feedback_stop)
         self.query, self.budget = query, budget
         #: Which steps of environment 0 the person is asked about (set when training starts)
         self.query_schedule: QuerySchedule | None = None
@@ -241,20 +218,9 @@ class HumanFeedbackCallback(LabelingCallback):
             names = None
         self.action_names = action_labels(names, n_actions)
         model = self.learner
-        query, budget = (model.feedback_query, model.feedback_budget) if self.query is None else (self.query, self.budget)
-        wanted = (query, budget, self.feedback_stop)
-
-        def fits(schedule: QuerySchedule | None) -> bool:
-            return schedule is not None and (schedule.strategy, schedule.budget, schedule.period) == wanted
-
-        # The model's schedule if it fits, else this callback's own (kept for a continued learn(), which goes on
-        # spending its budget; a new run resets it when training starts)
-        schedule = model.query_schedule if fits(model.query_schedule) else self.query_schedule
-        if not fits(schedule):
-            seed = getattr(model, "seed", None)
-            schedule = QuerySchedule(query, budget, self.feedback_stop, seed=None if seed is None else seed + 1)
-        if schedule.strategy == "uncertainty" and not getattr(model, "uncertainty_queries", False):
-            raise ValueError(f"query: {type(model).__name__} has no feedback ensemble to choose queries by uncertainty")
+        # (the model's schedule, or this callback's own, kept for a continued learn(); a new run resets it when
+        # training starts)
+        schedule = choose_schedule(model, self.query, self.budget, self.feedback_stop, self.query_schedule)
         self.query_schedule = schedule
 
     @property
