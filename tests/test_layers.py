@@ -19,7 +19,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("teachers", ("teachers",)),
     ("common", ("common",)),
     ("algorithms", ("boltzmann_dqn", "boltzmann_qrdqn", "ps_dqn", "ps_qrdqn", "tamer_dqn")),
-    ("applications", ("experiments", "zoo", "human", "cli", "__main__")),
+    ("applications", ("engine", "experiments", "zoo", "human", "cli", "__main__")),
     ("package", ("",)),  # sb3_policy_shaping/__init__.py: the public API, imported by nobody inside
 ]
 

@@ -180,23 +180,17 @@ def feedback_log_probs(logits: np.ndarray) -> np.ndarray:
     return np.log(ensemble_mean(head_probabilities(logits)))
 
 
-def consistency_loss(
-    logits: th.Tensor, labels: th.Tensor, consistency: float | th.Tensor, weights: th.Tensor | None = None
-) -> th.Tensor:
+def consistency_log_likelihood(logits: th.Tensor, labels: th.Tensor, consistency: float | th.Tensor) -> th.Tensor:
     """
-    The noisy-label loss of eq. 2-3, averaged over the batch:
-    ``-log(y C^h (1 - C)^(1 - h) + (1 - y) C^(1 - h) (1 - C)^h)`` with ``y = sigmoid(logits)``.
-
-    It is the binary cross-entropy at C = 1, the cross-entropy with flipped labels at C = 0 and a constant
-    (log 2) at C = 0.5. Computed from the logits with log-sum-exp, so it is finite for any finite logits.
+    The log-likelihood of each label under the noise model of eq. 2-3 (elementwise, the negative of its loss):
+    ``log(y C^h (1 - C)^(1 - h) + (1 - y) C^(1 - h) (1 - C)^h)`` with ``y = sigmoid(logits)``, computed from the
+    logits with log-sum-exp, so it is finite for any finite logits.
 
     :param logits: logits of the probability of optimality of the labelled actions, any shape
     :param labels: feedback h in {0, 1}, broadcastable to ``logits``
     :param consistency: C in [0, 1], the probability that a label is right: one value, or a tensor of values in
         [0, 1] broadcastable to ``logits`` (one per label's trainer)
-    :param weights: a weight per term (broadcastable to ``logits``; e.g. each head's bootstrap view of the labels):
-        the result is the mean of ``weight * loss``
-    :return: the mean loss (a scalar tensor)
+    :return: the log-likelihoods, of the broadcast shape
     """
     if isinstance(consistency, th.Tensor):
         consistency = consistency.to(logits.dtype)
@@ -213,7 +207,26 @@ def consistency_loss(
     log_not_c_h = th.where(positive, log_not_c_t, log_c_t)
     log_y = F.logsigmoid(logits)
     # log(1 - y) = log_y - logits
-    log_likelihood = th.logaddexp(log_c_h + log_y, log_not_c_h + (log_y - logits))
+    return th.logaddexp(log_c_h + log_y, log_not_c_h + (log_y - logits))
+
+
+def consistency_loss(
+    logits: th.Tensor, labels: th.Tensor, consistency: float | th.Tensor, weights: th.Tensor | None = None
+) -> th.Tensor:
+    """
+    The noisy-label loss of eq. 2-3, averaged over the batch: the mean of ``-consistency_log_likelihood``.
+
+    It is the binary cross-entropy at C = 1, the cross-entropy with flipped labels at C = 0 and a constant
+    (log 2) at C = 0.5.
+
+    :param logits: logits of the probability of optimality of the labelled actions, any shape
+    :param labels: feedback h in {0, 1}, broadcastable to ``logits``
+    :param consistency: C in [0, 1] (one value, or one per label, see ``consistency_log_likelihood``)
+    :param weights: a weight per term (broadcastable to ``logits``; e.g. each head's bootstrap view of the labels):
+        the result is the mean of ``weight * loss``
+    :return: the mean loss (a scalar tensor)
+    """
+    log_likelihood = consistency_log_likelihood(logits, labels, consistency)
     if weights is not None:
         return -(log_likelihood * weights).mean()
     return -log_likelihood.mean()
