@@ -7,7 +7,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.common import TeacherFeedbackCallback
-from sb3_policy_shaping.common.bootstrap import bootstrap_weights, out_of_bag_mean
+from sb3_policy_shaping.common.bootstrap import bootstrap_weights
 from sb3_policy_shaping.common.consistency import ConsistencyEstimator, label_posterior
 from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.shaping import consistency_loss, head_probabilities
@@ -36,10 +36,12 @@ def test_bootstrap_views_are_fixed_independent_and_keep_the_loss_scale():
     np.testing.assert_array_equal(bootstrap_weights(indices[:10], 1, 0.5, seed=7), np.ones((10, 1)))
 
 
-def test_out_of_bag_mean_uses_the_heads_that_did_not_train_on_a_label():
-    head_probs = np.array([[0.1, 0.2, 0.9], [0.4, 0.6, 0.8]])
-    weights = np.array([[2.0, 0.0, 0.0], [2.0, 2.0, 2.0]])
-    np.testing.assert_allclose(out_of_bag_mean(head_probs, weights), [0.55, 0.6])
+def test_the_views_are_on_by_default_only_where_their_spread_is_used():
+    assert PolicyShapingDQN("MlpPolicy", "CartPole-v1").feedback_bootstrap == 1.0
+    queried = dict(feedback_query="uncertainty", feedback_budget=100)
+    assert PolicyShapingDQN("MlpPolicy", "CartPole-v1", **queried).feedback_bootstrap == 0.5
+    assert PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_query="random", feedback_budget=100).feedback_bootstrap == 1.0
+    assert PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_bootstrap=0.7, **queried).feedback_bootstrap == 0.7
 
 
 def test_weighted_consistency_loss_and_one_consistency_per_label():

@@ -253,7 +253,7 @@ def test_model_saved_before_observation_standardisation_loads(tmp_path):
 
 
 def test_model_saved_before_bootstrap_views_keeps_heads_that_see_every_label(tmp_path):
-    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", **SMALL)
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_bootstrap=0.5, **SMALL)
     assert model.feedback_format == 2 and model.feedback_bootstrap == 0.5
     model.save(tmp_path / "new")
     assert PolicyShapingDQN.load(tmp_path / "new").feedback_bootstrap == 0.5

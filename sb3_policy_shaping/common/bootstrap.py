@@ -7,6 +7,9 @@ beyond a weighted mean. Heads then disagree where they were told different thing
 
 import numpy as np
 
+#: ``feedback_bootstrap`` by default with ``feedback_query="uncertainty"`` (each label in half the heads' views)
+UNCERTAINTY_BOOTSTRAP = 0.5
+
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX_1 = np.uint64(0xBF58476D1CE4E5B9)
 _MIX_2 = np.uint64(0x94D049BB133111EB)
@@ -38,18 +41,3 @@ def bootstrap_weights(indices: np.ndarray, n_heads: int, probability: float, see
     mixed = _splitmix64(keys ^ _splitmix64(np.asarray([seed], dtype=np.uint64)))
     uniform = (mixed >> np.uint64(11)).astype(np.float64) * 2.0**-53
     return np.where(uniform < probability, np.float32(1.0 / probability), np.float32(0.0))
-
-
-def out_of_bag_mean(head_probs: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """
-    The mean over the heads that did not train on each label (weight 0) of their probabilities; over all heads
-    for a label every head trained on. What the ensemble predicts about a label without having been told it.
-
-    :param head_probs: each head's probability for each label, shape (batch, n_heads)
-    :param weights: ``bootstrap_weights`` of the labels, same shape
-    :return: shape (batch,)
-    """
-    held_out = weights == 0
-    n_held_out = held_out.sum(axis=1)
-    held_out_mean = (head_probs * held_out).sum(axis=1) / np.maximum(n_held_out, 1)
-    return np.where(n_held_out > 0, held_out_mean, head_probs.mean(axis=1))

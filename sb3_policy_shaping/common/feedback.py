@@ -13,7 +13,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
-from sb3_policy_shaping.common.bootstrap import bootstrap_weights
+from sb3_policy_shaping.common.bootstrap import UNCERTAINTY_BOOTSTRAP, bootstrap_weights
 from sb3_policy_shaping.common.callbacks import (
     FeedbackTrainingCallback,
     LabelingCallback,
@@ -125,6 +125,7 @@ class FeedbackMixin:
         # SB3's load() builds the model with _init_setup_model=False, then puts the saved attributes in place
         self.feedback_format = FEEDBACK_FORMAT if _init_setup_model else None
         self._statistics_size = -1  # labels behind the feedback network's observation statistics (-1: none yet)
+        self._resolve_settings()
         policy_kwargs = merge_policy_kwargs(policy_kwargs, type(self).__name__, **policy_values)
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=_init_setup_model, **kwargs)  # type: ignore[call-arg]
 
@@ -142,6 +143,9 @@ class FeedbackMixin:
             seed = None if self.seed is None else self.seed + 1  # type: ignore[attr-defined]
             self.query_schedule = QuerySchedule(self.feedback_query, self.feedback_budget, self.feedback_stop, seed=seed)
         self._check_teacher()
+
+    def _resolve_settings(self) -> None:
+        """Give the settings whose default depends on others (``None``) their value."""
 
     def _upgrade_old_model(self) -> None:
         """Give a model loaded from a file saved before ``feedback_format`` the earlier behaviour of later settings."""
@@ -346,6 +350,11 @@ class PolicyShapingMixin(FeedbackMixin):
     feedback_bootstrap: float
     #: With ``consistency="auto"``: the estimates of each trainer's consistency
     consistency_estimator: ConsistencyEstimator | None
+
+    def _resolve_settings(self) -> None:
+        super()._resolve_settings()
+        if self.feedback_bootstrap is None:  # the views where their spread is used
+            self.feedback_bootstrap = UNCERTAINTY_BOOTSTRAP if self.feedback_query == "uncertainty" else 1.0
 
     def _upgrade_old_model(self) -> None:
         super()._upgrade_old_model()

@@ -144,14 +144,16 @@ class ShapingSettings(Settings):
     :param feedback_head_arch: hidden layer sizes of each head (default none: linear heads)
     :param feedback_bootstrap: the probability, in (0, 1], that a label is in a head's view of the labels: each head
         trains on its own view (an online bootstrap), so that the heads' spread measures what the agent has not
-        been told. 1: every head trains on every label (the paper, whose heads differ only by their initialisation)
+        been told. 1: every head trains on every label (the paper, whose heads differ only by their initialisation).
+        Default (``None``): 0.5 with ``feedback_query="uncertainty"``, which uses the spread, else 1 (the views cost
+        learning speed when every step is labelled: see the README)
     """
 
     consistency: float | str = 1.0
     consistency_prior: float = 0.8
     n_feedback_heads: int = 5
     feedback_head_arch: list[int] | None = None
-    feedback_bootstrap: float = 0.5
+    feedback_bootstrap: float | None = None
 
     policy_fields: ClassVar[tuple[str, ...]] = ("n_feedback_heads", "feedback_head_arch")
 
@@ -163,7 +165,9 @@ class ShapingSettings(Settings):
                 "consistency_prior": check_consistency_prior(self.consistency_prior),
                 "n_feedback_heads": check_positive_int(self.n_feedback_heads, "n_feedback_heads (the ensemble size)"),
                 "feedback_head_arch": check_layer_sizes(self.feedback_head_arch, "feedback_head_arch"),
-                "feedback_bootstrap": check_rate(self.feedback_bootstrap, "feedback_bootstrap"),
+                "feedback_bootstrap": None
+                if self.feedback_bootstrap is None
+                else check_rate(self.feedback_bootstrap, "feedback_bootstrap"),
             },
         )
 
