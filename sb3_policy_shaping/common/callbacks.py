@@ -333,11 +333,7 @@ class FeedbackTrainingCallback(FeedbackCallback):
 
     def next_training(self, timestep: int) -> int:
         """The first time step after ``timestep`` at which the feedback network is trained."""
-        stop = self.stop
-        candidate = (timestep // self.train_freq + 1) * self.train_freq
-        if candidate <= stop:
-            return candidate
-        return (max(timestep, stop) // self.train_freq_after_stop + 1) * self.train_freq_after_stop
+        return next_feedback_training(timestep, self.train_freq, self.train_freq_after_stop, self.stop)
 
     def _on_training_start(self) -> None:
         # From step 0, or where the schedule was (learn(reset_num_timesteps=False) after a load)
@@ -355,6 +351,17 @@ class FeedbackTrainingCallback(FeedbackCallback):
             self.n_trainings += 1
         self._next_training = self.next_training(self.num_timesteps)
         return True
+
+
+def next_feedback_training(timestep: int, train_freq: int, train_freq_after_stop: int, stop: int) -> int:
+    """
+    The first time step after ``timestep`` at which the feedback network is trained: every ``train_freq`` steps up
+    to ``stop``, then every ``train_freq_after_stop`` steps.
+    """
+    candidate = (timestep // train_freq + 1) * train_freq
+    if candidate <= stop:
+        return candidate
+    return (max(timestep, stop) // train_freq_after_stop + 1) * train_freq_after_stop
 
 
 def find_callback(callback: BaseCallback | None, callback_class: type[BaseCallback]) -> BaseCallback | None:

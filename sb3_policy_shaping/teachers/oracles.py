@@ -74,12 +74,19 @@ class QValueOracle:
 
     def optimal_actions(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
         """Boolean mask (batch, n_actions) of the actions the oracle calls optimal."""
-        q = self.q_values(observations)
-        best = q.max(axis=1, keepdims=True)
-        return q >= best - self.tolerance * np.abs(best)
+        return self.optimal_given(self.q_values(observations))
+
+    def optimal_given(self, q_values: np.ndarray) -> np.ndarray:
+        """Boolean mask (batch, n_actions) of the actions called optimal, given the oracle's Q-values."""
+        best = q_values.max(axis=1, keepdims=True)
+        return q_values >= best - self.tolerance * np.abs(best)
 
     def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
-        optimal = self.optimal_actions(observations)
+        return self.label_given(self.q_values(observations), actions)
+
+    def label_given(self, q_values: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The labels of ``actions`` given the oracle's Q-values of their observations (batch, n_actions)."""
+        optimal = self.optimal_given(q_values)
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         if len(actions) != len(optimal):
             raise ValueError(f"got {len(actions)} actions for {len(optimal)} observations")

@@ -1,0 +1,382 @@
+"""
+K runs of the paper's protocol in lockstep in one process: ``train_in_lockstep`` takes K SB3 models of one
+algorithm (``BoltzmannDQN``, ``PolicyShapingDQN`` or ``TamerDQN``, built as usual, which checks their settings and
+gives each its initial weights) and trains them together on ``BatchedSparseReacher``, every network stacked over
+runs, with the schedule of the SB3 classes (Boltzmann temperature, beta or alpha_h, Double-DQN updates every
+``train_freq`` steps after ``learning_starts``, hard target updates, the feedback network trained every
+``feedback_train_freq`` steps while feedback comes, then every ``feedback_train_freq_after_stop``). The trained
+weights and the feedback are written back into the models.
+
+What differs from running each model's ``learn``: the random streams (each run has its own generators, seeded from
+its seed, so a run is reproducible but not the same draw as its SB3 twin) and the floating-point rounding of
+batched products. The equations are the same functions (``sb3_policy_shaping.common.shaping``).
+"""
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch as th
+from torch.nn import functional as F
+
+from sb3_policy_shaping.common.bootstrap import bootstrap_weights
+from sb3_policy_shaping.common.callbacks import next_feedback_training
+from sb3_policy_shaping.common.shaping import (
+    attenuation_weight,
+    boltzmann_logits_np,
+    boltzmann_temperature,
+    feedback_log_probs,
+    shaped_logits_np,
+    shaping_beta,
+)
+from sb3_policy_shaping.engine.stacked import StackedAdam, StackedEnsemble, StackedMLP, clip_grad_norm_per_run
+from sb3_policy_shaping.engine.steps import double_dqn_losses, feedback_losses
+from sb3_policy_shaping.envs.batched_reacher import BatchedSparseReacher
+
+#: The settings every run of a batch must share (the schedule of the lockstep), by attribute of the models
+SHARED_SETTINGS = (
+    "learning_starts",
+    "batch_size",
+    "gradient_steps",
+    "target_update_interval",
+    "tau",
+    "n_steps",
+    "double_q",
+    "feedback_stop",
+    "feedback_batch_size",
+    "feedback_gradient_steps",
+    "feedback_gradient_steps_after_stop",
+    "feedback_train_freq",
+    "feedback_train_freq_after_stop",
+    "feedback_query",
+    "feedback_budget",
+)
+
+
+@dataclasses.dataclass
+class LockstepResult:
+    """What the lockstep training of K runs gives: each run's cumulative reward at every step, and the time."""
+
+    cumulative_rewards: np.ndarray
+    wall_time: float
+
+
+def _kind(model: Any) -> str:
+    from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
+    from sb3_policy_shaping.ps_dqn import PolicyShapingDQN
+    from sb3_policy_shaping.tamer_dqn import TamerDQN
+
+    for kind, cls in (("dps", PolicyShapingDQN), ("tamer", TamerDQN)):
+        if type(model) is cls:
+            return kind
+    if type(model) is BoltzmannDQN:
+        return "dqn"
+    raise ValueError(
+        f"models: the lockstep engine trains BoltzmannDQN, PolicyShapingDQN and TamerDQN, got {type(model).__name__}"
+    )
+
+
+def check_lockstep_models(models: Sequence[Any]) -> str:
+    """
+    The algorithm of ``models`` ("dqn", "dps", "tamer") if the lockstep engine can train them together, else a
+    ``ValueError`` that says why (then train them with their own ``learn``: ``--engine sb3``).
+    """
+    if not models:
+        raise ValueError("models: give at least one model")
+    kinds = {_kind(model) for model in models}
+    if len(kinds) > 1:
+        raise ValueError(f"models: one algorithm per batch, got {sorted(kinds)}")
+    kind = kinds.pop()
+    for model in models:
+        if model.env.num_envs != 1 or model.get_vec_normalize_env() is not None:
+            raise ValueError("models: the lockstep engine runs one DiscreteSparseReacher-v0 per model, without VecNormalize")
+        spec = model.env.envs[0].unwrapped.spec if hasattr(model.env, "envs") else None
+        if spec is None or spec.id != "DiscreteSparseReacher-v0":
+            raise ValueError("models: the lockstep engine trains on DiscreteSparseReacher-v0 only")
+        if model.train_freq.frequency < 1 or model.train_freq.unit.value != "step":
+            raise ValueError("models: train_freq must be counted in steps")
+        if kind != "dqn" and model.feedback_query != "every_step":
+            raise ValueError("models: the lockstep engine asks the teacher about every step (feedback_query='every_step')")
+        if kind == "dps" and model.consistency == "auto":
+            raise ValueError("models: consistency='auto' is not in the lockstep engine yet")
+    for name in (*SHARED_SETTINGS, "train_freq"):
+        values = {repr(getattr(model, name, None)) for model in models}
+        if len(values) > 1:
+            raise ValueError(f"models: {name} must be the same for every run of a batch, got {sorted(values)}")
+    return kind
+
+
+class _Replay:
+    """K replay buffers filled in lockstep (the same size at every step), sampled run by run."""
+
+    def __init__(self, n_runs: int, capacity: int, observation_size: int) -> None:
+        self.capacity, self.size, self.position = capacity, 0, 0
+        self.observations = np.zeros((n_runs, capacity, observation_size), dtype=np.float32)
+        self.next_observations = np.zeros_like(self.observations)
+        self.actions = np.zeros((n_runs, capacity), dtype=np.int64)
+        self.rewards = np.zeros((n_runs, capacity), dtype=np.float32)
+        self.dones = np.zeros((n_runs, capacity), dtype=np.float32)
+
+    def add(self, observations, next_observations, actions, rewards, dones) -> None:
+        i = self.position
+        self.observations[:, i], self.next_observations[:, i] = observations, next_observations
+        self.actions[:, i], self.rewards[:, i], self.dones[:, i] = actions, rewards, dones
+        self.position = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, rngs: Sequence[np.random.Generator], batch_size: int) -> tuple[th.Tensor, ...]:
+        indices = np.stack([rng.integers(0, self.size, batch_size) for rng in rngs])
+        runs = np.arange(len(rngs))[:, None]
+        return (
+            th.from_numpy(self.observations[runs, indices]),
+            th.from_numpy(self.actions[runs, indices][..., None]),
+            th.from_numpy(self.rewards[runs, indices][..., None]),
+            th.from_numpy(self.next_observations[runs, indices]),
+            th.from_numpy(self.dones[runs, indices][..., None]),
+        )
+
+
+def action_logits(
+    kind: str,
+    q_values: np.ndarray,
+    feedback_outputs: np.ndarray | None,
+    timestep: int,
+    temperatures: Sequence[tuple[float, float, float]],
+    attenuations: Sequence[float] | None = None,
+) -> np.ndarray:
+    """
+    Each run's unnormalised log-probabilities of its actions at ``timestep``, as its policy's ``action_logits``:
+    Boltzmann over Q (``"dqn"``), shaped by pi_F with beta(t) (``"dps"``, eq. 5) or over ``alpha_q Q + alpha_h H``
+    (``"tamer"``).
+
+    :param q_values: (K, n_actions)
+    :param feedback_outputs: the feedback networks' outputs (K, n_heads, n_actions), or ``None`` before their first
+        training
+    :param temperatures: each run's (T_0, T_min, decay)
+    :param attenuations: each run's alpha (the feedback algorithms)
+    """
+    logits = np.empty(q_values.shape)
+    for run in range(len(q_values)):
+        temperature = boltzmann_temperature(timestep, *temperatures[run])
+        q = q_values[run : run + 1]
+        if kind == "dps":
+            assert attenuations is not None
+            log_pi_f = None if feedback_outputs is None else feedback_log_probs(feedback_outputs[run : run + 1])
+            logits[run] = shaped_logits_np(q, log_pi_f, temperature, shaping_beta(timestep, attenuations[run]))[0]
+        elif kind == "tamer" and feedback_outputs is not None:
+            assert attenuations is not None
+            alpha_h = attenuation_weight(timestep, attenuations[run])
+            logits[run] = boltzmann_logits_np((1.0 - alpha_h) * q + alpha_h * feedback_outputs[run : run + 1, 0], temperature)[
+                0
+            ]
+        else:
+            logits[run] = boltzmann_logits_np(q, temperature)[0]
+    return logits
+
+
+def _noisy_flips(teachers: Sequence[Any]) -> tuple[Any, np.ndarray] | None:
+    """The oracle all the teachers flip and their correctness, when they are all ``NoisyTeacher``s of one oracle."""
+    from sb3_policy_shaping.teachers import NoisyTeacher, QValueOracle
+
+    if (
+        all(type(teacher) is NoisyTeacher for teacher in teachers)
+        and len({id(t.teacher) for t in teachers}) == 1
+        and isinstance(teachers[0].teacher, QValueOracle)
+        and hasattr(teachers[0].teacher.model.policy, "q_net")
+    ):
+        return teachers[0].teacher, np.array([teacher.correctness for teacher in teachers])
+    return None
+
+
+def train_in_lockstep(
+    models: Sequence[Any], steps: int, teachers: Sequence[Any] | None = None, seeds: Sequence[int] | None = None
+) -> LockstepResult:
+    """
+    Train K models of one algorithm together for ``steps`` steps (see the module's documentation).
+
+    :param models: the models, freshly built (their initial weights and settings are taken, their trained weights
+        and feedback buffers written back)
+    :param steps: training steps of every run
+    :param teachers: one teacher per model (the feedback algorithms), labelling every step until ``feedback_stop``
+    :param seeds: one seed per run, of its environment and its random choices (default: each model's ``seed``)
+    :return: each run's cumulative reward at every step and the wall time of the whole batch
+    """
+    kind = check_lockstep_models(models)
+    n_runs = len(models)
+    seeds = [int(model.seed or 0) for model in models] if seeds is None else [int(seed) for seed in seeds]
+    if kind != "dqn" and (teachers is None or len(teachers) != n_runs):
+        raise ValueError(f"teachers: give one teacher per model ({n_runs})")
+    first = models[0]
+    rngs = [np.random.default_rng([seed, 2026]) for seed in seeds]
+    env = BatchedSparseReacher(n_runs)
+    observation_size = int(env.observation_space.shape[0])
+    n_actions = int(env.action_space.n)
+
+    def vector(name: str) -> th.Tensor:
+        return th.tensor([float(getattr(model, name)) for model in models], dtype=th.float32)
+
+    q_net, q_net_target = (
+        StackedMLP(n_runs, [observation_size, 64, 64, n_actions]),
+        StackedMLP(n_runs, [observation_size, 64, 64, n_actions]),
+    )
+    for run, model in enumerate(models):
+        q_net.load_run(run, model.q_net.q_net)
+        q_net_target.load_run(run, model.q_net_target.q_net)
+    q_optimizer = StackedAdam(
+        list(q_net.parameters()), th.tensor([model.lr_schedule(1.0) for model in models], dtype=th.float32)
+    )
+    gamma, max_grad_norm = vector("gamma"), vector("max_grad_norm")
+    temperatures = [(m.temperature_initial, m.temperature_final, m.temperature_decay) for m in models]
+    replay = _Replay(n_runs, min(first.buffer_size, steps), observation_size)
+    attenuations = None if kind == "dqn" else [model.attenuation for model in models]
+
+    ensemble = None
+    if kind != "dqn":
+        feedback_net = first.policy.feedback_net
+        n_heads = feedback_net.n_heads
+        ensemble = StackedEnsemble(
+            n_runs,
+            observation_size,
+            feedback_net.net_arch,
+            n_heads,
+            n_actions,
+            feedback_net.observation_normalizer is not None,
+        )
+        for run, model in enumerate(models):
+            ensemble.mlp.load_run(
+                run,
+                model.policy.feedback_net,
+            )
+        feedback_optimizer = StackedAdam(
+            list(ensemble.parameters()),
+            th.tensor([m.policy.feedback_learning_rate for m in models], dtype=th.float32),
+            th.tensor([2.0 * m.policy.feedback_l2 for m in models], dtype=th.float32),
+        )
+        flips = _noisy_flips(teachers)
+        labelled_obs = np.zeros((n_runs, first.feedback_stop, observation_size), dtype=np.float32)
+        labelled_actions = np.zeros((n_runs, first.feedback_stop), dtype=np.int64)
+        labels = np.zeros((n_runs, first.feedback_stop), dtype=np.float32)
+        n_labels = 0
+        if kind == "dps":
+            consistency = th.tensor([float(m.consistency) for m in models], dtype=th.float32).view(-1, 1, 1)
+            bootstrap = [(m.feedback_bootstrap, m.bootstrap_seed) for m in models]
+        feedback_updates = 0
+        next_training = 0
+        statistics_size = -1
+
+    def train_feedback(gradient_steps: int) -> None:
+        nonlocal feedback_updates, statistics_size
+        assert ensemble is not None
+        if ensemble.normalize_observations and statistics_size != n_labels:
+            for run in range(n_runs):
+                ensemble.set_statistics(run, labelled_obs[run, :n_labels])
+            statistics_size = n_labels
+        runs = np.arange(n_runs)[:, None]
+        for _ in range(gradient_steps):
+            indices = np.stack([rng.integers(0, n_labels, first.feedback_batch_size) for rng in rngs])
+            obs = th.from_numpy(labelled_obs[runs, indices])
+            acts = th.from_numpy(labelled_actions[runs, indices])
+            labs = th.from_numpy(labels[runs, indices])
+            if kind == "dps":
+                weights = th.from_numpy(
+                    np.stack([bootstrap_weights(indices[run], n_heads, p, seed) for run, (p, seed) in enumerate(bootstrap)])
+                )
+                losses = feedback_losses(ensemble, obs, acts, labs, consistency, weights)
+            else:
+                predicted = ensemble(obs)[:, :, 0, :].gather(2, acts[..., None]).squeeze(2)
+                losses = F.mse_loss(predicted, 2.0 * labs - 1.0, reduction="none").mean(dim=1)
+            feedback_optimizer.zero_grad()
+            losses.sum().backward()
+            feedback_optimizer.step()
+        feedback_updates += gradient_steps
+
+    start = time.perf_counter()
+    observations = env.reset(seeds)
+    cumulative = np.zeros((n_runs, steps), dtype=np.float64)
+    total = np.zeros(n_runs)
+    train_freq = first.train_freq.frequency
+    n_updates = 0
+    for t in range(steps):
+        # Act (the models' action_logits, run by run; the same equations)
+        with th.no_grad():
+            q_values = q_net(th.from_numpy(observations)[:, None, :])[:, 0, :].double().numpy()
+            outputs = None
+            if ensemble is not None and feedback_updates > 0:
+                outputs = ensemble(th.from_numpy(observations)[:, None, :])[:, 0].double().numpy()
+        logits = action_logits(kind, q_values, outputs, t, temperatures, attenuations)
+        cumulative_probs = np.cumsum(np.exp(logits), axis=1)
+        uniforms = np.array([rng.random() for rng in rngs])[:, None] * cumulative_probs[:, -1:]
+        actions = (cumulative_probs > uniforms).argmax(axis=1)
+        next_observations, rewards, terminated, truncated, info = env.step(actions)
+        total += rewards
+        cumulative[:, t] = total
+        # The teacher labels the step (then the feedback network trains, as the callbacks do after the step)
+        if ensemble is not None:
+            if t < first.feedback_stop:
+                if flips is not None:
+                    oracle, correctness = flips
+                    # (the oracle's Q-values with torch: NumPy's BLAS spreads a product of a few rows over threads,
+                    # which costs more than it gains on a busy machine)
+                    with th.no_grad():
+                        oracle_q = oracle.model.q_net(th.from_numpy(observations)).double().numpy()
+                    right = oracle.label_given(oracle_q, actions)
+                    flip = np.array([teacher.rng.random() for teacher in teachers]) >= correctness
+                    step_labels = np.where(flip, 1.0 - right, right)
+                else:
+                    step_labels = np.array(
+                        [teacher.label(observations[r : r + 1], actions[r : r + 1])[0] for r, teacher in enumerate(teachers)]
+                    )
+                labelled_obs[:, n_labels], labelled_actions[:, n_labels], labels[:, n_labels] = (
+                    observations,
+                    actions,
+                    step_labels,
+                )
+                n_labels += 1
+            # (FeedbackTrainingCallback: from step 0, once the step is counted)
+            if t + 1 >= next_training:
+                if n_labels:
+                    gradient_steps = first.feedback_gradient_steps
+                    if t + 1 > first.feedback_stop:
+                        gradient_steps = first.feedback_gradient_steps_after_stop or gradient_steps
+                    train_feedback(gradient_steps)
+                next_training = next_feedback_training(
+                    t + 1, first.feedback_train_freq, first.feedback_train_freq_after_stop, first.feedback_stop
+                )
+        replay.add(observations, info["terminal_observations"], actions, rewards, (terminated & ~truncated).astype(np.float32))
+        observations = next_observations
+        # SB3's DQN: the target network is copied every target_update_interval steps, the Q-network trained after
+        # each rollout of train_freq steps once learning_starts steps are done
+        if (t + 1) % max(first.target_update_interval, 1) == 0:
+            with th.no_grad():
+                for target, online in zip(q_net_target.parameters(), q_net.parameters()):
+                    target.copy_(online)
+        if (t + 1) % train_freq == 0 and t + 1 > first.learning_starts:
+            for _ in range(first.gradient_steps):
+                losses = double_dqn_losses(q_net, q_net_target, *replay.sample(rngs, first.batch_size), gamma)
+                q_optimizer.zero_grad()
+                losses.sum().backward()
+                clip_grad_norm_per_run(list(q_net.parameters()), max_grad_norm)
+                q_optimizer.step()
+                n_updates += 1
+    wall_time = time.perf_counter() - start
+    # The trained weights and the feedback go back into the models
+    for run, model in enumerate(models):
+        q_net.store_run(run, model.q_net.q_net)
+        q_net_target.store_run(run, model.q_net_target.q_net)
+        model.num_timesteps = steps
+        model._n_updates = n_updates
+        if ensemble is not None:
+            layers = th.nn.Sequential(
+                *[layer for layer in model.policy.feedback_net._layers if isinstance(layer, th.nn.Linear)]
+            )
+            ensemble.mlp.store_run(run, layers)
+            if model.policy.feedback_net.observation_normalizer is not None:
+                model.policy.feedback_net.observation_normalizer.mean.copy_(ensemble.mean[run, 0])
+                model.policy.feedback_net.observation_normalizer.std.copy_(ensemble.std[run, 0])
+            model.policy.feedback_updates.fill_(float(feedback_updates))
+            model.feedback_buffer.add(
+                labelled_obs[run, :n_labels], labelled_actions[run, :n_labels], labels[run, :n_labels], np.arange(n_labels)
+            )
+    return LockstepResult(cumulative, wall_time)

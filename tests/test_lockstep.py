@@ -1,0 +1,128 @@
+"""The lockstep engine trains K runs as the SB3 classes train one: same schedules, same equations."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN, TamerDQN
+from sb3_policy_shaping.common.shaping import (
+    attenuation_weight,
+    boltzmann_temperature,
+    ensemble_mean,
+    head_probabilities,
+    shaped_action_probs,
+    shaping_beta,
+)
+from sb3_policy_shaping.engine.lockstep import action_logits, train_in_lockstep
+from sb3_policy_shaping.teachers import NoisyTeacher
+
+ENV = "DiscreteSparseReacher-v0"
+SCHEDULE = dict(learning_starts=100, target_update_interval=200, buffer_size=1000)
+FEEDBACK = dict(feedback_stop=300, feedback_train_freq=10, feedback_train_freq_after_stop=50)
+
+
+def build(cls, seed: int, **kwargs):
+    return cls("MlpPolicy", ENV, seed=seed, **SCHEDULE, **({} if cls is BoltzmannDQN else FEEDBACK), **kwargs)
+
+
+def softmax(logits: np.ndarray) -> np.ndarray:
+    weights = np.exp(logits - logits.max(axis=1, keepdims=True))
+    return weights / weights.sum(axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("cls", [BoltzmannDQN, PolicyShapingDQN, TamerDQN])
+def test_the_schedules_are_those_of_learn(cls, reacher_oracle):
+    steps = 700
+    models = [build(cls, seed) for seed in range(3)]
+    teachers = None if cls is BoltzmannDQN else [NoisyTeacher(reacher_oracle, 0.8, seed=seed) for seed in range(3)]
+    initial = [p.detach().clone() for p in models[1].q_net.parameters()]
+    result = train_in_lockstep(models, steps, teachers)
+    reference = build(cls, 0, **({} if cls is BoltzmannDQN else {"teacher": NoisyTeacher(reacher_oracle, 0.8, seed=0)}))
+    reference.learn(steps)
+    assert result.cumulative_rewards.shape == (3, steps) and np.all(np.diff(result.cumulative_rewards, axis=1) >= 0)
+    for model in models:
+        # As many Q-network updates, feedback labels and feedback-network updates as learn() makes
+        assert model._n_updates == reference._n_updates == (steps - 100) // 4
+        assert model.num_timesteps == steps
+        if cls is not BoltzmannDQN:
+            assert len(model.feedback_buffer) == len(reference.feedback_buffer) == 300
+            assert model.policy.feedback_updates.item() == reference.policy.feedback_updates.item() > 0
+        # The trained weights are back in the model, which predicts with them
+        model.predict(np.zeros(10, dtype=np.float32))
+    assert any(not th.equal(a, b) for a, b in zip(initial, models[1].q_net.parameters()))
+    # The target network is the online network as it was at the last copy (step 600), not as it is now
+    assert any(not th.equal(a, b) for a, b in zip(models[1].q_net.parameters(), models[1].q_net_target.parameters()))
+
+
+def test_runs_are_reproducible_and_seeds_differ(reacher_oracle):
+    def run(seeds):
+        models = [build(PolicyShapingDQN, seed) for seed in seeds]
+        teachers = [NoisyTeacher(reacher_oracle, 1.0, seed=seed) for seed in seeds]
+        return train_in_lockstep(models, 400, teachers).cumulative_rewards
+
+    first, again = run([0, 1]), run([0, 1])
+    np.testing.assert_array_equal(first, again)
+    # A run does not depend on the other runs of its batch
+    np.testing.assert_array_equal(run([1, 0])[0], first[1])
+
+
+def test_the_action_distributions_are_the_papers_equations():
+    rng = np.random.default_rng(0)
+    q_values = rng.normal(size=(4, 5)) * 3
+    outputs = rng.normal(size=(4, 5, 5)) * 2
+    temperatures = [(100.0, 0.05, 25_000.0), (10.0, 0.1, 1000.0), (100.0, 0.05, 25_000.0), (1.0, 0.5, 10.0)]
+    attenuations = [0.99999, 0.999, 0.9999, 0.99]
+    for t in (0, 150, 5000):
+        shaped = softmax(action_logits("dps", q_values, outputs, t, temperatures, attenuations))
+        for run in range(4):
+            pi_f = ensemble_mean(head_probabilities(outputs[run : run + 1]))
+            expected = shaped_action_probs(
+                q_values[run : run + 1], pi_f, boltzmann_temperature(t, *temperatures[run]), shaping_beta(t, attenuations[run])
+            )
+            np.testing.assert_allclose(shaped[run], expected[0], rtol=1e-9, atol=1e-12)
+            # Before the ensemble's first training, and for the DQN: the Boltzmann distribution
+            boltzmann = softmax(q_values[run : run + 1] / boltzmann_temperature(t, *temperatures[run]))[0]
+            np.testing.assert_allclose(
+                softmax(action_logits("dps", q_values, None, t, temperatures, attenuations))[run], boltzmann
+            )
+            np.testing.assert_allclose(softmax(action_logits("dqn", q_values, None, t, temperatures))[run], boltzmann)
+            alpha_h = attenuation_weight(t, attenuations[run])
+            combined = (1 - alpha_h) * q_values[run] + alpha_h * outputs[run, 0]
+            tamer = softmax(action_logits("tamer", q_values, outputs[:, :1], t, temperatures, attenuations))[run]
+            np.testing.assert_allclose(tamer, softmax(combined[None] / boltzmann_temperature(t, *temperatures[run]))[0])
+    # The shaping is there: with beta = 0.5 (t = 0) pi_F moves the distribution away from the Boltzmann one
+    assert not np.allclose(
+        softmax(action_logits("dps", q_values, outputs, 0, temperatures, attenuations)),
+        softmax(action_logits("dps", q_values, None, 0, temperatures, attenuations)),
+    )
+
+
+def test_what_the_engine_cannot_train_is_refused_before_training(reacher_oracle):
+    teacher = [NoisyTeacher(reacher_oracle, 1.0)]
+    with pytest.raises(ValueError, match="one algorithm per batch"):
+        train_in_lockstep([build(PolicyShapingDQN, 0), build(TamerDQN, 1)], 10, teacher * 2)
+    with pytest.raises(ValueError, match="DiscreteSparseReacher-v0 only"):
+        train_in_lockstep([BoltzmannDQN("MlpPolicy", "CartPole-v1")], 10)
+    with pytest.raises(ValueError, match="asks the teacher about every step"):
+        train_in_lockstep([build(PolicyShapingDQN, 0, feedback_query="random", feedback_budget=10)], 10, teacher)
+    with pytest.raises(ValueError, match="consistency='auto'"):
+        train_in_lockstep([build(PolicyShapingDQN, 0, consistency="auto")], 10, teacher)
+    with pytest.raises(ValueError, match="learning_starts must be the same for every run"):
+        train_in_lockstep([build(BoltzmannDQN, 0), BoltzmannDQN("MlpPolicy", ENV, learning_starts=5)], 10)
+    with pytest.raises(ValueError, match=r"teachers: give one teacher per model \(2\)"):
+        train_in_lockstep([build(PolicyShapingDQN, 0), build(PolicyShapingDQN, 1)], 10, teacher)
+    with pytest.raises(ValueError, match="trains BoltzmannDQN, PolicyShapingDQN and TamerDQN"):
+        from sb3_policy_shaping import PolicyShapingQRDQN
+
+        train_in_lockstep([PolicyShapingQRDQN("MlpPolicy", ENV)], 10, teacher)
+
+
+def test_the_target_network_is_copied_every_target_update_interval_steps():
+    # Copied at step 600 (interval 200), before that step's training: the target network of a run of 650 steps is
+    # the online network of the same run stopped after 599 steps (runs are reproducible, whatever their length)
+    long_run, short_run = [build(BoltzmannDQN, 3)], [build(BoltzmannDQN, 3)]
+    train_in_lockstep(long_run, 650)
+    train_in_lockstep(short_run, 599)
+    for target, online in zip(long_run[0].q_net_target.parameters(), short_run[0].q_net.parameters()):
+        th.testing.assert_close(target, online, rtol=0, atol=0)
+    assert any(not th.equal(a, b) for a, b in zip(long_run[0].q_net.parameters(), long_run[0].q_net_target.parameters()))
