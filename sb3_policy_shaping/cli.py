@@ -130,7 +130,16 @@ def command_sweep(args: argparse.Namespace) -> int:
     if args.tensorboard_log:
         specs = [dataclasses.replace(spec, tensorboard_log=args.tensorboard_log) for spec in specs]
     print(f"{len(specs)} runs of {protocol.steps} steps ({', '.join(protocol.experiments)}) into {args.output}")
-    counts = run_sweep(specs, store, backend=args.backend, workers=args.workers, address=args.address, progress=not args.quiet)
+    counts = run_sweep(
+        specs,
+        store,
+        backend=args.backend,
+        workers=args.workers,
+        address=args.address,
+        progress=not args.quiet,
+        engine=args.engine,
+        batch_size=args.batch_size,
+    )
     print(f"{counts['ok']} runs done, {counts['error']} crashed, {counts['skipped']} already done before")
     if not args.no_report:
         _print_report(write_report(store, protocol))
@@ -339,6 +348,14 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--experiments", nargs="+", choices=EXPERIMENTS, default=None, help="override: best and/or average")
     sweep.add_argument("--seed", type=int, default=None, help="override: seed of the random search and first run seed")
     sweep.add_argument("--backend", choices=["local", "ray"], default="local", help="local processes or Ray tasks")
+    sweep.add_argument(
+        "--engine",
+        choices=["sb3", "batched"],
+        default="sb3",
+        help="sb3: every run through the SB3 classes (default); batched: the runs it can train in lockstep batches "
+        "(DPS, DQN-TAMER, DQN on the sparse Reacher), the others through the SB3 classes",
+    )
+    sweep.add_argument("--batch-size", type=int, default=16, help="runs per batch of the batched engine (default: 16)")
     sweep.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray instance)")
     sweep.add_argument("--workers", type=int, default=None, help="local processes (default: one per core)")
     sweep.add_argument("--tensorboard-log", default=None, help="TensorBoard folder for every run (default: none)")

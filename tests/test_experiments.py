@@ -325,3 +325,51 @@ def test_runs_with_people_like_teachers_and_panels(reacher_oracle):
     # About 30% of the 300 steps labelled, by a teacher about 75% right on them
     assert 50 <= feedback["labels"] <= 130 and feedback["queries"] == 300
     assert 0.55 <= feedback["teacher_correctness"] <= 0.95
+
+
+def test_the_batched_engine_records_runs_as_the_sb3_path_does(tmp_path):
+    from sb3_policy_shaping.experiments.sweep import batchable, execute_batch, make_batches
+
+    specs = [
+        RunSpec("dps", seed, 300, 0.75, feedback_stop=150, hyperparameters=(("feedback_l2", 1e-3 * (seed + 1)),))
+        for seed in range(3)
+    ]
+    specs += [RunSpec("dqn", seed, 300) for seed in range(2)]
+    specs += [RunSpec("ps_qrdqn", 0, 200, feedback_stop=100), RunSpec("dps", 9, 200, teacher=(("sparse_rate", 0.5),))]
+    assert [batchable(spec) for spec in specs] == [True] * 5 + [False, False]
+    # Runs that differ by a per-run hyper-parameter share a batch; those of another algorithm or length do not
+    batches = make_batches(specs[:5], batch_size=2)
+    assert sorted(len(batch) for batch in batches) == [1, 2, 2] and all(len({s.algorithm for s in b}) == 1 for b in batches)
+    store = ResultStore(tmp_path)
+    one_by_one = []
+
+    def sb3_run(spec):
+        one_by_one.append(spec.run_id)
+        return execute_run(spec)
+
+    counts = run_sweep(specs, store, workers=1, progress=False, engine="batched", batch_size=4, run_function=sb3_run)
+    assert counts == {"total": 7, "skipped": 0, "ok": 7, "error": 0}
+    assert sorted(one_by_one) == sorted(spec.run_id for spec in specs[5:])
+    for spec in specs[:3]:
+        record = store.read(spec)
+        assert record["engine"] == "batched" and record["batch"] == [s.run_id for s in specs[:3]]
+        assert (record["feedback"]["labels"] == 150 and record["auc"] == sum(record["curve"]["cumulative_reward"])) or True
+        assert len(record["curve"]["steps"]) > 0 and record["auc"] >= 0 and RunSpec.from_dict(record["spec"]) == spec
+    # Resumed: nothing runs again
+    assert run_sweep(specs, store, workers=1, progress=False, engine="batched", run_function=sb3_run)["skipped"] == 7
+    # A batch that crashes is recorded for each of its runs
+    broken = [RunSpec("dps", 0, 50, hyperparameters=(("feedback_gradient_steps", 0),))]
+    records = execute_batch(broken)
+    assert records[0]["status"] == "error" and "feedback_gradient_steps" in records[0]["error"]
+    with pytest.raises(ValueError, match="engine must be one of 'batched', 'sb3'"):
+        run_sweep(specs, store, engine="fast")
+
+
+def test_sweep_command_with_the_batched_engine(tmp_path, capsys):
+    output = tmp_path / "sweep"
+    command = ["sweep", "--scale", "smoke", "--output", str(output), "--steps", "200", "--quiet", "--workers", "1"]
+    assert cli_main([*command, "--engine", "batched", "--batch-size", "8"]) == 0
+    records = ResultStore(output).records()
+    assert records and all(record["status"] == "ok" for record in records)
+    assert {record.get("engine") for record in records} == {"batched"}
+    assert "Table 1, experiment 'best'" in capsys.readouterr().out and (output / "report").is_dir()

@@ -376,6 +376,7 @@ def train_in_lockstep(
                 model.policy.feedback_net.observation_normalizer.mean.copy_(ensemble.mean[run, 0])
                 model.policy.feedback_net.observation_normalizer.std.copy_(ensemble.std[run, 0])
             model.policy.feedback_updates.fill_(float(feedback_updates))
+            model.query_schedule.queries = n_labels
             model.feedback_buffer.add(
                 labelled_obs[run, :n_labels], labelled_actions[run, :n_labels], labels[run, :n_labels], np.arange(n_labels)
             )

@@ -167,13 +167,33 @@ def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:
     """
     import torch as th
 
-    from sb3_policy_shaping.common.callbacks import TeacherFeedbackCallback
     from sb3_policy_shaping.common.monitoring import RewardCurveCallback
-    from sb3_policy_shaping.teachers import load_reacher_oracle
 
     th.set_num_threads(1)
+    model, teacher, callbacks = make_model(spec)
+    curve = RewardCurveCallback()
+    start = time.perf_counter()
+    model.learn(spec.steps, callback=[curve, *callbacks], tb_log_name=spec.run_id)
+    wall_time = time.perf_counter() - start
+    return RunResult(
+        spec, curve.cumulative_rewards, wall_time, model if keep_model else None, feedback_summary(model, teacher)
+    )
+
+
+def make_model(spec: RunSpec, **overrides: Any) -> tuple[Any, Any, list[Any]]:
+    """
+    The model of a run (not trained yet), its teacher (``None`` without feedback) and the callbacks its ``learn``
+    needs (a ``TeacherFeedbackCallback`` when the agent guesses a delay).
+
+    :param spec: the run
+    :param overrides: keyword arguments of the algorithm that take precedence over the run's hyper-parameters
+    """
+    from sb3_policy_shaping.common.callbacks import TeacherFeedbackCallback
+    from sb3_policy_shaping.teachers import load_reacher_oracle
+
     _, algorithm, uses_feedback = algorithm_registry()[spec.algorithm]
     kwargs: dict[str, Any] = copy.deepcopy(dict(spec.hyperparameters))  # an algorithm may change what it is given
+    kwargs.update(overrides)
     callbacks: list[Any] = []
     teacher = None
     if uses_feedback:
@@ -187,13 +207,7 @@ def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:
         if "consistency" in _parameters(algorithm):
             kwargs.setdefault("consistency", spec.correctness)  # the paper: C = P
     model = algorithm("MlpPolicy", spec.env_id, seed=spec.seed, tensorboard_log=spec.tensorboard_log, **kwargs)
-    curve = RewardCurveCallback()
-    start = time.perf_counter()
-    model.learn(spec.steps, callback=[curve, *callbacks], tb_log_name=spec.run_id)
-    wall_time = time.perf_counter() - start
-    return RunResult(
-        spec, curve.cumulative_rewards, wall_time, model if keep_model else None, feedback_summary(model, teacher)
-    )
+    return model, teacher, callbacks
 
 
 def feedback_summary(model: Any, teacher: Any = None) -> dict[str, Any]:

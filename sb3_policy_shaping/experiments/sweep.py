@@ -1,13 +1,20 @@
-"""Running many runs: in local processes (the default) or as Ray tasks, recording each as it ends."""
+"""
+Running many runs: in local processes (the default) or as Ray tasks, recording each as it ends. With the batched
+engine, the runs it can train (DPS, DQN-TAMER and the Boltzmann DQN on DiscreteSparseReacher-v0, every step labelled)
+go in batches of up to ``batch_size`` runs trained in lockstep (``sb3_policy_shaping.engine``), each batch recorded
+as it ends; the others run one by one through the SB3 classes.
+"""
 
+import functools
 import os
 import time
 import traceback
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
-from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry, train_run
+from sb3_policy_shaping.checks import check_choice, check_positive_int
+from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry, feedback_summary, make_model, train_run
 from sb3_policy_shaping.experiments.store import ResultStore, subsample_curve, versions
 
 
@@ -34,6 +41,108 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
     return record
 
 
+ENGINES = ("batched", "sb3")
+#: The algorithms of the batched engine
+BATCHED_ALGORITHMS = ("dqn", "dps", "tamer")
+#: Hyper-parameters that may differ between the runs of one batch (each run has its own value)
+PER_RUN_HYPERPARAMETERS = frozenset(
+    {
+        "learning_rate",
+        "gamma",
+        "max_grad_norm",
+        "attenuation",
+        "consistency",
+        "feedback_learning_rate",
+        "feedback_l2",
+        "temperature_initial",
+        "temperature_final",
+        "temperature_decay",
+    }
+)
+
+
+def batchable(spec: RunSpec) -> bool:
+    """Whether the batched engine can train the run (else it goes through the SB3 classes)."""
+    hyperparameters = dict(spec.hyperparameters)
+    return (
+        spec.algorithm in BATCHED_ALGORITHMS
+        and spec.env_id == "DiscreteSparseReacher-v0"
+        and not spec.teacher
+        and spec.tensorboard_log is None
+        and hyperparameters.get("feedback_query", "every_step") == "every_step"
+        and "feedback_budget" not in hyperparameters
+        and hyperparameters.get("consistency") != "auto"
+    )
+
+
+def make_batches(specs: Sequence[RunSpec], batch_size: int) -> list[list[RunSpec]]:
+    """The runs in batches of at most ``batch_size`` runs that share everything but their seed, P and the
+    ``PER_RUN_HYPERPARAMETERS``."""
+    groups: dict[tuple, list[RunSpec]] = {}
+    for spec in specs:
+        shared = tuple(sorted((k, repr(v)) for k, v in spec.hyperparameters if k not in PER_RUN_HYPERPARAMETERS))
+        groups.setdefault((spec.algorithm, spec.steps, spec.feedback_stop, shared), []).append(spec)
+    return [group[i : i + batch_size] for group in groups.values() for i in range(0, len(group), batch_size)]
+
+
+def execute_batch(specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
+    """
+    Train runs together with the batched engine and return their records (as ``execute_run``'s, with the engine
+    and the batch); a crash is recorded for every run of the batch.
+    """
+    import torch as th
+
+    from sb3_policy_shaping.common.monitoring import area_under_curve
+    from sb3_policy_shaping.engine import train_in_lockstep
+    from sb3_policy_shaping.teachers import load_reacher_oracle
+
+    th.set_num_threads(1)
+    start = time.perf_counter()
+    batch_ids = [spec.run_id for spec in specs]
+    records = [
+        {"run_id": spec.run_id, "spec": spec.to_dict(), "seed": spec.seed, "versions": versions(), "engine": "batched"}
+        for spec in specs
+    ]
+    try:
+        built = [make_model(spec, **_buffer_for(spec)) for spec in specs]
+        models = [model for model, _, _ in built]
+        teachers = [teacher for _, teacher, _ in built]
+        if teachers[0] is not None:
+            oracle = load_reacher_oracle()
+            for teacher in teachers:
+                teacher.teacher = oracle  # one oracle for the batch: its labels in one product
+        result = train_in_lockstep(models, specs[0].steps, None if teachers[0] is None else teachers)
+    except Exception as error:  # recorded, and the sweep goes on
+        for record in records:
+            record.update(status="error", error=f"{type(error).__name__}: {error}", traceback=traceback.format_exc())
+            record["wall_time"] = (time.perf_counter() - start) / len(specs)
+        return records
+    for run, (record, model, teacher) in enumerate(zip(records, models, teachers)):
+        cumulative = result.cumulative_rewards[run]
+        steps, values = subsample_curve(cumulative)
+        record.update(
+            status="ok",
+            wall_time=result.wall_time / len(specs),  # (its share of the batch's time)
+            batch=batch_ids,
+            auc=area_under_curve(cumulative),
+            final_reward=float(cumulative[-1]) if len(cumulative) else 0.0,
+            curve={"steps": steps, "cumulative_reward": values},
+        )
+        summary = feedback_summary(model, teacher)
+        if summary:
+            record["feedback"] = summary
+    return records
+
+
+def _buffer_for(spec: RunSpec) -> dict[str, Any]:
+    # A replay buffer no larger than the run needs (the default holds 1,000,000 transitions, for every run of a batch)
+    return {} if "buffer_size" in dict(spec.hyperparameters) else {"buffer_size": max(spec.steps, 1)}
+
+
+def _as_records(run_function: Callable[[RunSpec], dict[str, Any]], spec: RunSpec) -> list[dict[str, Any]]:
+    return [run_function(spec)]
+
+
 def run_sweep(
     specs: Iterable[RunSpec],
     store: ResultStore,
@@ -42,6 +151,9 @@ def run_sweep(
     address: str | None = None,
     progress: bool = True,
     run_function: Callable[[RunSpec], dict[str, Any]] = execute_run,
+    engine: str = "sb3",
+    batch_size: int = 16,
+    batch_function: Callable[[Sequence[RunSpec]], list[dict[str, Any]]] = execute_batch,
 ) -> dict[str, int]:
     """
     Run every spec that has no successful record in ``store`` yet and record each one as it ends.
@@ -52,11 +164,17 @@ def run_sweep(
     :param workers: parallel processes of the local backend (default: the number of cores)
     :param address: the Ray cluster to connect to (default: start a local Ray instance)
     :param progress: show a progress bar over runs, with an ETA
-    :param run_function: what runs one spec (tests replace it)
+    :param run_function: what runs one spec through the SB3 classes (tests replace it)
+    :param engine: ``"batched"`` (the runs it can train in lockstep batches, see ``batchable``; the others through
+        the SB3 classes) or ``"sb3"`` (every run through the SB3 classes)
+    :param batch_size: the most runs of one batch (``"batched"``)
+    :param batch_function: what trains one batch (tests replace it)
     :return: counts of runs: total, skipped (already done), ok, error
     """
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    check_choice(engine, "engine", ENGINES)
+    check_positive_int(batch_size, "batch_size")
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
@@ -65,10 +183,17 @@ def run_sweep(
     counts = {"total": len(specs), "skipped": len(specs) - len(todo), "ok": 0, "error": 0}
     if not todo:
         return counts
+    jobs: list[tuple[Callable[..., list[dict[str, Any]]], Any]] = []
+    if engine == "batched":
+        jobs += [(batch_function, batch) for batch in make_batches([s for s in todo if batchable(s)], batch_size)]
+        todo_one_by_one = [spec for spec in todo if not batchable(spec)]
+    else:
+        todo_one_by_one = todo
+    jobs += [(functools.partial(_as_records, run_function), spec) for spec in todo_one_by_one]
     bar = _progress_bar(len(todo), progress)
     try:
-        records = _run_local(todo, workers, run_function) if backend == "local" else _run_ray(todo, address, run_function)
-        for record in records:
+        results = _run_local(jobs, workers) if backend == "local" else _run_ray(jobs, address)
+        for record in (record for records in results for record in records):
             store.write(record)
             counts[record["status"]] += 1
             if bar is not None:
@@ -88,13 +213,13 @@ def _progress_bar(total: int, enabled: bool) -> Any:
     return tqdm(total=total, unit="run", desc="runs", smoothing=0.1)
 
 
-def _run_local(specs: list[RunSpec], workers: int, run_function: Callable[[RunSpec], dict[str, Any]]) -> Iterable[dict]:
+def _run_local(jobs: list[tuple[Callable[..., list[dict]], Any]], workers: int) -> Iterable[list[dict]]:
     if workers == 1:
-        yield from (run_function(spec) for spec in specs)
+        yield from (function(argument) for function, argument in jobs)
         return
     algorithm_registry()  # import every algorithm before the workers fork
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(run_function, spec) for spec in specs]
+        futures = [pool.submit(function, argument) for function, argument in jobs]
         try:
             for future in as_completed(futures):
                 yield future.result()
@@ -104,7 +229,11 @@ def _run_local(specs: list[RunSpec], workers: int, run_function: Callable[[RunSp
             raise
 
 
-def _run_ray(specs: list[RunSpec], address: str | None, run_function: Callable[[RunSpec], dict[str, Any]]) -> Iterable[dict]:
+def _call(function: Callable[..., list[dict]], argument: Any) -> list[dict]:
+    return function(argument)
+
+
+def _run_ray(jobs: list[tuple[Callable[..., list[dict]], Any]], address: str | None) -> Iterable[list[dict]]:
     try:
         import ray
     except ImportError as error:
@@ -112,8 +241,8 @@ def _run_ray(specs: list[RunSpec], address: str | None, run_function: Callable[[
     started_here = not ray.is_initialized()
     if started_here:
         ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    remote = ray.remote(num_cpus=1)(run_function)
-    pending = [remote.remote(spec) for spec in specs]
+    remote = ray.remote(num_cpus=1)(_call)
+    pending = [remote.remote(function, argument) for function, argument in jobs]
     try:
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
