@@ -82,26 +82,38 @@ def _log_softmax(logits: np.ndarray) -> np.ndarray:
     return shifted - np.log(np.exp(shifted).sum(axis=-1, keepdims=True))
 
 
-def boltzmann_logits_np(q_values: np.ndarray, temperature: float) -> np.ndarray:
+def boltzmann_logits_np(q_values: np.ndarray, temperature: float | np.ndarray) -> np.ndarray:
     """
     Unnormalised log-probabilities of ``softmax(Q / T)``: ``(Q - max Q) / T``, at most 0, finite or -inf for any
-    finite Q and T >= 1e-3 (float64 NumPy; the hot path of action selection).
+    finite Q and T >= 1e-3 (float64 NumPy; the hot path of action selection). ``temperature``: one value, or one per
+    row (shape (batch, 1)).
     """
     return (q_values - q_values.max(axis=-1, keepdims=True)) / temperature
 
 
 def shaped_logits_np(
-    q_values: np.ndarray, feedback_log_probs: np.ndarray | None, temperature: float, beta: float
+    q_values: np.ndarray,
+    feedback_log_probs: np.ndarray | None,
+    temperature: float | np.ndarray,
+    beta: float | np.ndarray,
 ) -> np.ndarray:
     """
     Unnormalised log-probabilities of the shaped policy of eq. 5 (float64 NumPy; the hot path of action
     selection): ``(Q - max Q) / T + log clamp(pi_F, 0.5 - beta, 0.5 + beta)``. Every row has an entry >= log(1e-30).
+    ``temperature`` and ``beta``: one value each, or one per row (shape (batch, 1), as the batched engine's runs).
     """
     logits = boltzmann_logits_np(q_values, temperature)
-    if feedback_log_probs is None or beta <= 0.0:
+    if feedback_log_probs is None:
         return logits
-    low = math.log(max(0.5 - beta, _PROBABILITY_FLOOR))
-    return logits + np.clip(feedback_log_probs, low, math.log(0.5 + beta))
+    if np.ndim(beta) == 0:
+        if beta <= 0.0:
+            return logits
+        low: float | np.ndarray = math.log(max(0.5 - beta, _PROBABILITY_FLOOR))
+        high: float | np.ndarray = math.log(0.5 + beta)
+    else:
+        beta = np.asarray(beta, dtype=np.float64)
+        low, high = np.log(np.maximum(0.5 - beta, _PROBABILITY_FLOOR)), np.log(0.5 + beta)
+    return logits + np.clip(feedback_log_probs, low, high)
 
 
 def shaped_log_probs(

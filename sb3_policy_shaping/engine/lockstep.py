@@ -157,23 +157,17 @@ def action_logits(
     :param temperatures: each run's (T_0, T_min, decay)
     :param attenuations: each run's alpha (the feedback algorithms)
     """
-    logits = np.empty(q_values.shape)
-    for run in range(len(q_values)):
-        temperature = boltzmann_temperature(timestep, *temperatures[run])
-        q = q_values[run : run + 1]
-        if kind == "dps":
-            assert attenuations is not None
-            log_pi_f = None if feedback_outputs is None else feedback_log_probs(feedback_outputs[run : run + 1])
-            logits[run] = shaped_logits_np(q, log_pi_f, temperature, shaping_beta(timestep, attenuations[run]))[0]
-        elif kind == "tamer" and feedback_outputs is not None:
-            assert attenuations is not None
-            alpha_h = attenuation_weight(timestep, attenuations[run])
-            logits[run] = boltzmann_logits_np((1.0 - alpha_h) * q + alpha_h * feedback_outputs[run : run + 1, 0], temperature)[
-                0
-            ]
-        else:
-            logits[run] = boltzmann_logits_np(q, temperature)[0]
-    return logits
+    temperature = np.array([[boltzmann_temperature(timestep, *schedule)] for schedule in temperatures])
+    if kind == "dps":
+        assert attenuations is not None
+        log_pi_f = None if feedback_outputs is None else feedback_log_probs(feedback_outputs)
+        beta = np.array([[shaping_beta(timestep, attenuation)] for attenuation in attenuations])
+        return shaped_logits_np(q_values, log_pi_f, temperature, beta)
+    if kind == "tamer" and feedback_outputs is not None:
+        assert attenuations is not None
+        alpha_h = np.array([[attenuation_weight(timestep, attenuation)] for attenuation in attenuations])
+        return boltzmann_logits_np((1.0 - alpha_h) * q_values + alpha_h * feedback_outputs[:, 0], temperature)
+    return boltzmann_logits_np(q_values, temperature)
 
 
 def _noisy_flips(teachers: Sequence[Any]) -> tuple[Any, np.ndarray] | None:
@@ -259,6 +253,8 @@ def train_in_lockstep(
         labelled_actions = np.zeros((n_runs, first.feedback_stop), dtype=np.int64)
         labels = np.zeros((n_runs, first.feedback_stop), dtype=np.float32)
         n_labels = 0
+        label_sums = np.zeros((n_runs, observation_size))
+        label_square_sums = np.zeros((n_runs, observation_size))
         if kind == "dps":
             consistency = th.tensor([float(m.consistency) for m in models], dtype=th.float32).view(-1, 1, 1)
             bootstrap = [(m.feedback_bootstrap, m.bootstrap_seed) for m in models]
@@ -270,8 +266,11 @@ def train_in_lockstep(
         nonlocal feedback_updates, statistics_size
         assert ensemble is not None
         if ensemble.normalize_observations and statistics_size != n_labels:
-            for run in range(n_runs):
-                ensemble.set_statistics(run, labelled_obs[run, :n_labels])
+            # (ObservationNormalizer.set_statistics's mean and standard deviation, from running sums)
+            mean = label_sums / n_labels
+            variance = np.maximum(label_square_sums / n_labels - mean**2, 0.0)
+            ensemble.mean.copy_(th.from_numpy(mean[:, None, :]))
+            ensemble.std.copy_(th.from_numpy(np.sqrt(variance + 1e-8)[:, None, :]))
             statistics_size = n_labels
         runs = np.arange(n_runs)[:, None]
         for _ in range(gradient_steps):
@@ -333,6 +332,8 @@ def train_in_lockstep(
                     actions,
                     step_labels,
                 )
+                label_sums += observations
+                label_square_sums += observations.astype(np.float64) ** 2
                 n_labels += 1
             # (FeedbackTrainingCallback: from step 0, once the step is counted)
             if t + 1 >= next_training:
