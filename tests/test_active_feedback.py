@@ -304,7 +304,7 @@ def estimate(consistency: list[float], n: int, seed: int, prior: float = 0.8, it
     estimator = ConsistencyEstimator(prior=prior)
     # As in training: the labels arrive in batches, each judged by a prediction, then EM steps over all of them
     for start in range(0, n, 500):
-        estimator.add_predictions(probabilities[start : start + 500])
+        estimator.add_predictions(probabilities[start : start + 500], trained_on=start)
         estimator.update(trainers, labels, iterations=iterations if start + 500 >= n else 1)
     return estimator
 
@@ -336,10 +336,27 @@ def test_a_worse_than_chance_trainer_is_flagged_not_learnt_from_in_reverse():
     np.testing.assert_allclose(estimator.loss_consistency(np.array([0, 1])), [estimates[0], 0.5])
 
 
+def test_early_predictions_do_not_count_and_the_prior_holds_until_enough_labels():
+    estimator = ConsistencyEstimator(prior=0.8, burn_in=500, min_labels=200)
+    # Labels judged by a network that had trained on fewer than 500 labels (over-confident and wrong here): not counted
+    estimator.add_predictions(np.full(500, 0.99), trained_on=300)
+    labels = np.zeros(1000)
+    estimator.update(np.zeros(1000, dtype=int), labels, iterations=10)
+    assert estimator.estimates(1)[0] == pytest.approx(0.8) and estimator.loss_consistency(np.array([0]))[0] == 0.8
+    # 100 counted labels that say the trainer is often wrong: estimated lower, but the loss keeps the prior ...
+    estimator.add_predictions(np.full(100, 0.9), trained_on=800)
+    estimator.update(np.zeros(1000, dtype=int), labels, iterations=10)
+    assert estimator.estimates(1)[0] < 0.6 and estimator.loss_consistency(np.array([0]))[0] == 0.8
+    # ... until 200 count: then the estimate (at least 0.5)
+    estimator.add_predictions(np.full(100, 0.9), trained_on=900)
+    estimator.update(np.zeros(1000, dtype=int), labels, iterations=10)
+    assert estimator.loss_consistency(np.array([0]))[0] == pytest.approx(max(estimator.estimates(1)[0], 0.5))
+
+
 def test_the_estimator_stays_at_its_prior_without_information():
     estimator = ConsistencyEstimator(prior=0.7)
     labels = np.random.default_rng(0).integers(0, 2, 5000)
-    estimator.add_predictions(np.full(5000, 0.5))  # a model that knows nothing
+    estimator.add_predictions(np.full(5000, 0.5), trained_on=1000)  # a model that knows nothing
     estimator.update(np.zeros(5000, dtype=int), labels, iterations=20)
     assert estimator.estimates(1)[0] == pytest.approx(0.7, abs=1e-9)
     with pytest.raises(ValueError, match=r"consistency_prior must be in \[0.5, 1\)"):

@@ -450,7 +450,8 @@ class PolicyShapingMixin(FeedbackMixin):
         samples = buffer._get_samples(new, env=self._vec_normalize_env)  # type: ignore[attr-defined]
         with th.no_grad():
             logits = self.policy.feedback_net(samples.observations).cpu().numpy()  # type: ignore[attr-defined]
-        estimator.add_predictions(ensemble_mean(head_probabilities(logits))[np.arange(len(new)), buffer.actions[new]])
+        predictions = ensemble_mean(head_probabilities(logits))[np.arange(len(new)), buffer.actions[new]]
+        estimator.add_predictions(predictions, trained_on=len(estimator))
         estimator.update(buffer.trainers[: len(buffer)], buffer.labels[: len(buffer)])
 
     def _excluded_save_params(self) -> list[str]:
