@@ -350,10 +350,10 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--backend", choices=["local", "ray"], default="local", help="local processes or Ray tasks")
     sweep.add_argument(
         "--engine",
-        choices=["sb3", "batched"],
-        default="sb3",
-        help="sb3: every run through the SB3 classes (default); batched: the runs it can train in lockstep batches "
-        "(DPS, DQN-TAMER, DQN on the sparse Reacher), the others through the SB3 classes",
+        choices=["batched", "sb3"],
+        default="batched",
+        help="batched (default): the runs it can train in lockstep batches (DPS, DQN-TAMER, DQN on the sparse Reacher, "
+        "without --tensorboard-log), the others through the SB3 classes; sb3: every run through the SB3 classes",
     )
     sweep.add_argument("--batch-size", type=int, default=16, help="runs per batch of the batched engine (default: 16)")
     sweep.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray instance)")
