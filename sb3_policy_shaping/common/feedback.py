@@ -414,13 +414,15 @@ class PolicyShapingMixin(FeedbackMixin):
         labelled_logits = logits.gather(2, index).squeeze(2)
         # Each head learns from its own view of the labels (all of them with feedback_bootstrap = 1)
         assert samples.indices is not None and samples.trainers is not None
-        weights = bootstrap_weights(samples.indices, n_heads, self.feedback_bootstrap, self.bootstrap_seed)
+        weights = None
+        if self.feedback_bootstrap < 1.0:
+            views = bootstrap_weights(samples.indices, n_heads, self.feedback_bootstrap, self.bootstrap_seed)
+            weights = th.as_tensor(views, device=logits.device)
         estimator = self.consistency_estimator
         consistency: float | th.Tensor = self.consistency  # type: ignore[assignment]
         if estimator is not None:
             consistency = th.as_tensor(estimator.loss_consistency(samples.trainers), device=logits.device).view(-1, 1)
-        weights_tensor = None if self.feedback_bootstrap >= 1.0 else th.as_tensor(weights, device=logits.device)
-        loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), consistency, weights_tensor)
+        loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), consistency, weights)
         if not with_scalars:
             return loss, {}
         # In NumPy: a handful of small NumPy operations cost less than their torch twins on a CPU
@@ -465,8 +467,7 @@ class PolicyShapingMixin(FeedbackMixin):
                 logger.log(message)
         scalars = {"consistency": estimator.pooled_estimate()}
         if len(names) > 1:
-            estimates = estimator.estimates(len(names))
-            scalars.update({f"consistency/{name}": float(estimates[index]) for index, name in enumerate(names)})
+            scalars.update({f"consistency/{name}": value for name, value in self.consistency_estimates().items()})
         return scalars
 
     def consistency_estimates(self) -> dict[str, float]:

@@ -22,21 +22,29 @@ from sb3_policy_shaping.checks import check_choice, check_non_negative_int, chec
 QUERY_STRATEGIES = ("every_step", "random", "uncertainty")
 
 
-def check_query_settings(strategy: str, budget: int | None, period: int) -> tuple[str, int | None]:
+def check_query_settings(
+    strategy: str,
+    budget: int | None,
+    period: int,
+    query_name: str = "feedback_query",
+    budget_name: str = "feedback_budget",
+) -> tuple[str, int | None]:
     """
     A query strategy and a budget of labels for a feedback period of ``period`` steps, checked.
 
+    :param query_name: the name of the strategy's parameter in the error messages (a callback's: ``query``)
+    :param budget_name: the name of the budget's parameter in the error messages (a callback's: ``budget``)
     :return: the strategy and the budget (``None``: no limit)
     """
-    strategy = check_choice(strategy, "feedback_query", QUERY_STRATEGIES)
+    strategy = check_choice(strategy, query_name, QUERY_STRATEGIES)
     if budget is not None:
-        budget = check_positive_int(budget, "feedback_budget")
+        budget = check_positive_int(budget, budget_name)
         if budget > period:
             raise ValueError(
-                f"feedback_budget must be at most the feedback period (feedback_stop = {period} steps), got {budget}"
+                f"{budget_name} must be at most the feedback period (feedback_stop = {period} steps), got {budget}"
             )
     elif strategy != "every_step":
-        raise ValueError(f"feedback_budget: feedback_query={strategy!r} needs a budget of labels (1 to {period})")
+        raise ValueError(f"{budget_name}: {query_name}={strategy!r} needs a budget of queries (1 to feedback_stop = {period})")
     return strategy, budget
 
 
@@ -146,14 +154,7 @@ def check_callback_queries(query: str | None, budget: int | None, feedback_stop:
         if budget is not None:
             raise ValueError("budget: give the query strategy too (query='every_step', 'random' or 'uncertainty')")
         return
-    check_choice(query, "query", QUERY_STRATEGIES)
-    if budget is None:
-        if query != "every_step":
-            raise ValueError(f"budget: query={query!r} needs a budget of queries (1 to feedback_stop = {feedback_stop})")
-        return
-    budget = check_positive_int(budget, "budget")
-    if budget > feedback_stop:
-        raise ValueError(f"budget must be at most the feedback period (feedback_stop = {feedback_stop} steps), got {budget}")
+    check_query_settings(query, budget, feedback_stop, query_name="query", budget_name="budget")
 
 
 def choose_schedule(
