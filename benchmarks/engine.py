@@ -27,7 +27,7 @@ from sb3_policy_shaping.experiments.sweep import execute_batch
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=100_000, help="steps per run (default: 100000)")
-    parser.add_argument("--batch", type=int, default=16, help="runs in the batched engine's batch (default: 16)")
+    parser.add_argument("--batch", type=int, default=32, help="runs in the batched engine's batch (default: 32)")
     parser.add_argument("--sb3-runs", type=int, default=2, help="runs through the SB3 classes per algorithm (default: 2)")
     parser.add_argument("--algorithms", nargs="+", default=["dqn", "dps", "tamer"], choices=["dqn", "dps", "tamer"])
     parser.add_argument("--results", type=pathlib.Path, default=None, help="also write the figures there (JSON)")

@@ -116,6 +116,12 @@ def command_sweep(args: argparse.Namespace) -> int:
 
     try:
         protocol = protocol_from_args(args)
+        if args.device != "cpu":  # (before anything is written)
+            from sb3_policy_shaping.engine import check_engine_device
+
+            check_engine_device(args.device)
+            if args.engine != "batched":
+                raise ValueError(f"--device {args.device}: only the batched engine runs there, not --engine {args.engine}")
     except ValueError as error:
         raise SystemExit(f"sweep: {error}") from error
     store = ResultStore(args.output)
@@ -139,6 +145,7 @@ def command_sweep(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         engine=args.engine,
         batch_size=args.batch_size,
+        device=args.device,
     )
     print(f"{counts['ok']} runs done, {counts['error']} crashed, {counts['skipped']} already done before")
     if not args.no_report:
@@ -355,7 +362,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="batched (default): the runs it can train in lockstep batches (DPS, DQN-TAMER, DQN on the sparse Reacher, "
         "without --tensorboard-log), the others through the SB3 classes; sb3: every run through the SB3 classes",
     )
-    sweep.add_argument("--batch-size", type=int, default=16, help="runs per batch of the batched engine (default: 16)")
+    sweep.add_argument("--batch-size", type=int, default=32, help="runs per batch of the batched engine (default: 32)")
+    sweep.add_argument(
+        "--device", default="cpu", help="where the batched engine's networks run: cpu (default) or cuda (a GPU torch finds)"
+    )
     sweep.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray instance)")
     sweep.add_argument("--workers", type=int, default=None, help="local processes (default: one per core)")
     sweep.add_argument("--tensorboard-log", default=None, help="TensorBoard folder for every run (default: none)")

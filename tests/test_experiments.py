@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+import torch as th
 from scipy import stats
 
 from sb3_policy_shaping.cli import main as cli_main
@@ -352,8 +353,9 @@ def test_the_batched_engine_records_runs_as_the_sb3_path_does(tmp_path):
     assert sorted(one_by_one) == sorted(spec.run_id for spec in specs[5:])
     for spec in specs[:3]:
         record = store.read(spec)
-        assert record["engine"] == "batched" and record["batch"] == [s.run_id for s in specs[:3]]
-        assert (record["feedback"]["labels"] == 150 and record["auc"] == sum(record["curve"]["cumulative_reward"])) or True
+        assert record["engine"] == "batched" and record["device"] == "cpu" and record["batch"] == [s.run_id for s in specs[:3]]
+        assert record["feedback"]["labels"] == record["feedback"]["queries"] == 150
+        assert record["curve"]["cumulative_reward"][-1] == record["final_reward"]
         assert len(record["curve"]["steps"]) > 0 and record["auc"] >= 0 and RunSpec.from_dict(record["spec"]) == spec
     # Resumed: nothing runs again
     assert run_sweep(specs, store, workers=1, progress=False, engine="batched", run_function=sb3_run)["skipped"] == 7
@@ -363,6 +365,10 @@ def test_the_batched_engine_records_runs_as_the_sb3_path_does(tmp_path):
     assert records[0]["status"] == "error" and "feedback_gradient_steps" in records[0]["error"]
     with pytest.raises(ValueError, match="engine must be one of 'batched', 'sb3'"):
         run_sweep(specs, store, engine="fast")
+    with pytest.raises(ValueError, match="device: only the batched engine"):
+        run_sweep(specs, store, engine="sb3", device="cuda")
+    with pytest.raises(ValueError, match="device must be 'cpu' or 'cuda'"):
+        run_sweep(specs, store, engine="batched", device="tpu")
 
 
 def test_sweep_command_with_the_batched_engine(tmp_path, capsys):
@@ -373,3 +379,11 @@ def test_sweep_command_with_the_batched_engine(tmp_path, capsys):
     assert records and all(record["status"] == "ok" for record in records)
     assert {record.get("engine") for record in records} == {"batched"}
     assert "Table 1, experiment 'best'" in capsys.readouterr().out and (output / "report").is_dir()
+    # A device that is not there is refused before anything is written
+    elsewhere = tmp_path / "elsewhere"
+    if not th.cuda.is_available():
+        with pytest.raises(SystemExit, match="torch finds no CUDA device"):
+            cli_main(["sweep", "--scale", "smoke", "--output", str(elsewhere), "--device", "cuda"])
+    with pytest.raises(SystemExit, match="only the batched engine runs there"):
+        cli_main(["sweep", "--scale", "smoke", "--output", str(elsewhere), "--device", "cpu:0", "--engine", "sb3"])
+    assert not elsewhere.exists()

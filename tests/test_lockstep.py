@@ -13,7 +13,7 @@ from sb3_policy_shaping.common.shaping import (
     shaped_action_probs,
     shaping_beta,
 )
-from sb3_policy_shaping.engine.lockstep import action_logits, train_in_lockstep
+from sb3_policy_shaping.engine.lockstep import action_logits, check_engine_device, train_in_lockstep
 from sb3_policy_shaping.teachers import NoisyTeacher
 
 ENV = "DiscreteSparseReacher-v0"
@@ -115,6 +115,32 @@ def test_what_the_engine_cannot_train_is_refused_before_training(reacher_oracle)
         from sb3_policy_shaping import PolicyShapingQRDQN
 
         train_in_lockstep([PolicyShapingQRDQN("MlpPolicy", ENV)], 10, teacher)
+
+
+def test_the_device_is_checked_before_training():
+    assert check_engine_device("cpu") == th.device("cpu")
+    for bad in ("tpu", "gpu", 3, "meta"):
+        with pytest.raises(ValueError, match="device must be 'cpu' or 'cuda'"):
+            check_engine_device(bad)
+    if th.cuda.is_available():
+        assert check_engine_device("cuda").type == "cuda"
+    else:
+        with pytest.raises(ValueError, match="torch finds no CUDA device"):
+            check_engine_device("cuda")
+    with pytest.raises(ValueError, match=r"there are \d+ CUDA device|torch finds no CUDA device"):
+        check_engine_device("cuda:99")
+    model = build(BoltzmannDQN, 0)
+    initial = [p.detach().clone() for p in model.q_net.parameters()]
+    with pytest.raises(ValueError, match="device must be"):
+        train_in_lockstep([model], 200, device="tpu")
+    assert all(th.equal(a, b) for a, b in zip(initial, model.q_net.parameters())) and model.num_timesteps == 0
+    # On the CPU named as such, as by default
+    named, default = [build(BoltzmannDQN, 0)], [build(BoltzmannDQN, 0)]
+    train_in_lockstep(named, 300, device="cpu")
+    train_in_lockstep(default, 300)
+    assert named[0]._n_updates > 0 and all(
+        th.equal(a, b) for a, b in zip(named[0].q_net.parameters(), default[0].q_net.parameters())
+    )
 
 
 def test_the_target_network_is_copied_every_target_update_interval_steps():

@@ -16,10 +16,10 @@ _PROBABILITY_FLOOR = 1e-30
 
 def boltzmann_temperature(
     t: float,
-    t0: float = paper.TEMPERATURE_INITIAL,
-    t_min: float = paper.TEMPERATURE_FINAL,
-    decay: float = paper.TEMPERATURE_DECAY,
-) -> float:
+    t0: float | np.ndarray = paper.TEMPERATURE_INITIAL,
+    t_min: float | np.ndarray = paper.TEMPERATURE_FINAL,
+    decay: float | np.ndarray = paper.TEMPERATURE_DECAY,
+) -> float | np.ndarray:
     """
     Temperature of the Boltzmann exploration at time step ``t`` (eq. 4): ``T(t) = t_min + (t0 - t_min) exp(-t / decay)``.
 
@@ -27,29 +27,36 @@ def boltzmann_temperature(
     :param t0: the temperature at ``t = 0`` (> 0)
     :param t_min: the temperature as ``t`` goes to infinity (> 0)
     :param decay: the time constant of the decay, in time steps (> 0)
-    :return: the temperature
+    :return: the temperature (an array of them where the schedule's parameters are arrays: one per run)
     """
     if t < 0:
         raise ValueError(f"t must be >= 0, got {t}")
+    if isinstance(decay, np.ndarray):
+        return t_min + (t0 - t_min) * np.exp(-t / decay)
     return t_min + (t0 - t_min) * math.exp(-t / decay)
 
 
-def attenuation_weight(t: float, attenuation: float) -> float:
+def attenuation_weight(t: float, attenuation: float | np.ndarray) -> float | np.ndarray:
     """
     The weight of the feedback at time step ``t``, ``alpha ** t``: DPS clamps pi_F to ``0.5 +- 0.5 alpha^t``
     (section 3.3) and DQN-TAMER weighs its human reward by ``alpha_h = alpha^t``.
 
     :param t: the number of time steps done so far (>= 0)
-    :param attenuation: alpha, in (0, 1): how fast the feedback loses its influence
+    :param attenuation: alpha, in (0, 1): how fast the feedback loses its influence (or an array of them, one per
+        run: then an array of weights)
     :return: ``alpha ** t``, in (0, 1]
     """
     if t < 0:
         raise ValueError(f"t must be >= 0, got {t}")
+    if isinstance(attenuation, np.ndarray):
+        if not np.all((attenuation > 0.0) & (attenuation < 1.0)):
+            raise ValueError(f"attenuation must lie in (0, 1), got {attenuation}")
+        return np.exp(t * np.log(attenuation))
     check_attenuation(attenuation)
     return math.exp(t * math.log(attenuation))
 
 
-def shaping_beta(t: float, attenuation: float) -> float:
+def shaping_beta(t: float, attenuation: float | np.ndarray) -> float | np.ndarray:
     """
     Half-width of the interval the feedback probabilities are clamped to at time step ``t``:
     ``beta(t) = 0.5 * attenuation ** t`` (section 3.3), so that pi_F lies in ``[0.5 - beta, 0.5 + beta]``.

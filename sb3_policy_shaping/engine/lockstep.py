@@ -108,6 +108,30 @@ def check_lockstep_models(models: Sequence[Any]) -> str:
     return kind
 
 
+class _BlockUniforms:
+    """
+    Uniform draws in [0, 1) for K runs, each run's from its own generator, drawn ``block`` calls at a time (one call
+    per generator per block instead of one per generator per step): ``next()`` gives the draws of one call, shape
+    (K, *shape). A run's draws depend only on its generator, not on the other runs of its batch.
+    """
+
+    def __init__(self, generators: Sequence[np.random.Generator], shape: tuple[int, ...] = (), block: int = 1024) -> None:
+        self.generators, self.shape, self.block = list(generators), shape, block
+        self._draws = np.empty((len(self.generators), 0, *shape))
+        self._next = 0
+
+    def next(self) -> np.ndarray:
+        if self._next == self._draws.shape[1]:
+            self._draws = np.stack([generator.random((self.block, *self.shape)) for generator in self.generators])
+            self._next = 0
+        self._next += 1
+        return self._draws[:, self._next - 1]
+
+    def integers(self, high: int) -> np.ndarray:
+        """Integers uniform in [0, high), from one call's draws."""
+        return np.minimum((self.next() * high).astype(np.int64), high - 1)
+
+
 class _Replay:
     """K replay buffers filled in lockstep (the same size at every step), sampled run by run."""
 
@@ -126,15 +150,16 @@ class _Replay:
         self.position = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, rngs: Sequence[np.random.Generator], batch_size: int) -> tuple[th.Tensor, ...]:
-        indices = np.stack([rng.integers(0, self.size, batch_size) for rng in rngs])
-        runs = np.arange(len(rngs))[:, None]
+    def sample(self, uniforms: _BlockUniforms, device: th.device) -> tuple[th.Tensor, ...]:
+        """A minibatch of each run's buffer (of the size of ``uniforms``' draws), uniformly with replacement."""
+        indices = uniforms.integers(self.size)
+        runs = np.arange(len(indices))[:, None]
         return (
-            th.from_numpy(self.observations[runs, indices]),
-            th.from_numpy(self.actions[runs, indices][..., None]),
-            th.from_numpy(self.rewards[runs, indices][..., None]),
-            th.from_numpy(self.next_observations[runs, indices]),
-            th.from_numpy(self.dones[runs, indices][..., None]),
+            th.from_numpy(self.observations[runs, indices]).to(device),
+            th.from_numpy(self.actions[runs, indices][..., None]).to(device),
+            th.from_numpy(self.rewards[runs, indices][..., None]).to(device),
+            th.from_numpy(self.next_observations[runs, indices]).to(device),
+            th.from_numpy(self.dones[runs, indices][..., None]).to(device),
         )
 
 
@@ -157,15 +182,16 @@ def action_logits(
     :param temperatures: each run's (T_0, T_min, decay)
     :param attenuations: each run's alpha (the feedback algorithms)
     """
-    temperature = np.array([[boltzmann_temperature(timestep, *schedule)] for schedule in temperatures])
+    t0, t_min, decay = np.asarray(temperatures, dtype=np.float64).reshape(-1, 3, 1).transpose(1, 0, 2)
+    temperature = boltzmann_temperature(timestep, t0, t_min, decay)
     if kind == "dps":
         assert attenuations is not None
         log_pi_f = None if feedback_outputs is None else feedback_log_probs(feedback_outputs)
-        beta = np.array([[shaping_beta(timestep, attenuation)] for attenuation in attenuations])
+        beta = shaping_beta(timestep, np.asarray(attenuations, dtype=np.float64).reshape(-1, 1))
         return shaped_logits_np(q_values, log_pi_f, temperature, beta)
     if kind == "tamer" and feedback_outputs is not None:
         assert attenuations is not None
-        alpha_h = np.array([[attenuation_weight(timestep, attenuation)] for attenuation in attenuations])
+        alpha_h = attenuation_weight(timestep, np.asarray(attenuations, dtype=np.float64).reshape(-1, 1))
         return boltzmann_logits_np((1.0 - alpha_h) * q_values + alpha_h * feedback_outputs[:, 0], temperature)
     return boltzmann_logits_np(q_values, temperature)
 
@@ -184,8 +210,28 @@ def _noisy_flips(teachers: Sequence[Any]) -> tuple[Any, np.ndarray] | None:
     return None
 
 
+def check_engine_device(device: str | th.device) -> th.device:
+    """``device`` as a ``th.device`` if the batched networks can run there ("cpu", or "cuda[:N]" with CUDA present)."""
+    try:
+        device = th.device(device)
+    except (RuntimeError, TypeError) as error:
+        raise ValueError(f"device must be 'cpu' or 'cuda' (or 'cuda:N'), got {device!r}") from error
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"device must be 'cpu' or 'cuda' (or 'cuda:N'), got {str(device)!r}")
+    if device.type == "cuda":
+        if not th.cuda.is_available():
+            raise ValueError(f"device: {str(device)!r} asked for, but torch finds no CUDA device here (use 'cpu')")
+        if device.index is not None and device.index >= th.cuda.device_count():
+            raise ValueError(f"device: {str(device)!r} asked for, but there are {th.cuda.device_count()} CUDA device(s)")
+    return device
+
+
 def train_in_lockstep(
-    models: Sequence[Any], steps: int, teachers: Sequence[Any] | None = None, seeds: Sequence[int] | None = None
+    models: Sequence[Any],
+    steps: int,
+    teachers: Sequence[Any] | None = None,
+    seeds: Sequence[int] | None = None,
+    device: str | th.device = "cpu",
 ) -> LockstepResult:
     """
     Train K models of one algorithm together for ``steps`` steps (see the module's documentation).
@@ -195,36 +241,59 @@ def train_in_lockstep(
     :param steps: training steps of every run
     :param teachers: one teacher per model (the feedback algorithms), labelling every step until ``feedback_stop``
     :param seeds: one seed per run, of its environment and its random choices (default: each model's ``seed``)
+    :param device: where the stacked networks and their training run ("cpu", the default, or "cuda"); the
+        environments, buffers and teachers stay on the CPU
     :return: each run's cumulative reward at every step and the wall time of the whole batch
     """
+    device = check_engine_device(device)
+    # Subnormal floats (the tails of small weights and gradients) slow every product of the batch down by half:
+    # flushed to zero while the batch trains (the processor's setting, put back to the default afterwards)
+    flushing = th.set_flush_denormal(True)
+    try:
+        return _train_in_lockstep(models, steps, teachers, seeds, device)
+    finally:
+        if flushing:
+            th.set_flush_denormal(False)
+
+
+def _train_in_lockstep(
+    models: Sequence[Any], steps: int, teachers: Sequence[Any] | None, seeds: Sequence[int] | None, device: th.device
+) -> LockstepResult:
     kind = check_lockstep_models(models)
     n_runs = len(models)
     seeds = [int(model.seed or 0) for model in models] if seeds is None else [int(seed) for seed in seeds]
     if kind != "dqn" and (teachers is None or len(teachers) != n_runs):
         raise ValueError(f"teachers: give one teacher per model ({n_runs})")
     first = models[0]
-    rngs = [np.random.default_rng([seed, 2026]) for seed in seeds]
+
+    def streams(stream: int, shape: tuple[int, ...] = ()) -> _BlockUniforms:
+        # (one generator per run and per use: acting, the replay's minibatches, the labels' minibatches)
+        return _BlockUniforms([np.random.default_rng([seed, 2026, stream]) for seed in seeds], shape)
+
+    acting_uniforms = streams(0)
+    replay_uniforms = streams(1, (first.batch_size,))
     env = BatchedSparseReacher(n_runs)
     observation_size = int(env.observation_space.shape[0])
     n_actions = int(env.action_space.n)
 
     def vector(name: str) -> th.Tensor:
-        return th.tensor([float(getattr(model, name)) for model in models], dtype=th.float32)
+        return th.tensor([float(getattr(model, name)) for model in models], dtype=th.float32, device=device)
 
     q_net, q_net_target = (
-        StackedMLP(n_runs, [observation_size, 64, 64, n_actions]),
-        StackedMLP(n_runs, [observation_size, 64, 64, n_actions]),
+        StackedMLP(n_runs, [observation_size, 64, 64, n_actions]).to(device),
+        StackedMLP(n_runs, [observation_size, 64, 64, n_actions]).to(device),
     )
     for run, model in enumerate(models):
         q_net.load_run(run, model.q_net.q_net)
         q_net_target.load_run(run, model.q_net_target.q_net)
     q_optimizer = StackedAdam(
-        list(q_net.parameters()), th.tensor([model.lr_schedule(1.0) for model in models], dtype=th.float32)
+        list(q_net.parameters()),
+        th.tensor([model.lr_schedule(1.0) for model in models], dtype=th.float32, device=device),
     )
     gamma, max_grad_norm = vector("gamma"), vector("max_grad_norm")
-    temperatures = [(m.temperature_initial, m.temperature_final, m.temperature_decay) for m in models]
+    temperatures = np.array([(m.temperature_initial, m.temperature_final, m.temperature_decay) for m in models])
     replay = _Replay(n_runs, min(first.buffer_size, steps), observation_size)
-    attenuations = None if kind == "dqn" else [model.attenuation for model in models]
+    attenuations = None if kind == "dqn" else np.array([model.attenuation for model in models])
 
     ensemble = None
     if kind != "dqn":
@@ -237,7 +306,7 @@ def train_in_lockstep(
             n_heads,
             n_actions,
             feedback_net.observation_normalizer is not None,
-        )
+        ).to(device)
         for run, model in enumerate(models):
             ensemble.mlp.load_run(
                 run,
@@ -245,10 +314,13 @@ def train_in_lockstep(
             )
         feedback_optimizer = StackedAdam(
             list(ensemble.parameters()),
-            th.tensor([m.policy.feedback_learning_rate for m in models], dtype=th.float32),
-            th.tensor([2.0 * m.policy.feedback_l2 for m in models], dtype=th.float32),
+            th.tensor([m.policy.feedback_learning_rate for m in models], dtype=th.float32, device=device),
+            th.tensor([2.0 * m.policy.feedback_l2 for m in models], dtype=th.float32, device=device),
         )
         flips = _noisy_flips(teachers)
+        # (each teacher's flips from its own generator, as its label() draws them)
+        flip_uniforms = _BlockUniforms([teacher.rng for teacher in teachers]) if flips is not None else None
+        label_uniforms = streams(2, (first.feedback_batch_size,))
         labelled_obs = np.zeros((n_runs, first.feedback_stop, observation_size), dtype=np.float32)
         labelled_actions = np.zeros((n_runs, first.feedback_stop), dtype=np.int64)
         labels = np.zeros((n_runs, first.feedback_stop), dtype=np.float32)
@@ -256,8 +328,12 @@ def train_in_lockstep(
         label_sums = np.zeros((n_runs, observation_size))
         label_square_sums = np.zeros((n_runs, observation_size))
         if kind == "dps":
-            consistency = th.tensor([float(m.consistency) for m in models], dtype=th.float32).view(-1, 1, 1)
+            consistency = th.tensor([float(m.consistency) for m in models], dtype=th.float32, device=device).view(-1, 1, 1)
             bootstrap = [(m.feedback_bootstrap, m.bootstrap_seed) for m in models]
+            # (where every head sees every label, its weights are ones: made once)
+            every_label = None
+            if n_heads == 1 or all(p >= 1.0 for p, _ in bootstrap):
+                every_label = th.ones(n_runs, first.feedback_batch_size, n_heads, device=device)
         feedback_updates = 0
         next_training = 0
         statistics_size = -1
@@ -269,19 +345,20 @@ def train_in_lockstep(
             # (ObservationNormalizer.set_statistics's mean and standard deviation, from running sums)
             mean = label_sums / n_labels
             variance = np.maximum(label_square_sums / n_labels - mean**2, 0.0)
-            ensemble.mean.copy_(th.from_numpy(mean[:, None, :]))
-            ensemble.std.copy_(th.from_numpy(np.sqrt(variance + 1e-8)[:, None, :]))
+            ensemble.mean.copy_(th.from_numpy(mean[:, None, :]).to(device))
+            ensemble.std.copy_(th.from_numpy(np.sqrt(variance + 1e-8)[:, None, :]).to(device))
             statistics_size = n_labels
         runs = np.arange(n_runs)[:, None]
         for _ in range(gradient_steps):
-            indices = np.stack([rng.integers(0, n_labels, first.feedback_batch_size) for rng in rngs])
-            obs = th.from_numpy(labelled_obs[runs, indices])
-            acts = th.from_numpy(labelled_actions[runs, indices])
-            labs = th.from_numpy(labels[runs, indices])
+            indices = label_uniforms.integers(n_labels)
+            obs = th.from_numpy(labelled_obs[runs, indices]).to(device)
+            acts = th.from_numpy(labelled_actions[runs, indices]).to(device)
+            labs = th.from_numpy(labels[runs, indices]).to(device)
             if kind == "dps":
-                weights = th.from_numpy(
-                    np.stack([bootstrap_weights(indices[run], n_heads, p, seed) for run, (p, seed) in enumerate(bootstrap)])
-                )
+                weights = every_label
+                if weights is None:
+                    views = [bootstrap_weights(indices[run], n_heads, p, seed) for run, (p, seed) in enumerate(bootstrap)]
+                    weights = th.from_numpy(np.stack(views)).to(device)
                 losses = feedback_losses(ensemble, obs, acts, labs, consistency, weights)
             else:
                 predicted = ensemble(obs)[:, :, 0, :].gather(2, acts[..., None]).squeeze(2)
@@ -300,13 +377,14 @@ def train_in_lockstep(
     for t in range(steps):
         # Act (the models' action_logits, run by run; the same equations)
         with th.no_grad():
-            q_values = q_net(th.from_numpy(observations)[:, None, :])[:, 0, :].double().numpy()
+            acting_observations = th.from_numpy(observations)[:, None, :].to(device)
+            q_values = q_net(acting_observations)[:, 0, :].double().cpu().numpy()
             outputs = None
             if ensemble is not None and feedback_updates > 0:
-                outputs = ensemble(th.from_numpy(observations)[:, None, :])[:, 0].double().numpy()
+                outputs = ensemble(acting_observations)[:, 0].double().cpu().numpy()
         logits = action_logits(kind, q_values, outputs, t, temperatures, attenuations)
         cumulative_probs = np.cumsum(np.exp(logits), axis=1)
-        uniforms = np.array([rng.random() for rng in rngs])[:, None] * cumulative_probs[:, -1:]
+        uniforms = acting_uniforms.next()[:, None] * cumulative_probs[:, -1:]
         actions = (cumulative_probs > uniforms).argmax(axis=1)
         next_observations, rewards, terminated, truncated, info = env.step(actions)
         total += rewards
@@ -321,7 +399,7 @@ def train_in_lockstep(
                     with th.no_grad():
                         oracle_q = oracle.model.q_net(th.from_numpy(observations)).double().numpy()
                     right = oracle.label_given(oracle_q, actions)
-                    flip = np.array([teacher.rng.random() for teacher in teachers]) >= correctness
+                    flip = flip_uniforms.next() >= correctness
                     step_labels = np.where(flip, 1.0 - right, right)
                 else:
                     step_labels = np.array(
@@ -355,7 +433,7 @@ def train_in_lockstep(
                     target.copy_(online)
         if (t + 1) % train_freq == 0 and t + 1 > first.learning_starts:
             for _ in range(first.gradient_steps):
-                losses = double_dqn_losses(q_net, q_net_target, *replay.sample(rngs, first.batch_size), gamma)
+                losses = double_dqn_losses(q_net, q_net_target, *replay.sample(replay_uniforms, device), gamma)
                 q_optimizer.zero_grad()
                 losses.sum().backward()
                 clip_grad_norm_per_run(list(q_net.parameters()), max_grad_norm)

@@ -38,14 +38,14 @@ class StackedMLP(nn.Module):
             bias = th.empty(n_runs, 1, out_size).uniform_(-bound, bound, generator=generator)
             self.weights.append(nn.Parameter(weight))
             self.biases.append(nn.Parameter(bias))
+        # (the layers as a plain list: indexing a ParameterList costs more than the product of a few rows)
+        self._layers = list(zip(self.weights, self.biases))
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        last = len(self.weights) - 1
-        for index, (weight, bias) in enumerate(zip(self.weights, self.biases)):
-            x = th.baddbmm(bias, x, weight)
-            if index < last:
-                x = th.relu(x)
-        return x
+        *hidden, (last_weight, last_bias) = self._layers
+        for weight, bias in hidden:
+            x = th.baddbmm(bias, x, weight).relu_()
+        return th.baddbmm(last_bias, x, last_weight)
 
     @staticmethod
     def linear_layers(module: nn.Module) -> list[nn.Linear]:
@@ -162,6 +162,10 @@ class StackedAdam:
         self.steps = 0
         self.exp_avg = [th.zeros_like(p) for p in self.parameters]
         self.exp_avg_sq = [th.zeros_like(p) for p in self.parameters]
+        # (each run's learning rate and weight decay, shaped to broadcast over each parameter)
+        self._shapes = [(-1, *([1] * (p.dim() - 1))) for p in self.parameters]
+        self._lrs = [lr.view(shape) for shape in self._shapes]
+        self._decays = None if weight_decay is None else [weight_decay.view(shape) for shape in self._shapes]
 
     def zero_grad(self) -> None:
         for p in self.parameters:
@@ -169,18 +173,26 @@ class StackedAdam:
 
     @th.no_grad()
     def step(self) -> None:
+        """One step of every parameter that has a gradient (each operation applied to all of them at once)."""
+        held = [index for index, p in enumerate(self.parameters) if p.grad is not None]
+        if not held:
+            return
         self.steps += 1
         beta1, beta2 = self.betas
         bias_correction1 = 1.0 - beta1**self.steps
         bias_correction2_sqrt = math.sqrt(1.0 - beta2**self.steps)
-        for p, exp_avg, exp_avg_sq in zip(self.parameters, self.exp_avg, self.exp_avg_sq):
-            if p.grad is None:
-                continue
-            shape = (-1, *([1] * (p.dim() - 1)))
-            grad = p.grad
-            if self.weight_decay is not None:
-                grad = grad + self.weight_decay.view(shape) * p
-            exp_avg.lerp_(grad, 1.0 - beta1)
-            exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
-            denom = (exp_avg_sq.sqrt() / bias_correction2_sqrt).add_(self.eps)
-            p.sub_((self.lr.view(shape) / bias_correction1) * exp_avg / denom)
+        parameters = [self.parameters[i] for i in held]
+        grads = [self.parameters[i].grad for i in held]
+        exp_avgs = [self.exp_avg[i] for i in held]
+        exp_avg_sqs = [self.exp_avg_sq[i] for i in held]
+        if self._decays is not None:
+            grads = th._foreach_add(grads, th._foreach_mul(parameters, [self._decays[i] for i in held]))
+        th._foreach_lerp_(exp_avgs, grads, 1.0 - beta1)
+        th._foreach_mul_(exp_avg_sqs, beta2)
+        th._foreach_addcmul_(exp_avg_sqs, grads, grads, value=1.0 - beta2)
+        denominators = th._foreach_sqrt(exp_avg_sqs)
+        th._foreach_div_(denominators, bias_correction2_sqrt)
+        th._foreach_add_(denominators, self.eps)
+        updates = th._foreach_div(exp_avgs, denominators)
+        th._foreach_mul_(updates, [self._lrs[i] / bias_correction1 for i in held])
+        th._foreach_sub_(parameters, updates)

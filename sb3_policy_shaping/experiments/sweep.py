@@ -85,10 +85,13 @@ def make_batches(specs: Sequence[RunSpec], batch_size: int) -> list[list[RunSpec
     return [group[i : i + batch_size] for group in groups.values() for i in range(0, len(group), batch_size)]
 
 
-def execute_batch(specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
+def execute_batch(specs: Sequence[RunSpec], device: str = "cpu") -> list[dict[str, Any]]:
     """
-    Train runs together with the batched engine and return their records (as ``execute_run``'s, with the engine
-    and the batch); a crash is recorded for every run of the batch.
+    Train runs together with the batched engine and return their records (as ``execute_run``'s, with the engine,
+    the device and the batch); a crash is recorded for every run of the batch.
+
+    :param specs: the runs (see ``make_batches``)
+    :param device: where the batched networks run ("cpu" or "cuda")
     """
     import torch as th
 
@@ -100,7 +103,14 @@ def execute_batch(specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
     start = time.perf_counter()
     batch_ids = [spec.run_id for spec in specs]
     records = [
-        {"run_id": spec.run_id, "spec": spec.to_dict(), "seed": spec.seed, "versions": versions(), "engine": "batched"}
+        {
+            "run_id": spec.run_id,
+            "spec": spec.to_dict(),
+            "seed": spec.seed,
+            "versions": versions(),
+            "engine": "batched",
+            "device": device,
+        }
         for spec in specs
     ]
     try:
@@ -111,7 +121,7 @@ def execute_batch(specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
             oracle = load_reacher_oracle()
             for teacher in teachers:
                 teacher.teacher = oracle  # one oracle for the batch: its labels in one product
-        result = train_in_lockstep(models, specs[0].steps, None if teachers[0] is None else teachers)
+        result = train_in_lockstep(models, specs[0].steps, None if teachers[0] is None else teachers, device=device)
     except Exception as error:  # recorded, and the sweep goes on
         for record in records:
             record.update(status="error", error=f"{type(error).__name__}: {error}", traceback=traceback.format_exc())
@@ -152,8 +162,9 @@ def run_sweep(
     progress: bool = True,
     run_function: Callable[[RunSpec], dict[str, Any]] = execute_run,
     engine: str = "sb3",
-    batch_size: int = 16,
-    batch_function: Callable[[Sequence[RunSpec]], list[dict[str, Any]]] = execute_batch,
+    batch_size: int = 32,
+    batch_function: Callable[..., list[dict[str, Any]]] = execute_batch,
+    device: str = "cpu",
 ) -> dict[str, int]:
     """
     Run every spec that has no successful record in ``store`` yet and record each one as it ends.
@@ -168,13 +179,21 @@ def run_sweep(
     :param engine: ``"batched"`` (the runs it can train in lockstep batches, see ``batchable``; the others through
         the SB3 classes) or ``"sb3"`` (every run through the SB3 classes)
     :param batch_size: the most runs of one batch (``"batched"``)
-    :param batch_function: what trains one batch (tests replace it)
+    :param batch_function: what trains one batch (tests replace it; given ``device=`` when it is not "cpu")
+    :param device: where the batched engine's networks run: "cpu" (the default) or "cuda" (checked before any run)
     :return: counts of runs: total, skipped (already done), ok, error
     """
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     check_choice(engine, "engine", ENGINES)
     check_positive_int(batch_size, "batch_size")
+    if device != "cpu":
+        from sb3_policy_shaping.engine import check_engine_device
+
+        if engine != "batched":
+            raise ValueError(f"device: only the batched engine runs on {device!r} (engine={engine!r} trains on the CPU)")
+        check_engine_device(device)
+        batch_function = functools.partial(batch_function, device=device)
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
