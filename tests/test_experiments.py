@@ -326,6 +326,10 @@ def test_runs_with_people_like_teachers_and_panels(reacher_oracle):
     # About 30% of the 300 steps labelled, by a teacher about 75% right on them
     assert 50 <= feedback["labels"] <= 130 and feedback["queries"] == 300
     assert 0.55 <= feedback["teacher_correctness"] <= 0.95
+    # The other reading of section 3.4: a label every 10 steps (steps 0, 10, ..., 290: 30 labels)
+    periodic = execute_run(RunSpec("dps", 3, 400, 0.75, feedback_stop=300, teacher=(("label_every", 10),)))
+    assert periodic["status"] == "ok", periodic.get("error")
+    assert periodic["feedback"]["labels"] == 30 and periodic["feedback"]["queries"] == 300
 
 
 def test_the_batched_engine_records_runs_as_the_sb3_path_does(tmp_path):

@@ -10,6 +10,7 @@ from sb3_policy_shaping.common import TeacherFeedbackCallback
 from sb3_policy_shaping.teachers import (
     BoltzmannRationalTeacher,
     DelayedTeacher,
+    PeriodicTeacher,
     QValueOracle,
     RateLimitedTeacher,
     SparseTeacher,
@@ -50,6 +51,18 @@ def test_sparse_teacher_label_rate():
     first = SparseTeacher(AlwaysTeacher(), 0.5, seed=3).label(*next(steps(100, 100)))
     again = SparseTeacher(AlwaysTeacher(), 0.5, seed=3).label(*next(steps(100, 100)))
     assert np.array_equal(np.isnan(first), np.isnan(again))
+
+
+@pytest.mark.parametrize("period", [1, 3, 10])
+def test_periodic_teacher_labels_one_step_in_period(period):
+    teacher = PeriodicTeacher(AlwaysTeacher("ann"), period)
+    labels = [teacher.label(obs, actions) for obs, actions in steps(100, batch=2)]
+    labelled = [index for index, step_labels in enumerate(labels) if not np.isnan(step_labels).any()]
+    # Steps 0, period, 2 period, ...: every env of such a step, none of the others; the labels are the teacher's
+    assert labelled == list(range(0, 50, period)) and all(np.isnan(labels[i]).all() for i in set(range(50)) - set(labelled))
+    assert all(np.array_equal(labels[i], [1.0, 0.0]) for i in labelled) and teacher.name == "ann"
+    with pytest.raises(ValueError, match="period must be an integer >= 1"):
+        PeriodicTeacher(AlwaysTeacher(), 0)
 
 
 @pytest.mark.parametrize("labels_per_second, fps, burst", [(1.0, 20.0, 1.0), (2.0, 15.0, 5.0), (30.0, 20.0, 1.0)])

@@ -30,8 +30,9 @@ class RunSpec:
     :param teacher: how the simulated teacher departs from the bundled oracle flipped with probability 1 - P
         (see ``build_teacher``): ``panel`` (a list of correctness values: a ``TeacherPanel`` of noisy oracles, taking
         turns), ``rationality`` (a ``BoltzmannRationalTeacher`` instead of the flips), ``sparse_rate``
-        (``SparseTeacher``), ``delay_steps`` and ``jitter_steps`` (``DelayedTeacher``), ``credit_delay`` (the agent's
-        guess of the delay, ``TeacherFeedbackCallback``)
+        (``SparseTeacher``), ``label_every`` (``PeriodicTeacher``: one label every so many steps),
+        ``delay_steps`` and ``jitter_steps`` (``DelayedTeacher``), ``credit_delay`` (the agent's guess of the
+        delay, ``TeacherFeedbackCallback``)
     """
 
     algorithm: str
@@ -125,7 +126,7 @@ def parse_hyperparameters(pairs: list[str], option: str = "--hp") -> dict[str, A
     return values
 
 
-TEACHER_OPTIONS = ("panel", "rationality", "sparse_rate", "delay_steps", "jitter_steps", "credit_delay")
+TEACHER_OPTIONS = ("panel", "rationality", "sparse_rate", "label_every", "delay_steps", "jitter_steps", "credit_delay")
 
 
 def build_teacher(spec: RunSpec, oracle: Any) -> Any:
@@ -136,7 +137,14 @@ def build_teacher(spec: RunSpec, oracle: Any) -> Any:
     :param spec: the run
     :param oracle: the oracle (a ``QValueOracle``)
     """
-    from sb3_policy_shaping.teachers import BoltzmannRationalTeacher, DelayedTeacher, NoisyTeacher, SparseTeacher, TeacherPanel
+    from sb3_policy_shaping.teachers import (
+        BoltzmannRationalTeacher,
+        DelayedTeacher,
+        NoisyTeacher,
+        PeriodicTeacher,
+        SparseTeacher,
+        TeacherPanel,
+    )
 
     options = dict(spec.teacher)
     unknown = sorted(set(options) - set(TEACHER_OPTIONS))
@@ -153,6 +161,8 @@ def build_teacher(spec: RunSpec, oracle: Any) -> Any:
         teacher = NoisyTeacher(oracle, correctness=spec.correctness, seed=spec.seed)
     if "sparse_rate" in options:
         teacher = SparseTeacher(teacher, options["sparse_rate"], seed=spec.seed + 1)
+    if "label_every" in options:
+        teacher = PeriodicTeacher(teacher, options["label_every"])
     if "delay_steps" in options:
         teacher = DelayedTeacher(teacher, options["delay_steps"], options.get("jitter_steps", 0), seed=spec.seed + 2)
     return teacher

@@ -9,6 +9,7 @@ from sb3_policy_shaping.teachers.oracles import (
 from sb3_policy_shaping.teachers.people import (
     BoltzmannRationalTeacher,
     DelayedTeacher,
+    PeriodicTeacher,
     RateLimitedTeacher,
     SparseTeacher,
     TeacherPanel,
@@ -21,6 +22,7 @@ __all__ = [
     "CallableTeacher",
     "DelayedTeacher",
     "NoisyTeacher",
+    "PeriodicTeacher",
     "QValueOracle",
     "RateLimitedTeacher",
     "SparseTeacher",

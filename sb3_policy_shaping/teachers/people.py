@@ -19,6 +19,7 @@ from sb3_policy_shaping.checks import (
     check_non_negative,
     check_non_negative_int,
     check_positive,
+    check_positive_int,
     check_rate,
 )
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher
@@ -82,6 +83,34 @@ class SparseTeacher(TeacherWrapper):
 
     def __repr__(self) -> str:
         return f"SparseTeacher({self.teacher!r}, rate={self.rate}, seed={self.seed})"
+
+
+class PeriodicTeacher(TeacherWrapper):
+    """
+    Labels one step in ``period``: the first step it is asked about, then every ``period``-th (steps 0, period,
+    2 period, ... when it is asked about every step, as ``TeacherFeedbackCallback`` does by default), and abstains
+    (NaN) on the others. With several environments a step labels all of them or none. The reading of the paper's
+    section 3.4 where the oracle gives feedback every 10 steps (``period=10``) rather than on every step.
+
+    :param teacher: the teacher whose labels are kept one step in ``period``
+    :param period: steps from one label to the next (>= 1; 1 keeps every label)
+    :param seed: unused (no randomness), kept for a common signature
+    :param name: the trainer name of its labels (default: the wrapped teacher's)
+    """
+
+    def __init__(self, teacher: Teacher | Any, period: int, seed: int | None = None, name: str | None = None) -> None:
+        super().__init__(teacher, seed, name)
+        self.period = check_positive_int(period, "period")
+        self.steps = 0
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        labels = _labels_of(self.teacher, observations, actions)
+        keep = self.steps % self.period == 0
+        self.steps += 1
+        return labels if keep else np.full_like(labels, np.nan)
+
+    def __repr__(self) -> str:
+        return f"PeriodicTeacher({self.teacher!r}, period={self.period})"
 
 
 class RateLimitedTeacher(TeacherWrapper):
