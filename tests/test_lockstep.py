@@ -13,7 +13,7 @@ from sb3_policy_shaping.common.shaping import (
     shaped_action_probs,
     shaping_beta,
 )
-from sb3_policy_shaping.engine.lockstep import action_logits, check_engine_device, train_in_lockstep
+from sb3_policy_shaping.engine.lockstep import action_logits, check_engine_device, flushing_subnormals, train_in_lockstep
 from sb3_policy_shaping.teachers import NoisyTeacher
 
 ENV = "DiscreteSparseReacher-v0"
@@ -141,6 +141,25 @@ def test_the_device_is_checked_before_training():
     assert named[0]._n_updates > 0 and all(
         th.equal(a, b) for a, b in zip(named[0].q_net.parameters(), default[0].q_net.parameters())
     )
+
+
+@pytest.mark.parametrize("before", [False, True])
+def test_subnormals_are_flushed_while_a_batch_trains_and_the_setting_is_put_back(before):
+    seen = []
+
+    class ProbeTeacher:
+        # (asked about every step of the feedback period, from inside the batch's training)
+        def label(self, observations, actions):
+            seen.append(flushing_subnormals())
+            return np.ones(len(actions), dtype=np.float32)
+
+    th.set_flush_denormal(before)
+    try:
+        assert flushing_subnormals() is before
+        train_in_lockstep([build(PolicyShapingDQN, 0)], 320, [ProbeTeacher()])
+        assert len(seen) == 300 and all(seen) and flushing_subnormals() is before
+    finally:
+        th.set_flush_denormal(False)
 
 
 def test_the_target_network_is_copied_every_target_update_interval_steps():

@@ -210,6 +210,11 @@ def _noisy_flips(teachers: Sequence[Any]) -> tuple[Any, np.ndarray] | None:
     return None
 
 
+def flushing_subnormals() -> bool:
+    """Whether this thread flushes subnormal floats to zero (``th.set_flush_denormal``), which torch cannot tell."""
+    return th.tensor(1e-40, dtype=th.float32).mul(1.0).item() == 0.0
+
+
 def check_engine_device(device: str | th.device) -> th.device:
     """``device`` as a ``th.device`` if the batched networks can run there ("cpu", or "cuda[:N]" with CUDA present)."""
     try:
@@ -246,14 +251,14 @@ def train_in_lockstep(
     :return: each run's cumulative reward at every step and the wall time of the whole batch
     """
     device = check_engine_device(device)
-    # Subnormal floats (the tails of small weights and gradients) slow every product of the batch down by half:
-    # flushed to zero while the batch trains (the processor's setting, put back to the default afterwards)
-    flushing = th.set_flush_denormal(True)
+    # Subnormal floats (the tails of small weights and gradients) slow the batch's products down by half on a CPU:
+    # flushed to zero while the batch trains (the thread's setting, as it was before afterwards)
+    was_flushing = flushing_subnormals()
+    th.set_flush_denormal(True)
     try:
         return _train_in_lockstep(models, steps, teachers, seeds, device)
     finally:
-        if flushing:
-            th.set_flush_denormal(False)
+        th.set_flush_denormal(was_flushing)
 
 
 def _train_in_lockstep(
