@@ -16,10 +16,9 @@ departure from the paper's text turned off in turn, then with all of them off:
   (the package labels every step: 10,000 labels).
 
 Each line gives the mean AUC, its ratio to the Boltzmann DQN's, its ratio to the defaults' and a two-sided Welch
-p-value of the difference from the defaults. The runs go through ``sweep``'s batched engine where it applies (the
-teacher that labels one step in 10 runs through the SB3 classes: the engines' whole runs agree, see the README) and
-are recorded in ``--output`` as each batch ends, so an interrupted benchmark resumes. ``--results`` gets one JSON
-line per run.
+p-value of the difference from the defaults. The runs go through ``sweep``'s batched engine (the engines' whole
+runs agree, see the README) and are recorded in ``--output`` as each batch ends, so an interrupted benchmark
+resumes. ``--results`` gets one JSON line per run.
 """
 
 import argparse

@@ -342,6 +342,8 @@ def test_the_batched_engine_records_runs_as_the_sb3_path_does(tmp_path):
     specs += [RunSpec("dqn", seed, 300) for seed in range(2)]
     specs += [RunSpec("ps_qrdqn", 0, 200, feedback_stop=100), RunSpec("dps", 9, 200, teacher=(("sparse_rate", 0.5),))]
     assert [batchable(spec) for spec in specs] == [True] * 5 + [False, False]
+    periodic = RunSpec("dps", 9, 200, teacher=(("label_every", 10),))
+    assert batchable(periodic) and len(make_batches([periodic, specs[0]], batch_size=8)) == 2
     # Runs that differ by a per-run hyper-parameter share a batch; those of another algorithm or length do not
     batches = make_batches(specs[:5], batch_size=2)
     assert sorted(len(batch) for batch in batches) == [1, 2, 2] and all(len({s.algorithm for s in b}) == 1 for b in batches)

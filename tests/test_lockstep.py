@@ -14,7 +14,7 @@ from sb3_policy_shaping.common.shaping import (
     shaping_beta,
 )
 from sb3_policy_shaping.engine.lockstep import action_logits, check_engine_device, flushing_subnormals, train_in_lockstep
-from sb3_policy_shaping.teachers import NoisyTeacher
+from sb3_policy_shaping.teachers import NoisyTeacher, PeriodicTeacher, SparseTeacher
 
 ENV = "DiscreteSparseReacher-v0"
 SCHEDULE = dict(learning_starts=100, target_update_interval=200, buffer_size=1000)
@@ -52,6 +52,21 @@ def test_the_schedules_are_those_of_learn(cls, reacher_oracle):
     assert any(not th.equal(a, b) for a, b in zip(initial, models[1].q_net.parameters()))
     # The target network is the online network as it was at the last copy (step 600), not as it is now
     assert any(not th.equal(a, b) for a, b in zip(models[1].q_net.parameters(), models[1].q_net_target.parameters()))
+
+
+def test_a_label_every_period_steps_as_learn_asks_for_it(reacher_oracle):
+    models = [build(PolicyShapingDQN, seed) for seed in range(2)]
+    teachers = [PeriodicTeacher(NoisyTeacher(reacher_oracle, 0.8, seed=seed), 10) for seed in range(2)]
+    train_in_lockstep(models, 400, teachers)
+    reference = build(PolicyShapingDQN, 0, teacher=PeriodicTeacher(NoisyTeacher(reacher_oracle, 0.8, seed=0), 10))
+    reference.learn(400)
+    # Steps 0, 10, ..., 290 of the 300 of feedback: 30 labels, as many as learn() stores, and as many trainings
+    assert len(models[0].feedback_buffer) == len(models[1].feedback_buffer) == len(reference.feedback_buffer) == 30
+    assert models[0].policy.feedback_updates.item() == reference.policy.feedback_updates.item()
+    with pytest.raises(ValueError, match="either every teacher is a PeriodicTeacher of one period or none is"):
+        train_in_lockstep([build(PolicyShapingDQN, 0), build(PolicyShapingDQN, 1)], 10, [teachers[0], reacher_oracle])
+    with pytest.raises(ValueError, match=r"a teacher abstained \(NaN\)"):
+        train_in_lockstep([build(PolicyShapingDQN, 0)], 50, [SparseTeacher(reacher_oracle, 0.2, seed=0)])
 
 
 def test_runs_are_reproducible_and_seeds_differ(reacher_oracle):

@@ -196,6 +196,22 @@ def action_logits(
     return boltzmann_logits_np(q_values, temperature)
 
 
+def _label_period(teachers: Sequence[Any]) -> tuple[int, list[Any]]:
+    """
+    The steps from one label to the next and the teachers that label them: ``PeriodicTeacher``s (all of one
+    period) label one step in their period, the steps ``t`` with ``t % period == 0``, as the SB3 path asks them.
+    """
+    from sb3_policy_shaping.teachers import PeriodicTeacher
+
+    periodic = [type(teacher) is PeriodicTeacher for teacher in teachers]
+    if not any(periodic):
+        return 1, list(teachers)
+    periods = {teacher.period for teacher in teachers if type(teacher) is PeriodicTeacher}
+    if not all(periodic) or len(periods) > 1:
+        raise ValueError("teachers: in one batch, either every teacher is a PeriodicTeacher of one period or none is")
+    return periods.pop(), [teacher.teacher for teacher in teachers]
+
+
 def _noisy_flips(teachers: Sequence[Any]) -> tuple[Any, np.ndarray] | None:
     """The oracle all the teachers flip and their correctness, when they are all ``NoisyTeacher``s of one oracle."""
     from sb3_policy_shaping.teachers import NoisyTeacher, QValueOracle
@@ -245,6 +261,8 @@ def train_in_lockstep(
         and feedback buffers written back)
     :param steps: training steps of every run
     :param teachers: one teacher per model (the feedback algorithms), labelling every step until ``feedback_stop``
+        (or one step in ``period`` where every teacher is a ``PeriodicTeacher`` of that period); a teacher must not
+        abstain on a step it is asked about
     :param seeds: one seed per run, of its environment and its random choices (default: each model's ``seed``)
     :param device: where the stacked networks and their training run ("cpu", the default, or "cuda"); the
         environments, buffers and teachers stay on the CPU
@@ -322,9 +340,10 @@ def _train_in_lockstep(
             th.tensor([m.policy.feedback_learning_rate for m in models], dtype=th.float32, device=device),
             th.tensor([2.0 * m.policy.feedback_l2 for m in models], dtype=th.float32, device=device),
         )
-        flips = _noisy_flips(teachers)
+        label_period, labelling_teachers = _label_period(teachers)
+        flips = _noisy_flips(labelling_teachers)
         # (each teacher's flips from its own generator, as its label() draws them)
-        flip_uniforms = _BlockUniforms([teacher.rng for teacher in teachers]) if flips is not None else None
+        flip_uniforms = _BlockUniforms([teacher.rng for teacher in labelling_teachers]) if flips is not None else None
         label_uniforms = streams(2, (first.feedback_batch_size,))
         labelled_obs = np.zeros((n_runs, first.feedback_stop, observation_size), dtype=np.float32)
         labelled_actions = np.zeros((n_runs, first.feedback_stop), dtype=np.int64)
@@ -396,7 +415,7 @@ def _train_in_lockstep(
         cumulative[:, t] = total
         # The teacher labels the step (then the feedback network trains, as the callbacks do after the step)
         if ensemble is not None:
-            if t < first.feedback_stop:
+            if t < first.feedback_stop and t % label_period == 0:
                 if flips is not None:
                     oracle, correctness = flips
                     # (the oracle's Q-values with torch: NumPy's BLAS spreads a product of a few rows over threads,
@@ -408,8 +427,16 @@ def _train_in_lockstep(
                     step_labels = np.where(flip, 1.0 - right, right)
                 else:
                     step_labels = np.array(
-                        [teacher.label(observations[r : r + 1], actions[r : r + 1])[0] for r, teacher in enumerate(teachers)]
+                        [
+                            teacher.label(observations[r : r + 1], actions[r : r + 1])[0]
+                            for r, teacher in enumerate(labelling_teachers)
+                        ]
                     )
+                    if np.isnan(step_labels).any():
+                        raise ValueError(
+                            "teachers: a teacher abstained (NaN) on a step the lockstep engine asked about; it takes a "
+                            "label on every step it asks about (train such teachers' runs with learn(): --engine sb3)"
+                        )
                 labelled_obs[:, n_labels], labelled_actions[:, n_labels], labels[:, n_labels] = (
                     observations,
                     actions,

@@ -67,7 +67,7 @@ def batchable(spec: RunSpec) -> bool:
     return (
         spec.algorithm in BATCHED_ALGORITHMS
         and spec.env_id == "DiscreteSparseReacher-v0"
-        and not spec.teacher
+        and (not spec.teacher or set(dict(spec.teacher)) == {"label_every"})
         and spec.tensorboard_log is None
         and hyperparameters.get("feedback_query", "every_step") == "every_step"
         and "feedback_budget" not in hyperparameters
@@ -81,7 +81,7 @@ def make_batches(specs: Sequence[RunSpec], batch_size: int) -> list[list[RunSpec
     groups: dict[tuple, list[RunSpec]] = {}
     for spec in specs:
         shared = tuple(sorted((k, repr(v)) for k, v in spec.hyperparameters if k not in PER_RUN_HYPERPARAMETERS))
-        groups.setdefault((spec.algorithm, spec.steps, spec.feedback_stop, shared), []).append(spec)
+        groups.setdefault((spec.algorithm, spec.steps, spec.feedback_stop, shared, repr(spec.teacher)), []).append(spec)
     return [group[i : i + batch_size] for group in groups.values() for i in range(0, len(group), batch_size)]
 
 
