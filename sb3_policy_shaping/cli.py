@@ -122,6 +122,8 @@ def command_sweep(args: argparse.Namespace) -> int:
             check_engine_device(args.device)
             if args.engine != "batched":
                 raise ValueError(f"--device {args.device}: only the batched engine runs there, not --engine {args.engine}")
+            if args.backend == "ray":
+                raise ValueError(f"--device {args.device}: the Ray backend's tasks ask for CPUs only; use --backend local")
     except ValueError as error:
         raise SystemExit(f"sweep: {error}") from error
     store = ResultStore(args.output)

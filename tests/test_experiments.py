@@ -1,5 +1,6 @@
 """The experiments of section 3.4 and the statistics of section 4."""
 
+import dataclasses
 import json
 import math
 import os
@@ -343,7 +344,9 @@ def test_the_batched_engine_records_runs_as_the_sb3_path_does(tmp_path):
     specs += [RunSpec("ps_qrdqn", 0, 200, feedback_stop=100), RunSpec("dps", 9, 200, teacher=(("sparse_rate", 0.5),))]
     assert [batchable(spec) for spec in specs] == [True] * 5 + [False, False]
     periodic = RunSpec("dps", 9, 200, teacher=(("label_every", 10),))
-    assert batchable(periodic) and len(make_batches([periodic, specs[0]], batch_size=8)) == 2
+    # (a teacher option of its own: not in the batch of runs that differ from it by nothing else)
+    assert batchable(periodic) and len(make_batches([periodic, RunSpec("dps", 8, 200)], batch_size=8)) == 2
+    assert len(make_batches([periodic, dataclasses.replace(periodic, seed=8)], batch_size=8)) == 1
     # Runs that differ by a per-run hyper-parameter share a batch; those of another algorithm or length do not
     batches = make_batches(specs[:5], batch_size=2)
     assert sorted(len(batch) for batch in batches) == [1, 2, 2] and all(len({s.algorithm for s in b}) == 1 for b in batches)
@@ -375,6 +378,25 @@ def test_the_batched_engine_records_runs_as_the_sb3_path_does(tmp_path):
         run_sweep(specs, store, engine="sb3", device="cuda")
     with pytest.raises(ValueError, match="device must be 'cpu' or 'cuda'"):
         run_sweep(specs, store, engine="batched", device="tpu")
+    with pytest.raises(ValueError, match="Ray backend's tasks ask for CPUs only"):
+        run_sweep(specs, store, engine="batched", backend="ray", device="cuda")
+
+
+def test_a_batch_shares_one_oracle_among_its_noisy_teachers(reacher_oracle):
+    from sb3_policy_shaping.experiments.runs import build_teacher
+    from sb3_policy_shaping.experiments.sweep import share_oracle
+    from sb3_policy_shaping.teachers import NoisyTeacher, PeriodicTeacher
+
+    plain = RunSpec("dps", 0, 200, 0.6)
+    periodic = RunSpec("dps", 1, 200, 0.6, teacher=(("label_every", 10),))
+    teachers = [build_teacher(spec, lambda observations, actions: actions * 0.0) for spec in (plain, periodic)]
+    share_oracle(teachers, reacher_oracle)
+    # The noisy teachers keep their noise (P = 0.6) and get the oracle, inside the periodic wrapper too
+    assert type(teachers[0]) is NoisyTeacher and teachers[0].teacher is reacher_oracle
+    assert type(teachers[1]) is PeriodicTeacher and type(teachers[1].teacher) is NoisyTeacher
+    assert teachers[1].teacher.teacher is reacher_oracle and teachers[1].teacher.correctness == 0.6
+    with pytest.raises(ValueError, match="noisy oracles as teachers"):
+        share_oracle([PeriodicTeacher(reacher_oracle, 10)], reacher_oracle)
 
 
 def test_sweep_command_with_the_batched_engine(tmp_path, capsys):

@@ -63,6 +63,10 @@ def test_a_label_every_period_steps_as_learn_asks_for_it(reacher_oracle):
     # Steps 0, 10, ..., 290 of the 300 of feedback: 30 labels, as many as learn() stores, and as many trainings
     assert len(models[0].feedback_buffer) == len(models[1].feedback_buffer) == len(reference.feedback_buffer) == 30
     assert models[0].policy.feedback_updates.item() == reference.policy.feedback_updates.item()
+    # ... recorded with the steps they are about, after 300 steps asked about
+    np.testing.assert_array_equal(models[0].feedback_buffer.timesteps[:30], reference.feedback_buffer.timesteps[:30])
+    np.testing.assert_array_equal(models[0].feedback_buffer.timesteps[:30], np.arange(0, 300, 10))
+    assert models[0].query_schedule.queries == reference.query_schedule.queries == 300
     with pytest.raises(ValueError, match="either every teacher is a PeriodicTeacher of one period or none is"):
         train_in_lockstep([build(PolicyShapingDQN, 0), build(PolicyShapingDQN, 1)], 10, [teachers[0], reacher_oracle])
     with pytest.raises(ValueError, match=r"a teacher abstained \(NaN\)"):

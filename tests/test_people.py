@@ -61,6 +61,8 @@ def test_periodic_teacher_labels_one_step_in_period(period):
     # Steps 0, period, 2 period, ...: every env of such a step, none of the others; the labels are the teacher's
     assert labelled == list(range(0, 50, period)) and all(np.isnan(labels[i]).all() for i in set(range(50)) - set(labelled))
     assert all(np.array_equal(labels[i], [1.0, 0.0]) for i in labelled) and teacher.name == "ann"
+    # The wrapped teacher is asked about the kept steps only (its random draws and turns are those of its labels)
+    assert teacher.teacher.calls == 2 * len(labelled)
     with pytest.raises(ValueError, match="period must be an integer >= 1"):
         PeriodicTeacher(AlwaysTeacher(), 0)
 

@@ -233,6 +233,8 @@ def flushing_subnormals() -> bool:
 
 def check_engine_device(device: str | th.device) -> th.device:
     """``device`` as a ``th.device`` if the batched networks can run there ("cpu", or "cuda[:N]" with CUDA present)."""
+    if not isinstance(device, (str, th.device)):
+        raise ValueError(f"device must be 'cpu' or 'cuda' (or 'cuda:N'), got {device!r}")
     try:
         device = th.device(device)
     except (RuntimeError, TypeError) as error:
@@ -270,7 +272,8 @@ def train_in_lockstep(
     """
     device = check_engine_device(device)
     # Subnormal floats (the tails of small weights and gradients) slow the batch's products down by half on a CPU:
-    # flushed to zero while the batch trains (the thread's setting, as it was before afterwards)
+    # flushed to zero while the batch trains (the calling thread's setting, as it was before afterwards; torch's
+    # other threads, if it uses several, keep theirs)
     was_flushing = flushing_subnormals()
     th.set_flush_denormal(True)
     try:
@@ -342,13 +345,14 @@ def _train_in_lockstep(
         )
         label_period, labelling_teachers = _label_period(teachers)
         flips = _noisy_flips(labelling_teachers)
-        # (each teacher's flips from its own generator, as its label() draws them)
+        # (each teacher's flips from its own generator, drawn 1,024 steps at a time: on the labelled steps only)
         flip_uniforms = _BlockUniforms([teacher.rng for teacher in labelling_teachers]) if flips is not None else None
         label_uniforms = streams(2, (first.feedback_batch_size,))
         labelled_obs = np.zeros((n_runs, first.feedback_stop, observation_size), dtype=np.float32)
         labelled_actions = np.zeros((n_runs, first.feedback_stop), dtype=np.int64)
         labels = np.zeros((n_runs, first.feedback_stop), dtype=np.float32)
         n_labels = 0
+        label_steps: list[int] = []
         label_sums = np.zeros((n_runs, observation_size))
         label_square_sums = np.zeros((n_runs, observation_size))
         if kind == "dps":
@@ -444,6 +448,7 @@ def _train_in_lockstep(
                 )
                 label_sums += observations
                 label_square_sums += observations.astype(np.float64) ** 2
+                label_steps.append(t)
                 n_labels += 1
             # (FeedbackTrainingCallback: from step 0, once the step is counted)
             if t + 1 >= next_training:
@@ -487,8 +492,12 @@ def _train_in_lockstep(
                 model.policy.feedback_net.observation_normalizer.mean.copy_(ensemble.mean[run, 0])
                 model.policy.feedback_net.observation_normalizer.std.copy_(ensemble.std[run, 0])
             model.policy.feedback_updates.fill_(float(feedback_updates))
-            model.query_schedule.queries = n_labels
+            # (asked about every step of the feedback period, as learn() asks a teacher, periodic or not)
+            model.query_schedule.queries = min(steps, first.feedback_stop)
             model.feedback_buffer.add(
-                labelled_obs[run, :n_labels], labelled_actions[run, :n_labels], labels[run, :n_labels], np.arange(n_labels)
+                labelled_obs[run, :n_labels],
+                labelled_actions[run, :n_labels],
+                labels[run, :n_labels],
+                np.array(label_steps, dtype=np.int64),
             )
     return LockstepResult(cumulative, wall_time)

@@ -41,6 +41,12 @@ class StackedMLP(nn.Module):
         # (the layers as a plain list: indexing a ParameterList costs more than the product of a few rows)
         self._layers = list(zip(self.weights, self.biases))
 
+    def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        # (.to() and the like may put new Parameter objects in the lists: the plain list follows them)
+        module = super()._apply(*args, **kwargs)
+        self._layers = list(zip(self.weights, self.biases))
+        return module
+
     def forward(self, x: th.Tensor) -> th.Tensor:
         *hidden, (last_weight, last_bias) = self._layers
         for weight, bias in hidden:

@@ -6,6 +6,7 @@ as it ends; the others run one by one through the SB3 classes.
 """
 
 import functools
+import multiprocessing
 import os
 import time
 import traceback
@@ -85,6 +86,20 @@ def make_batches(specs: Sequence[RunSpec], batch_size: int) -> list[list[RunSpec
     return [group[i : i + batch_size] for group in groups.values() for i in range(0, len(group), batch_size)]
 
 
+def share_oracle(teachers: Sequence[Any], oracle: Any) -> None:
+    """
+    Give every run's noisy teacher (a ``NoisyTeacher``, or the one a ``PeriodicTeacher`` wraps) the same oracle, so
+    that the batched engine takes the oracle's labels of the whole batch in one product.
+    """
+    from sb3_policy_shaping.teachers import NoisyTeacher, PeriodicTeacher
+
+    for teacher in teachers:
+        noisy = teacher.teacher if type(teacher) is PeriodicTeacher else teacher
+        if type(noisy) is not NoisyTeacher:
+            raise ValueError(f"teachers: the batched engine's runs have noisy oracles as teachers, got {teacher!r}")
+        noisy.teacher = oracle
+
+
 def execute_batch(specs: Sequence[RunSpec], device: str = "cpu") -> list[dict[str, Any]]:
     """
     Train runs together with the batched engine and return their records (as ``execute_run``'s, with the engine,
@@ -118,9 +133,7 @@ def execute_batch(specs: Sequence[RunSpec], device: str = "cpu") -> list[dict[st
         models = [model for model, _, _ in built]
         teachers = [teacher for _, teacher, _ in built]
         if teachers[0] is not None:
-            oracle = load_reacher_oracle()
-            for teacher in teachers:
-                teacher.teacher = oracle  # one oracle for the batch: its labels in one product
+            share_oracle(teachers, load_reacher_oracle())
         result = train_in_lockstep(models, specs[0].steps, None if teachers[0] is None else teachers, device=device)
     except Exception as error:  # recorded, and the sweep goes on
         for record in records:
@@ -192,6 +205,10 @@ def run_sweep(
 
         if engine != "batched":
             raise ValueError(f"device: only the batched engine runs on {device!r} (engine={engine!r} trains on the CPU)")
+        if backend == "ray":
+            raise ValueError(
+                f"device: the Ray backend's tasks ask for CPUs only, so they cannot run on {device!r}; use --backend local"
+            )
         check_engine_device(device)
         batch_function = functools.partial(batch_function, device=device)
     workers = workers or os.cpu_count() or 1
@@ -211,7 +228,8 @@ def run_sweep(
     jobs += [(functools.partial(_as_records, run_function), spec) for spec in todo_one_by_one]
     bar = _progress_bar(len(todo), progress)
     try:
-        results = _run_local(jobs, workers) if backend == "local" else _run_ray(jobs, address)
+        # (CUDA, once initialised by the device check, does not survive a fork: such workers are spawned)
+        results = _run_local(jobs, workers, spawn=device != "cpu") if backend == "local" else _run_ray(jobs, address)
         for record in (record for records in results for record in records):
             store.write(record)
             counts[record["status"]] += 1
@@ -232,12 +250,13 @@ def _progress_bar(total: int, enabled: bool) -> Any:
     return tqdm(total=total, unit="run", desc="runs", smoothing=0.1)
 
 
-def _run_local(jobs: list[tuple[Callable[..., list[dict]], Any]], workers: int) -> Iterable[list[dict]]:
+def _run_local(jobs: list[tuple[Callable[..., list[dict]], Any]], workers: int, spawn: bool = False) -> Iterable[list[dict]]:
     if workers == 1:
         yield from (function(argument) for function, argument in jobs)
         return
     algorithm_registry()  # import every algorithm before the workers fork
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    context = multiprocessing.get_context("spawn") if spawn else None
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         futures = [pool.submit(function, argument) for function, argument in jobs]
         try:
             for future in as_completed(futures):

@@ -104,10 +104,12 @@ class PeriodicTeacher(TeacherWrapper):
         self.steps = 0
 
     def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
-        labels = _labels_of(self.teacher, observations, actions)
         keep = self.steps % self.period == 0
         self.steps += 1
-        return labels if keep else np.full_like(labels, np.nan)
+        # (the wrapped teacher is asked about the kept steps only: its draws and turns are those of its labels)
+        if keep:
+            return _labels_of(self.teacher, observations, actions)
+        return np.full(len(np.asarray(actions).reshape(-1)), np.nan, dtype=np.float32)
 
     def __repr__(self) -> str:
         return f"PeriodicTeacher({self.teacher!r}, period={self.period})"
