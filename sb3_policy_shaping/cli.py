@@ -112,18 +112,11 @@ def protocol_from_args(args: argparse.Namespace) -> Protocol:
 def command_sweep(args: argparse.Namespace) -> int:
     from sb3_policy_shaping.experiments.report import write_report
     from sb3_policy_shaping.experiments.store import ResultStore
-    from sb3_policy_shaping.experiments.sweep import run_sweep
+    from sb3_policy_shaping.experiments.sweep import check_sweep_device, run_sweep
 
     try:
         protocol = protocol_from_args(args)
-        if args.device != "cpu":  # (before anything is written)
-            from sb3_policy_shaping.engine import check_engine_device
-
-            check_engine_device(args.device)
-            if args.engine != "batched":
-                raise ValueError(f"--device {args.device}: only the batched engine runs there, not --engine {args.engine}")
-            if args.backend == "ray":
-                raise ValueError(f"--device {args.device}: the Ray backend's tasks ask for CPUs only; use --backend local")
+        check_sweep_device(args.device, args.engine, args.backend)  # (before anything is written)
     except ValueError as error:
         raise SystemExit(f"sweep: {error}") from error
     store = ResultStore(args.output)

@@ -352,7 +352,6 @@ def _train_in_lockstep(
         labelled_actions = np.zeros((n_runs, first.feedback_stop), dtype=np.int64)
         labels = np.zeros((n_runs, first.feedback_stop), dtype=np.float32)
         n_labels = 0
-        label_steps: list[int] = []
         label_sums = np.zeros((n_runs, observation_size))
         label_square_sums = np.zeros((n_runs, observation_size))
         if kind == "dps":
@@ -448,7 +447,6 @@ def _train_in_lockstep(
                 )
                 label_sums += observations
                 label_square_sums += observations.astype(np.float64) ** 2
-                label_steps.append(t)
                 n_labels += 1
             # (FeedbackTrainingCallback: from step 0, once the step is counted)
             if t + 1 >= next_training:
@@ -492,12 +490,11 @@ def _train_in_lockstep(
                 model.policy.feedback_net.observation_normalizer.mean.copy_(ensemble.mean[run, 0])
                 model.policy.feedback_net.observation_normalizer.std.copy_(ensemble.std[run, 0])
             model.policy.feedback_updates.fill_(float(feedback_updates))
-            # (asked about every step of the feedback period, as learn() asks a teacher, periodic or not)
+            # (asked about every step of the feedback period, as learn() asks a teacher, periodic or not; labelled
+            # on its steps t % label_period == 0)
             model.query_schedule.queries = min(steps, first.feedback_stop)
+            label_steps = np.arange(0, model.query_schedule.queries, label_period)
             model.feedback_buffer.add(
-                labelled_obs[run, :n_labels],
-                labelled_actions[run, :n_labels],
-                labels[run, :n_labels],
-                np.array(label_steps, dtype=np.int64),
+                labelled_obs[run, :n_labels], labelled_actions[run, :n_labels], labels[run, :n_labels], label_steps
             )
     return LockstepResult(cumulative, wall_time)

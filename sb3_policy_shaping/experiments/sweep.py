@@ -166,6 +166,19 @@ def _as_records(run_function: Callable[[RunSpec], dict[str, Any]], spec: RunSpec
     return [run_function(spec)]
 
 
+def check_sweep_device(device: str, engine: str, backend: str) -> None:
+    """A ``ValueError`` unless a sweep with this engine and backend can run its networks on ``device``."""
+    if device == "cpu":
+        return
+    from sb3_policy_shaping.engine import check_engine_device
+
+    if engine != "batched":
+        raise ValueError(f"device: only the batched engine runs there ({device!r}), not engine={engine!r} (the CPU)")
+    if backend == "ray":
+        raise ValueError(f"device: the Ray backend's tasks ask for CPUs only, so they cannot run on {device!r}; use local")
+    check_engine_device(device)
+
+
 def run_sweep(
     specs: Iterable[RunSpec],
     store: ResultStore,
@@ -201,15 +214,7 @@ def run_sweep(
     check_choice(engine, "engine", ENGINES)
     check_positive_int(batch_size, "batch_size")
     if device != "cpu":
-        from sb3_policy_shaping.engine import check_engine_device
-
-        if engine != "batched":
-            raise ValueError(f"device: only the batched engine runs on {device!r} (engine={engine!r} trains on the CPU)")
-        if backend == "ray":
-            raise ValueError(
-                f"device: the Ray backend's tasks ask for CPUs only, so they cannot run on {device!r}; use --backend local"
-            )
-        check_engine_device(device)
+        check_sweep_device(device, engine, backend)
         batch_function = functools.partial(batch_function, device=device)
     workers = workers or os.cpu_count() or 1
     if workers < 1:
