@@ -169,9 +169,9 @@ class StackedAdam:
         self.exp_avg = [th.zeros_like(p) for p in self.parameters]
         self.exp_avg_sq = [th.zeros_like(p) for p in self.parameters]
         # (each run's learning rate and weight decay, shaped to broadcast over each parameter)
-        self._shapes = [(-1, *([1] * (p.dim() - 1))) for p in self.parameters]
-        self._lrs = [lr.view(shape) for shape in self._shapes]
-        self._decays = None if weight_decay is None else [weight_decay.view(shape) for shape in self._shapes]
+        shapes = [(-1, *([1] * (p.dim() - 1))) for p in self.parameters]
+        self._lrs = [lr.view(shape) for shape in shapes]
+        self._decays = None if weight_decay is None else [weight_decay.view(shape) for shape in shapes]
 
     def zero_grad(self) -> None:
         for p in self.parameters:
@@ -188,7 +188,7 @@ class StackedAdam:
         bias_correction1 = 1.0 - beta1**self.steps
         bias_correction2_sqrt = math.sqrt(1.0 - beta2**self.steps)
         parameters = [self.parameters[i] for i in held]
-        grads = [self.parameters[i].grad for i in held]
+        grads = [p.grad for p in parameters]
         exp_avgs = [self.exp_avg[i] for i in held]
         exp_avg_sqs = [self.exp_avg_sq[i] for i in held]
         if self._decays is not None:
