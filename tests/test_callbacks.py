@@ -171,3 +171,19 @@ def test_feedback_net_trains_in_training_mode_and_acts_in_evaluation_mode():
     model.train_feedback(2)
     assert seen == [True, True]
     assert not any(module.training for module in model.policy.feedback_net.modules())
+
+
+@pytest.mark.parametrize("cls", [PolicyShapingDQN, TamerDQN])
+def test_a_plain_function_is_a_callback_as_in_sb3(cls):
+    # SB3 takes a function (locals, globals) -> bool as callback; the teacher's callbacks join it
+    calls = []
+
+    def stop_after_30_steps(locals_, globals_):
+        calls.append(locals_["self"].num_timesteps)
+        return len(calls) < 30
+
+    teacher = RecordingTeacher()
+    model = cls("MlpPolicy", "DiscreteSparseReacher-v0", teacher=teacher, learning_starts=10, seed=0)
+    model.learn(100, callback=stop_after_30_steps)
+    assert calls == list(range(1, 31)) and model.num_timesteps == 30
+    assert len(teacher.calls) == 30

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
@@ -186,6 +186,8 @@ class FeedbackMixin:
                 f"{type(self).__name__}: no teacher and no TeacherFeedbackCallback, so no feedback: "
                 "it learns as a Boltzmann-exploring agent (the feedback factor stays uniform)"
             )
+        # (a plain function, which SB3 wraps itself when it comes alone, must be wrapped to join a list)
+        callbacks = [item if isinstance(item, BaseCallback) else ConvertCallback(item) for item in callbacks]
         return super()._init_callback([*callbacks, *extra], progress_bar)  # type: ignore[misc]
 
     def current_observations(self) -> np.ndarray | dict[str, np.ndarray]:
