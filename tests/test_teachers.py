@@ -131,3 +131,13 @@ def test_bundled_oracle_labels(reacher_oracle):
     # The greedy action is always labelled optimal; not every action is
     assert labels[reacher_oracle.q_values(batch[:1]).argmax()] == 1.0
     assert 1 <= labels.sum() <= 5
+
+
+def test_train_oracle_refuses_a_negative_distance_weight(tmp_path):
+    from sb3_policy_shaping.teachers.train_oracle import main, train_oracle
+
+    with pytest.raises(ValueError, match="distance_weight must be >= 0"):
+        train_oracle(steps=10, output=tmp_path, distance_weight=-1.0)
+    with pytest.raises(SystemExit):
+        main(["--distance-weight", "-0.5", "--output", str(tmp_path)])
+    assert not any(tmp_path.iterdir())

@@ -2,9 +2,11 @@
 Train the oracle that ships with the package: a DQN on ``DiscreteSparseReacher-v0`` with a dense reward.
 
     python -m sb3_policy_shaping.teachers.train_oracle [--steps 200000] [--seed 0] [--output DIR]
+        [--distance-weight 5] [--name reacher_oracle]
 
-The DQN learns from ``sparse_weight * sparse reward - distance_weight * distance`` (the sparse reward alone is
-too rare for a DQN to learn from quickly). Every ``--eval-freq`` steps its greedy policy is evaluated on
+The DQN learns from ``sparse reward - distance_weight * distance`` (the sparse reward alone is too rare for a DQN
+to learn from quickly; ``--distance-weight 0`` trains on it all the same, for the ablation of the dense-reward
+oracle: ``benchmarks/ablation.py``). Every ``--eval-freq`` steps its greedy policy is evaluated on
 ``--eval-episodes`` episodes (seeds 10000 and up) and the best checkpoint is kept. The kept model is then measured
 on 100 fresh episodes (seeds 0 to 99) on the sparse task, and the model and its card (seed, steps, settings and
 figures) are written to ``--output`` (by default the package's ``teachers/data`` folder).
@@ -130,15 +132,28 @@ def train_oracle(
     eval_episodes: int = 50,
     output: pathlib.Path = ORACLE_DIR,
     verbose: int = 1,
+    distance_weight: float = 5.0,
+    name: str = "reacher_oracle",
 ) -> dict[str, Any]:
     """
-    Train the oracle and write ``reacher_oracle.zip`` and ``reacher_oracle.json`` into ``output``.
+    Train the oracle and write ``<name>.zip`` and ``<name>.json`` (its card) into ``output``.
 
+    :param steps: training steps
+    :param seed: random seed
+    :param eval_freq: steps between evaluations of the greedy policy (the best checkpoint is kept)
+    :param eval_episodes: episodes per evaluation
+    :param output: the folder to write into
+    :param verbose: 1: print the evaluations
+    :param distance_weight: weight (>= 0) of the fingertip-target distance in the training reward (0: the sparse
+        reward alone)
+    :param name: the file name of the model and its card, without extension
     :return: the card written beside the model
     """
+    if not distance_weight >= 0:
+        raise ValueError(f"distance_weight must be >= 0, got {distance_weight}")
     register_envs()
     th.set_num_threads(1)
-    env = DenseReacherReward(gym.make(SPARSE_REACHER_ID))
+    env = DenseReacherReward(gym.make(SPARSE_REACHER_ID), distance_weight=distance_weight)
     model = DQN("MlpPolicy", env, seed=seed, verbose=0, **ORACLE_DQN_SETTINGS)
     keep_best = KeepBestCallback(eval_freq, eval_episodes, verbose)
     model.learn(steps, callback=keep_best)
@@ -151,7 +166,7 @@ def train_oracle(
         "seed": seed,
         "steps": steps,
         "kept_checkpoint_step": keep_best.best_step,
-        "training_reward": "sparse - 5 * distance",
+        "training_reward": f"sparse - {distance_weight:g} * distance" if distance_weight else "sparse",
         "dqn_settings": ORACLE_DQN_SETTINGS,
         "evaluation": figures,
         "versions": {
@@ -160,11 +175,14 @@ def train_oracle(
             "torch": th.__version__,
             "gymnasium": gym.__version__,
         },
-        "command": f"python -m sb3_policy_shaping.teachers.train_oracle --steps {steps} --seed {seed}",
+        "command": f"python -m sb3_policy_shaping.teachers.train_oracle --steps {steps} --seed {seed}"
+        + ("" if distance_weight == 5.0 else f" --distance-weight {distance_weight:g}")
+        + ("" if name == "reacher_oracle" else f" --name {name}")
+        + f" --eval-freq {eval_freq} --eval-episodes {eval_episodes}",
     }
     output.mkdir(parents=True, exist_ok=True)
-    model.save(output / "reacher_oracle.zip")
-    (output / "reacher_oracle.json").write_text(json.dumps(card, indent=2) + "\n")
+    model.save(output / f"{name}.zip")
+    (output / f"{name}.json").write_text(json.dumps(card, indent=2) + "\n")
     if verbose:
         print(json.dumps(card["evaluation"], indent=2))
     return card
@@ -179,11 +197,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-freq", type=int, default=25_000, help="steps between evaluations (default: 25000)")
     parser.add_argument("--eval-episodes", type=int, default=50, help="episodes per evaluation (default: 50)")
     parser.add_argument("--output", type=pathlib.Path, default=ORACLE_DIR, help=f"output folder (default: {ORACLE_DIR})")
+    parser.add_argument(
+        "--distance-weight", type=float, default=5.0, help="weight of the distance in the reward (0: sparse; default 5)"
+    )
+    parser.add_argument("--name", default="reacher_oracle", help="name of the files (default: reacher_oracle)")
     args = parser.parse_args(argv)
     for name in ("steps", "eval_freq", "eval_episodes"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
-    train_oracle(args.steps, args.seed, args.eval_freq, args.eval_episodes, args.output)
+    if not args.distance_weight >= 0:
+        parser.error(f"--distance-weight must be >= 0, got {args.distance_weight}")
+    settings = dict(distance_weight=args.distance_weight, name=args.name)
+    train_oracle(args.steps, args.seed, args.eval_freq, args.eval_episodes, args.output, **settings)
     return 0
 
 
