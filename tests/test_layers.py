@@ -14,7 +14,7 @@ NAME = "sb3_policy_shaping"
 
 #: Each layer may import only from its own layer and those before it
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("foundation", ("paper", "checks", "numpy_twin", "version", "rendering", "token_bucket")),
+    ("foundation", ("paper", "checks", "numpy_twin", "version", "rendering", "token_bucket", "subnormals")),
     ("envs", ("envs",)),
     ("teachers", ("teachers",)),
     ("common", ("common",)),

@@ -13,7 +13,8 @@ from sb3_policy_shaping.common.shaping import (
     shaped_action_probs,
     shaping_beta,
 )
-from sb3_policy_shaping.engine.lockstep import action_logits, check_engine_device, flushing_subnormals, train_in_lockstep
+from sb3_policy_shaping.engine.lockstep import action_logits, check_engine_device, train_in_lockstep
+from sb3_policy_shaping.subnormals import flushing_subnormals
 from sb3_policy_shaping.teachers import NoisyTeacher, PeriodicTeacher, SparseTeacher
 
 ENV = "DiscreteSparseReacher-v0"

@@ -17,6 +17,7 @@ from sb3_policy_shaping.checks import check_positive
 from sb3_policy_shaping.common.files import atomic_write
 from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, check_policy_partners
 from sb3_policy_shaping.common.shaping import boltzmann_temperature
+from sb3_policy_shaping.subnormals import subnormals_flushed
 
 SelfBoltzmann = TypeVar("SelfBoltzmann", bound="BoltzmannExplorationMixin")
 
@@ -227,5 +228,17 @@ class BoltzmannExplorationMixin:
         :param deterministic: whether to take the most probable action
         :return: the action and the state (``None``)
         """
-        # No epsilon-greedy here: the policy itself samples
-        return self.policy.predict(observation, state, episode_start, deterministic)  # type: ignore[attr-defined]
+        # No epsilon-greedy here: the policy itself samples (see subnormals for the flushing)
+        with subnormals_flushed():
+            return self.policy.predict(observation, state, episode_start, deterministic)  # type: ignore[attr-defined]
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """
+        Train the Q-network as the parent algorithm does, with subnormal floats flushed to zero meanwhile (the
+        thread's setting is put back afterwards): the subnormal moments of dead units would slow the products down.
+
+        :param gradient_steps: number of gradient steps
+        :param batch_size: minibatch size
+        """
+        with subnormals_flushed():
+            super().train(gradient_steps, batch_size)  # type: ignore[misc]

@@ -31,6 +31,7 @@ from sb3_policy_shaping.common.policies import (
 )
 from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.shaping import consistency_loss, ensemble_mean, head_probabilities, shaping_beta
+from sb3_policy_shaping.subnormals import subnormals_flushed
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
 
 #: The version of the feedback settings of saved models (1: before ``feedback_bootstrap``, the queries and
@@ -223,24 +224,26 @@ class FeedbackMixin:
         batch_size = self.feedback_batch_size if batch_size is None else batch_size
         policy = self.policy  # type: ignore[attr-defined]
         self._update_observation_statistics()
-        self._before_feedback_training()
         optimizer = policy.feedback_optimizer
-        # (the cheap switch of modes: nn.Module.train costs more than a gradient step's forward pass here)
-        set_training_flags(policy.feedback_net, True)
         losses = []
         scalars: dict[str, float] = {}
-        for step in range(gradient_steps):
-            samples = self.feedback_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[attr-defined]
-            # The diagnostics to log cost as much as a gradient step: only on the last one
-            loss, scalars = self._feedback_loss(samples, with_scalars=step == gradient_steps - 1)
+        # (subnormal weights of dead units would slow every product down several times: see subnormals)
+        with subnormals_flushed():
+            self._before_feedback_training()
+            # (the cheap switch of modes: nn.Module.train costs more than a gradient step's forward pass here)
+            set_training_flags(policy.feedback_net, True)
+            for step in range(gradient_steps):
+                samples = self.feedback_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[attr-defined]
+                # The diagnostics to log cost as much as a gradient step: only on the last one
+                loss, scalars = self._feedback_loss(samples, with_scalars=step == gradient_steps - 1)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                losses.append(loss.item())
+            # Drop the gradients so that nothing else sees them: DQN.train clips the gradient norm over all the
+            # policy's parameters, and must find only the Q-network's
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            losses.append(loss.item())
-        # Drop the gradients so that nothing else sees them: DQN.train clips the gradient norm over all the policy's
-        # parameters, and must find only the Q-network's
-        optimizer.zero_grad(set_to_none=True)
-        set_training_flags(policy.feedback_net, False)
+            set_training_flags(policy.feedback_net, False)
         policy.feedback_updates += gradient_steps
         mean_loss = float(np.mean(losses))
         # Before the first learn() (e.g. pre-training on a loaded feedback buffer) there is no logger yet

@@ -34,6 +34,7 @@ from sb3_policy_shaping.common.shaping import (
 from sb3_policy_shaping.engine.stacked import StackedAdam, StackedEnsemble, StackedMLP, clip_grad_norm_per_run
 from sb3_policy_shaping.engine.steps import double_dqn_losses, feedback_losses
 from sb3_policy_shaping.envs.batched_reacher import BatchedSparseReacher
+from sb3_policy_shaping.subnormals import subnormals_flushed
 
 #: The settings every run of a batch must share (the schedule of the lockstep), by attribute of the models
 SHARED_SETTINGS = (
@@ -226,11 +227,6 @@ def _noisy_flips(teachers: Sequence[Any]) -> tuple[Any, np.ndarray] | None:
     return None
 
 
-def flushing_subnormals() -> bool:
-    """Whether this thread flushes subnormal floats to zero (``th.set_flush_denormal``), which torch cannot tell."""
-    return th.tensor(1e-40, dtype=th.float32).mul(1.0).item() == 0.0
-
-
 def check_engine_device(device: str | th.device) -> th.device:
     """``device`` as a ``th.device`` if the batched networks can run there ("cpu", or "cuda[:N]" with CUDA present)."""
     if not isinstance(device, (str, th.device)):
@@ -274,12 +270,8 @@ def train_in_lockstep(
     # Subnormal floats (the tails of small weights and gradients) slow the batch's products down by half on a CPU:
     # flushed to zero while the batch trains (the calling thread's setting, as it was before afterwards; torch's
     # other threads, if it uses several, keep theirs)
-    was_flushing = flushing_subnormals()
-    th.set_flush_denormal(True)
-    try:
+    with subnormals_flushed():
         return _train_in_lockstep(models, steps, teachers, seeds, device)
-    finally:
-        th.set_flush_denormal(was_flushing)
 
 
 def _train_in_lockstep(
