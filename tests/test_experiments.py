@@ -382,6 +382,30 @@ def test_the_batched_engine_records_runs_as_the_sb3_path_does(tmp_path):
         run_sweep(specs, store, engine="batched", backend="ray", device="cuda")
 
 
+def test_a_run_can_have_another_saved_dqn_as_its_oracle(tmp_path):
+    from stable_baselines3 import DQN
+
+    from sb3_policy_shaping.experiments.runs import load_oracle, make_model
+    from sb3_policy_shaping.experiments.sweep import batchable, execute_batch
+
+    DQN("MlpPolicy", "DiscreteSparseReacher-v0", seed=0, policy_kwargs=dict(net_arch=[8])).save(tmp_path / "small")
+    spec = RunSpec("dps", 0, 200, 0.75, feedback_stop=100, teacher=(("oracle", str(tmp_path / "small.zip")),))
+    assert load_oracle(spec).model.policy.net_arch == [8] and load_oracle(RunSpec("dps", 0)).model.policy.net_arch == [
+        256,
+        256,
+    ]
+    _, teacher, _ = make_model(spec)
+    assert teacher.teacher.model.policy.net_arch == [8] and teacher.correctness == 0.75
+    assert batchable(spec) and batchable(dataclasses.replace(spec, teacher=(*spec.teacher, ("label_every", 10))))
+    for record in (execute_run(spec), execute_batch([spec, dataclasses.replace(spec, seed=1)])[0]):
+        assert record["status"] == "ok", record.get("error")
+        assert record["feedback"]["labels"] == 100
+    # A path with no saved DQN: the run's error says so (the batch's too)
+    missing = dataclasses.replace(spec, teacher=(("oracle", str(tmp_path / "none.zip")),))
+    for record in (execute_run(missing), execute_batch([missing])[0]):
+        assert record["status"] == "error" and "path: no saved DQN at" in record["error"]
+
+
 def test_a_batch_shares_one_oracle_among_its_noisy_teachers(reacher_oracle):
     from sb3_policy_shaping.experiments.runs import build_teacher
     from sb3_policy_shaping.experiments.sweep import share_oracle

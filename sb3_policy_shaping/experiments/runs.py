@@ -32,7 +32,8 @@ class RunSpec:
         turns), ``rationality`` (a ``BoltzmannRationalTeacher`` instead of the flips), ``sparse_rate``
         (``SparseTeacher``), ``label_every`` (``PeriodicTeacher``: one label every so many steps),
         ``delay_steps`` and ``jitter_steps`` (``DelayedTeacher``), ``credit_delay`` (the agent's guess of the
-        delay, ``TeacherFeedbackCallback``)
+        delay, ``TeacherFeedbackCallback``), ``oracle`` (the path of a saved SB3 ``DQN`` to use as the oracle
+        instead of the bundled one, see ``load_reacher_oracle``)
     """
 
     algorithm: str
@@ -126,7 +127,23 @@ def parse_hyperparameters(pairs: list[str], option: str = "--hp") -> dict[str, A
     return values
 
 
-TEACHER_OPTIONS = ("panel", "rationality", "sparse_rate", "label_every", "delay_steps", "jitter_steps", "credit_delay")
+TEACHER_OPTIONS = (
+    "panel",
+    "rationality",
+    "sparse_rate",
+    "label_every",
+    "delay_steps",
+    "jitter_steps",
+    "credit_delay",
+    "oracle",
+)
+
+
+def load_oracle(spec: RunSpec) -> Any:
+    """The oracle of a run's teacher: the bundled one, or the saved DQN of its ``oracle`` teacher option."""
+    from sb3_policy_shaping.teachers import load_reacher_oracle
+
+    return load_reacher_oracle(path=dict(spec.teacher).get("oracle"))
 
 
 def build_teacher(spec: RunSpec, oracle: Any) -> Any:
@@ -199,7 +216,6 @@ def make_model(spec: RunSpec, **overrides: Any) -> tuple[Any, Any, list[Any]]:
     :param overrides: keyword arguments of the algorithm that take precedence over the run's hyper-parameters
     """
     from sb3_policy_shaping.common.callbacks import TeacherFeedbackCallback
-    from sb3_policy_shaping.teachers import load_reacher_oracle
 
     _, algorithm, uses_feedback = algorithm_registry()[spec.algorithm]
     kwargs: dict[str, Any] = copy.deepcopy(dict(spec.hyperparameters))  # an algorithm may change what it is given
@@ -207,7 +223,7 @@ def make_model(spec: RunSpec, **overrides: Any) -> tuple[Any, Any, list[Any]]:
     callbacks: list[Any] = []
     teacher = None
     if uses_feedback:
-        teacher = build_teacher(spec, load_reacher_oracle())
+        teacher = build_teacher(spec, load_oracle(spec))
         credit_delay = dict(spec.teacher).get("credit_delay")
         if credit_delay is None:
             kwargs["teacher"] = teacher

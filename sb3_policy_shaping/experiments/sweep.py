@@ -15,7 +15,14 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 from sb3_policy_shaping.checks import check_choice, check_positive_int
-from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry, feedback_summary, make_model, train_run
+from sb3_policy_shaping.experiments.runs import (
+    RunSpec,
+    algorithm_registry,
+    feedback_summary,
+    load_oracle,
+    make_model,
+    train_run,
+)
 from sb3_policy_shaping.experiments.store import ResultStore, subsample_curve, versions
 
 
@@ -68,7 +75,7 @@ def batchable(spec: RunSpec) -> bool:
     return (
         spec.algorithm in BATCHED_ALGORITHMS
         and spec.env_id == "DiscreteSparseReacher-v0"
-        and (not spec.teacher or set(dict(spec.teacher)) == {"label_every"})
+        and set(dict(spec.teacher)) <= {"label_every", "oracle"}
         and spec.tensorboard_log is None
         and hyperparameters.get("feedback_query", "every_step") == "every_step"
         and "feedback_budget" not in hyperparameters
@@ -112,7 +119,6 @@ def execute_batch(specs: Sequence[RunSpec], device: str = "cpu") -> list[dict[st
 
     from sb3_policy_shaping.common.monitoring import area_under_curve
     from sb3_policy_shaping.engine import train_in_lockstep
-    from sb3_policy_shaping.teachers import load_reacher_oracle
 
     th.set_num_threads(1)
     start = time.perf_counter()
@@ -133,7 +139,7 @@ def execute_batch(specs: Sequence[RunSpec], device: str = "cpu") -> list[dict[st
         models = [model for model, _, _ in built]
         teachers = [teacher for _, teacher, _ in built]
         if teachers[0] is not None:
-            share_oracle(teachers, load_reacher_oracle())
+            share_oracle(teachers, load_oracle(specs[0]))  # (a batch's runs have the same teacher options)
         result = train_in_lockstep(models, specs[0].steps, None if teachers[0] is None else teachers, device=device)
     except Exception as error:  # recorded, and the sweep goes on
         for record in records:

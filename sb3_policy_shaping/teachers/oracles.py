@@ -127,16 +127,24 @@ def reacher_oracle_card() -> dict[str, Any]:
     return json.loads(REACHER_ORACLE_CARD.read_text())
 
 
-def load_reacher_oracle(tolerance: float = paper.ORACLE_TOLERANCE, device: th.device | str = "cpu") -> QValueOracle:
+def load_reacher_oracle(
+    tolerance: float = paper.ORACLE_TOLERANCE, device: th.device | str = "cpu", path: str | pathlib.Path | None = None
+) -> QValueOracle:
     """
     The oracle that ships with the package: a DQN trained on ``DiscreteSparseReacher-v0``
-    (see ``python -m sb3_policy_shaping.teachers.train_oracle``), as a ``QValueOracle``.
+    (see ``python -m sb3_policy_shaping.teachers.train_oracle``), as a ``QValueOracle``; or another DQN saved by
+    SB3 (``path``), e.g. one that ``train_oracle --distance-weight 0`` trained on the sparse reward alone.
 
     :param tolerance: the oracle's relative Q-value tolerance
     :param device: where the DQN runs
+    :param path: a saved SB3 ``DQN`` (its ``.zip`` file) to use instead of the bundled one
     """
     from stable_baselines3 import DQN
 
+    if path is not None:
+        if not pathlib.Path(path).is_file():
+            raise ValueError(f"path: no saved DQN at {str(path)!r} (the oracle's .zip file)")
+        return QValueOracle(DQN.load(path, device=device), tolerance=tolerance)
     if not REACHER_ORACLE_PATH.exists():
         raise FileNotFoundError(
             f"the bundled oracle {REACHER_ORACLE_PATH} is missing; train it with "
