@@ -15,6 +15,14 @@ departure from the paper's text turned off in turn, then with all of them off:
   section 3.4's "the oracle gives feedback to the agent and the feedback networks are trained every 10 time steps"
   (the package labels every step: 10,000 labels).
 
+Two more lines measure what is not a departure from the text but a choice the text leaves open:
+
+- ``feedback_gradient_steps_after_stop=None``: 4 gradient steps per training (``feedback_gradient_steps``) once the
+  feedback has stopped, as while it comes (the package makes one: the labels no longer change);
+- the sparse-reward oracle: the labels come from a DQN trained on the task's sparse reward alone
+  (``results/sparse_oracle``, made by ``python -m sb3_policy_shaping.teachers.train_oracle --distance-weight 0``)
+  instead of the bundled oracle, trained with a dense distance reward.
+
 Each line gives the mean AUC, its ratio to the Boltzmann DQN's, its ratio to the defaults' and a two-sided Welch
 p-value of the difference from the defaults. The runs go through ``sweep``'s batched engine (the engines' whole
 runs agree, see the README) and are recorded in ``--output`` as each batch ends, so an interrupted benchmark
@@ -35,12 +43,17 @@ from sb3_policy_shaping.experiments import RunSpec
 from sb3_policy_shaping.experiments.store import ResultStore
 from sb3_policy_shaping.experiments.sweep import run_sweep
 
+#: The oracle trained on the sparse reward alone (``train_oracle --distance-weight 0``, its card beside it)
+SPARSE_ORACLE = pathlib.Path(__file__).resolve().parent / "results" / "sparse_oracle" / "reacher_sparse_oracle.zip"
+
 #: name -> (hyper-parameters, teacher options) of DPS
 VARIANTS: dict[str, tuple[dict, tuple]] = {
     "defaults": ({}, ()),
     "no observation standardisation": ({"feedback_normalize_observations": False}, ()),
     "1 gradient step per training": ({"feedback_gradient_steps": 1}, ()),
+    "4 gradient steps per training after feedback stops": ({"feedback_gradient_steps_after_stop": None}, ()),
     "a label every 10 steps": ({}, (("label_every", 10),)),
+    "the sparse-reward oracle": ({}, (("oracle", str(SPARSE_ORACLE)),)),
     "all three (the paper's text)": (
         {"feedback_normalize_observations": False, "feedback_gradient_steps": 1},
         (("label_every", 10),),

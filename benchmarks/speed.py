@@ -1,7 +1,8 @@
 """
 Speed: steps per second of SB3's DQN, BoltzmannDQN and PolicyShapingDQN (with the bundled oracle as teacher) on
-DiscreteSparseReacher-v0, and PolicyShapingDQN with ``feedback_gradient_steps_after_stop=1`` (one gradient step per
-training once feedback has stopped, instead of the default 4).
+DiscreteSparseReacher-v0, and PolicyShapingDQN with ``feedback_gradient_steps_after_stop=None`` (as many gradient
+steps per training once feedback has stopped as while it comes, 4: the default until the after-stop default became 1;
+see the README).
 
     python benchmarks/speed.py [--steps 100000] [--rounds 3] [--human]
 
@@ -22,7 +23,7 @@ from stable_baselines3 import DQN
 from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN, paper
 from sb3_policy_shaping.teachers import load_reacher_oracle
 
-NAMES = ["DQN", "BoltzmannDQN", "PolicyShapingDQN", "PolicyShapingDQN (1 step after stop)"]
+NAMES = ["DQN", "BoltzmannDQN", "PolicyShapingDQN", "PolicyShapingDQN (4 steps after stop)"]
 #: The cost of the teaching page's callback when no page is connected (``--human``): the same agent without a teacher,
 #: without and with a ``HumanFeedbackCallback(wait_for_viewer=False)`` on an env that can render
 HUMAN_NAMES = ["PolicyShapingDQN (no teacher)", "PolicyShapingDQN + HumanFeedbackCallback (no page)"]
@@ -48,7 +49,7 @@ def time_run(name: str, steps: int, seed: int) -> float:
             callback = HumanFeedbackCallback(wait_for_viewer=False)
     else:
         model = PolicyShapingDQN(
-            "MlpPolicy", SPARSE_REACHER_ID, teacher=load_reacher_oracle(), feedback_gradient_steps_after_stop=1, **common
+            "MlpPolicy", SPARSE_REACHER_ID, teacher=load_reacher_oracle(), feedback_gradient_steps_after_stop=None, **common
         )
     start = time.perf_counter()
     model.learn(steps, callback=callback)

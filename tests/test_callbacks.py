@@ -83,7 +83,8 @@ def test_training_schedule_every_10_then_every_50():
     # From step 0 (the first step already has a label) every 10 steps while feedback comes, every 50 after
     expected = [1, *range(10, 201, 10), *range(250, 501, 50)]
     assert trained_at == expected
-    assert int(model.policy.feedback_updates.item()) == len(expected) * model.feedback_gradient_steps
+    # 4 gradient steps a training while feedback comes, 1 after (the default feedback_gradient_steps_after_stop)
+    assert int(model.policy.feedback_updates.item()) == 21 * model.feedback_gradient_steps + 6
 
 
 def test_schedules_with_several_envs():
@@ -103,9 +104,10 @@ def test_callbacks_passed_by_hand():
     training = FeedbackTrainingCallback(train_freq=20, train_freq_after_stop=100, gradient_steps=2)
     model.learn(260, callback=[teacher, training])
     assert len(model.feedback_buffer) == 60
-    # The training callback follows the teacher callback's stop: 1, 20, 40, 60, then 100, 200
+    # The training callback follows the teacher callback's stop: 1, 20, 40, 60, then 100, 200 (2 gradient steps
+    # each up to the stop, then the model's feedback_gradient_steps_after_stop, 1)
     assert training.n_trainings == 6
-    assert int(model.policy.feedback_updates.item()) == 12
+    assert int(model.policy.feedback_updates.item()) == 4 * 2 + 2 * 1
 
 
 def test_no_teacher_is_a_boltzmann_dqn():
@@ -133,13 +135,16 @@ def test_callback_bad_input():
         TeacherFeedbackCallback("not a teacher")
 
 
-def test_gradient_steps_after_feedback_stops():
-    model = small_model(teacher=first_action_teacher, feedback_stop=200, feedback_gradient_steps_after_stop=1)
+@pytest.mark.parametrize("after_stop", [1, 3, None])
+def test_gradient_steps_after_feedback_stops(after_stop):
+    assert small_model().feedback_gradient_steps_after_stop == 1  # (the default)
+    model = small_model(teacher=first_action_teacher, feedback_stop=200, feedback_gradient_steps_after_stop=after_stop)
     trained_at = record_trainings(model)
     model.learn(500)
-    # 4 gradient steps per training up to the stop (21 trainings), 1 after it (6 trainings)
-    assert len(trained_at) == 27
-    assert int(model.policy.feedback_updates.item()) == 21 * model.feedback_gradient_steps + 6
+    # 4 gradient steps per training up to the stop (21 trainings), then after_stop (None: 4 as well; 6 trainings)
+    assert len(trained_at) == 27 and model.feedback_gradient_steps == 4
+    after = model.feedback_gradient_steps if after_stop is None else after_stop
+    assert int(model.policy.feedback_updates.item()) == 21 * model.feedback_gradient_steps + 6 * after
     with pytest.raises(ValueError, match="feedback_gradient_steps_after_stop"):
         small_model(feedback_gradient_steps_after_stop=0)
 

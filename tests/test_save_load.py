@@ -106,7 +106,7 @@ def test_feedback_buffer_round_trip(tmp_path):
     # A loaded buffer is trained on after feedback has stopped, every 50 steps
     updates = int(other.policy.feedback_updates.item())
     other.learn(100, reset_num_timesteps=False)
-    assert int(other.policy.feedback_updates.item()) == updates + 2 * other.feedback_gradient_steps
+    assert int(other.policy.feedback_updates.item()) == updates + 2 * other.feedback_gradient_steps_after_stop
 
 
 def test_policy_save_load_keeps_shaping(tmp_path):

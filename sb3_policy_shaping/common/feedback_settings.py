@@ -74,8 +74,9 @@ class FeedbackSettings(Settings):
     :param feedback_net_arch: layer sizes of the feedback network's base (default [64, 64])
     :param feedback_batch_size: minibatch size of the feedback network's training (>= 1)
     :param feedback_gradient_steps: gradient steps each time the feedback network is trained (>= 1)
-    :param feedback_gradient_steps_after_stop: gradient steps per training after ``feedback_stop``
-        (default: ``feedback_gradient_steps``; fewer make the long tail of a run cheaper)
+    :param feedback_gradient_steps_after_stop: gradient steps per training after ``feedback_stop`` (>= 1; default 1:
+        the labels no longer change, and more buy nothing measurable, see the README's ablation; ``None``: as many as
+        ``feedback_gradient_steps``)
     :param feedback_train_freq: train the feedback network every this many steps while feedback comes (>= 1)
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop`` (>= 1)
     :param feedback_query: which steps of the feedback period the teacher is asked about: ``"every_step"`` (the
@@ -93,7 +94,7 @@ class FeedbackSettings(Settings):
     feedback_net_arch: list[int] | None = None
     feedback_batch_size: int = 256
     feedback_gradient_steps: int = 4
-    feedback_gradient_steps_after_stop: int | None = None
+    feedback_gradient_steps_after_stop: int | None = 1
     feedback_train_freq: int = paper.FEEDBACK_TRAIN_FREQ
     feedback_train_freq_after_stop: int = paper.FEEDBACK_TRAIN_FREQ_AFTER_STOP
     feedback_query: str = "every_step"
