@@ -16,7 +16,8 @@ from collections.abc import Iterator
 import numpy as np
 import torch as th
 
-_SUBNORMAL = np.float32(1e-40)
+# (built from its bits: a float conversion made while this thread flushes would give 0 for good)
+_SUBNORMAL = np.array(0x00010000, dtype=np.uint32).view(np.float32)[()]  # 9.2e-41
 _ONE = np.float32(1.0)
 
 
