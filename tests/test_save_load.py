@@ -268,6 +268,18 @@ def test_model_saved_before_bootstrap_views_keeps_heads_that_see_every_label(tmp
     assert PolicyShapingDQN.load(tmp_path / "again").feedback_bootstrap == 1.0
 
 
+@pytest.mark.parametrize("cls", [PolicyShapingDQN, TamerDQN])
+def test_model_saved_before_the_after_stop_setting_keeps_its_gradient_steps_after_the_stop(cls, tmp_path):
+    model = cls("MlpPolicy", "CartPole-v1", **SMALL)
+    assert model.feedback_gradient_steps_after_stop == 1  # (today's default)
+    model.save(tmp_path / "new")
+    assert cls.load(tmp_path / "new").feedback_gradient_steps_after_stop == 1
+    # A file saved before the setting existed: as many gradient steps after the stop as before it
+    delattr(model, "feedback_gradient_steps_after_stop")
+    model.save(tmp_path / "old")
+    assert cls.load(tmp_path / "old").feedback_gradient_steps_after_stop is None
+
+
 def test_loading_a_feedback_buffer_takes_its_statistics(tmp_path):
     model = trained_dps()
     model.save_feedback_buffer(tmp_path / "feedback")

@@ -39,6 +39,11 @@ from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_
 FEEDBACK_FORMAT = 2
 
 
+#: The value of a setting in a model saved before it existed, where that is not its default (files saved before
+#: ``feedback_gradient_steps_after_stop`` made as many gradient steps after the stop as before it)
+SETTINGS_BEFORE_THEY_EXISTED: dict[str, Any] = {"feedback_gradient_steps_after_stop": None}
+
+
 def accepted_keywords(cls: type, after: type) -> set[str]:
     """
     The keyword arguments that the constructors after ``after`` in ``cls``'s MRO accept, following ``**kwargs``
@@ -107,6 +112,7 @@ class FeedbackMixin:
         **kwargs: Any,
     ) -> None:
         # The settings are checked (and stored as attributes) before the parent builds anything
+        given = set(kwargs)
         settings = [settings_class.pop_from(kwargs) for settings_class in self.settings_classes]
         unknown = sorted(set(kwargs) - accepted_keywords(type(self), FeedbackMixin))
         if unknown:
@@ -122,6 +128,12 @@ class FeedbackMixin:
             for name, value in group.algorithm_values().items():
                 setattr(self, name, value)
             policy_values.update(group.policy_values())
+        if not _init_setup_model:
+            # SB3's load() puts the saved settings in place afterwards: a file saved before a setting existed keeps
+            # the behaviour it had then, not the setting's default of today
+            for name, value in SETTINGS_BEFORE_THEY_EXISTED.items():
+                if name not in given:
+                    setattr(self, name, value)
         self._logged_no_teacher = False
         # SB3's load() builds the model with _init_setup_model=False, then puts the saved attributes in place
         self.feedback_format = FEEDBACK_FORMAT if _init_setup_model else None
