@@ -20,8 +20,11 @@ Two more lines measure what is not a departure from the text but a choice the te
 - ``feedback_gradient_steps_after_stop=None``: 4 gradient steps per training (``feedback_gradient_steps``) once the
   feedback has stopped, as while it comes (the package makes one: the labels no longer change);
 - the sparse-reward oracle: the labels come from a DQN trained on the task's sparse reward alone
-  (``results/sparse_oracle``, made by ``python -m sb3_policy_shaping.teachers.train_oracle --distance-weight 0``)
-  instead of the bundled oracle, trained with a dense distance reward.
+  (``results/sparse_oracle``, made by ``python -m sb3_policy_shaping.teachers.train_oracle --steps 400000
+  --distance-weight 0 --name reacher_sparse_oracle --eval-freq 50000 --eval-episodes 30 --output
+  benchmarks/results/sparse_oracle``) instead of the bundled oracle, trained with a dense distance reward.
+
+Run it from the repository's root.
 
 Each line gives the mean AUC, its ratio to the Boltzmann DQN's, its ratio to the defaults' and a two-sided Welch
 p-value of the difference from the defaults. The runs go through ``sweep``'s batched engine (the engines' whole
@@ -43,8 +46,9 @@ from sb3_policy_shaping.experiments import RunSpec
 from sb3_policy_shaping.experiments.store import ResultStore
 from sb3_policy_shaping.experiments.sweep import run_sweep
 
-#: The oracle trained on the sparse reward alone (``train_oracle --distance-weight 0``, its card beside it)
-SPARSE_ORACLE = pathlib.Path(__file__).resolve().parent / "results" / "sparse_oracle" / "reacher_sparse_oracle.zip"
+#: The oracle trained on the sparse reward alone (its card, with the command that made it, beside it); a path from the
+#: repository's root, where the benchmark runs (so that the runs' ids do not depend on where the checkout is)
+SPARSE_ORACLE = pathlib.Path("benchmarks/results/sparse_oracle/reacher_sparse_oracle.zip")
 
 #: name -> (hyper-parameters, teacher options) of DPS
 VARIANTS: dict[str, tuple[dict, tuple]] = {
@@ -89,6 +93,8 @@ def main() -> None:
     if args.steps < 1 or args.seeds < 2:
         parser.error("--steps must be >= 1 and --seeds >= 2 (a test needs two runs a side)")
     variants = ["defaults", *(name for name in args.variants if name != "defaults")]
+    if "the sparse-reward oracle" in variants and not SPARSE_ORACLE.is_file():
+        parser.error(f"no {SPARSE_ORACLE} here: run the benchmark from the repository's root")
     baseline = [spec("dqn", seed, args.steps) for seed in range(args.seeds)]
     groups = {
         (name, p): [spec("dps", seed, args.steps, p, *VARIANTS[name]) for seed in range(args.seeds)]

@@ -141,3 +141,10 @@ def test_train_oracle_refuses_a_negative_distance_weight(tmp_path):
     with pytest.raises(SystemExit):
         main(["--distance-weight", "-0.5", "--output", str(tmp_path)])
     assert not any(tmp_path.iterdir())
+
+
+def test_train_oracle_will_not_overwrite_the_bundled_oracle_with_another_reward():
+    from sb3_policy_shaping.teachers.train_oracle import train_oracle
+
+    with pytest.raises(ValueError, match="would overwrite the bundled oracle"):
+        train_oracle(steps=10, distance_weight=0.0)

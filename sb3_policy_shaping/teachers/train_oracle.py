@@ -151,6 +151,11 @@ def train_oracle(
     """
     if not distance_weight >= 0:
         raise ValueError(f"distance_weight must be >= 0, got {distance_weight}")
+    if pathlib.Path(output) == ORACLE_DIR and name == "reacher_oracle" and distance_weight != 5.0:
+        raise ValueError(
+            f"distance_weight: {distance_weight} would overwrite the bundled oracle (trained with 5); give another "
+            "name or output folder"
+        )
     register_envs()
     th.set_num_threads(1)
     env = DenseReacherReward(gym.make(SPARSE_REACHER_ID), distance_weight=distance_weight)
@@ -178,7 +183,8 @@ def train_oracle(
         "command": f"python -m sb3_policy_shaping.teachers.train_oracle --steps {steps} --seed {seed}"
         + ("" if distance_weight == 5.0 else f" --distance-weight {distance_weight:g}")
         + ("" if name == "reacher_oracle" else f" --name {name}")
-        + f" --eval-freq {eval_freq} --eval-episodes {eval_episodes}",
+        + f" --eval-freq {eval_freq} --eval-episodes {eval_episodes}"
+        + ("" if pathlib.Path(output) == ORACLE_DIR else f" --output {output}"),
     }
     output.mkdir(parents=True, exist_ok=True)
     model.save(output / f"{name}.zip")
