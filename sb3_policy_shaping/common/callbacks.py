@@ -288,7 +288,8 @@ class FeedbackTrainingCallback(FeedbackCallback):
     :param feedback_stop: time step at which feedback stops; ``None`` takes the model's ``feedback_stop``
     :param gradient_steps: gradient steps per training; ``None`` takes the model's ``feedback_gradient_steps``
     :param gradient_steps_after_stop: gradient steps per training after ``feedback_stop``; ``None`` takes the
-        model's ``feedback_gradient_steps_after_stop`` if it has one, else the number used while feedback comes
+        model's ``feedback_gradient_steps_after_stop`` if it has one (1 by default, whatever ``gradient_steps``
+        says), else the number used while feedback comes
     :param batch_size: minibatch size; ``None`` takes the model's ``feedback_batch_size``
     :param verbose: verbosity level
     """

@@ -152,7 +152,8 @@ def build_teacher(spec: RunSpec, oracle: Any) -> Any:
     ``spec.teacher`` says (see ``RunSpec``), each seeded from the run's seed.
 
     :param spec: the run
-    :param oracle: the oracle (a ``QValueOracle``)
+    :param oracle: the oracle (a ``QValueOracle``; the run's ``oracle`` option is read by ``load_oracle``, which
+        gives it)
     """
     from sb3_policy_shaping.teachers import (
         BoltzmannRationalTeacher,
