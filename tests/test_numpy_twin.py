@@ -186,3 +186,35 @@ def test_multi_head_linear_twin_with_shared_and_own_inputs():
     with th.no_grad():
         assert np.allclose(twin(shared), layer(th.as_tensor(shared)).numpy(), atol=1e-6)
         assert np.allclose(twin(own), layer(th.as_tensor(own)).numpy(), atol=1e-6)
+
+
+@pytest.mark.parametrize("cls", [BoltzmannDQN, BoltzmannQRDQN, PolicyShapingDQN, TamerDQN])
+def test_predict_on_numpy_observations_skips_the_tensors_and_answers_as_sb3(cls, monkeypatch):
+    from stable_baselines3.common.policies import BasePolicy
+
+    from .conftest import first_action_teacher
+
+    feedback = {} if cls in (BoltzmannDQN, BoltzmannQRDQN) else dict(teacher=first_action_teacher, feedback_stop=100)
+    model = cls("MlpPolicy", "CartPole-v1", learning_starts=10, seed=0, **feedback)
+    model.learn(200)
+    policy = model.policy
+    observations = np.random.default_rng(0).normal(size=(7, 4)).astype(np.float32)
+    # SB3's own path (through a tensor), then the policy's
+    expected = BasePolicy.predict(policy, observations, deterministic=True)[0]
+    np.random.seed(3)
+    expected_sampled = BasePolicy.predict(policy, observations)[0]
+    expected_single = BasePolicy.predict(policy, observations[0], deterministic=True)[0]
+    monkeypatch.setattr(policy, "obs_to_tensor", lambda *args: pytest.fail("the NumPy path made a tensor"))
+    actions, state = policy.predict(observations, deterministic=True)
+    assert state is None and actions.dtype == expected.dtype and actions.shape == (7,) and (actions == expected).all()
+    np.random.seed(3)
+    assert (policy.predict(observations)[0] == expected_sampled).all()
+    single = policy.predict(observations[0], deterministic=True)[0]
+    assert single.shape == expected_single.shape == () and single == expected_single
+    # A wrong shape is refused as SB3 refuses it
+    with pytest.raises(ValueError, match="observation shape"):
+        policy.predict(np.zeros((3, 5), dtype=np.float32))
+    # A policy put in training mode acts in evaluation mode, as SB3's predict leaves it
+    policy.set_training_mode(True)
+    policy.predict(observations)
+    assert not policy.training and not any(module.training for module in policy.modules())

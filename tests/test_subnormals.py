@@ -52,13 +52,13 @@ def test_training_and_acting_flush_and_put_the_setting_back(cls, setting_before,
         return replay_sample(*args, **kwargs)
 
     model.replay_buffer.sample = recording_replay_sample
-    policy_predict = model.policy._predict
+    action_logits = model.policy.action_logits
 
-    def recording_predict(*args, **kwargs):
+    def recording_action_logits(*args, **kwargs):
         seen["act"].append(flushing_subnormals())
-        return policy_predict(*args, **kwargs)
+        return action_logits(*args, **kwargs)
 
-    model.policy._predict = recording_predict
+    model.policy.action_logits = recording_action_logits
     if cls in (PolicyShapingDQN, TamerDQN):
         feedback_sample = model.feedback_buffer.sample
 

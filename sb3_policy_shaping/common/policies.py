@@ -7,6 +7,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.common.utils import is_vectorized_observation, obs_as_tensor
 
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
 from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, ShapingSettings
@@ -156,6 +157,37 @@ class BoltzmannPolicyMixin:
         # A CPU tensor: BasePolicy.predict moves it to NumPy at once
         return th.from_numpy(logits.argmax(axis=1) if deterministic else sample_from_logits(logits))
 
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        The policy's action, as SB3's ``BasePolicy.predict``. A NumPy observation goes straight to the networks'
+        NumPy twins when they have them (flat ``Box`` observations on the CPU), without the round trip through a
+        tensor (which cost more than the networks here: 57 us against 22 us a call); anything else takes SB3's path.
+
+        :param observation: the input observation
+        :param state: unused (no recurrent policies)
+        :param episode_start: unused
+        :param deterministic: whether to take the most probable action
+        :return: the action and the state (``None``)
+        """
+        if not isinstance(observation, np.ndarray) or not self._acts_in_numpy():
+            return super().predict(observation, state, episode_start, deterministic)  # type: ignore[misc]
+        if self.training:  # type: ignore[attr-defined]
+            self.set_training_mode(False)
+        vectorized = is_vectorized_observation(observation, self.observation_space)  # type: ignore[attr-defined]
+        logits = self.action_logits(observation.reshape((-1, *self.observation_space.shape)))  # type: ignore[attr-defined]
+        actions = logits.argmax(axis=1) if deterministic else sample_from_logits(logits)
+        return (actions if vectorized else actions.squeeze(axis=0)), None
+
+    def _acts_in_numpy(self) -> bool:
+        """Whether the Q-network has a NumPy twin now (the feedback networks take NumPy observations either way)."""
+        return self._q_twin.available
+
 
 class FeedbackNetPolicyMixin:
     """
@@ -225,7 +257,10 @@ class FeedbackNetPolicyMixin:
         """The feedback network's outputs, shape (batch, n_heads, n_actions), float64; with NumPy when it can."""
         outputs = self.feedback_net.numpy_twin(obs)  # type: ignore[arg-type]
         if outputs is None:
-            outputs = self.feedback_net(obs).detach().cpu().numpy()
+            if isinstance(obs, np.ndarray):  # (from predict's NumPy path)
+                obs = obs_as_tensor(obs, self.device)  # type: ignore[attr-defined]
+            with th.no_grad():
+                outputs = self.feedback_net(obs).cpu().numpy()
         return outputs.astype(np.float64)
 
     @property
