@@ -153,9 +153,13 @@ class BoltzmannPolicyMixin:
         return _log_softmax(self.action_logits(obs))
 
     def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        logits = self.action_logits(obs)
         # A CPU tensor: BasePolicy.predict moves it to NumPy at once
-        return th.from_numpy(logits.argmax(axis=1) if deterministic else sample_from_logits(logits))
+        return th.from_numpy(self._actions(obs, deterministic))
+
+    def _actions(self, obs: PyTorchObs | np.ndarray, deterministic: bool) -> np.ndarray:
+        """The actions for a batch of observations: the mode of the policy's distribution, or a draw from it."""
+        logits = self.action_logits(obs)
+        return logits.argmax(axis=1) if deterministic else sample_from_logits(logits)
 
     def predict(
         self,
@@ -180,8 +184,7 @@ class BoltzmannPolicyMixin:
         if self.training:  # type: ignore[attr-defined]
             self.set_training_mode(False)
         vectorized = is_vectorized_observation(observation, self.observation_space)  # type: ignore[attr-defined]
-        logits = self.action_logits(observation.reshape((-1, *self.observation_space.shape)))  # type: ignore[attr-defined]
-        actions = logits.argmax(axis=1) if deterministic else sample_from_logits(logits)
+        actions = self._actions(observation.reshape((-1, *self.observation_space.shape)), deterministic)  # type: ignore[attr-defined]
         return (actions if vectorized else actions.squeeze(axis=0)), None
 
     def _acts_in_numpy(self) -> bool:
