@@ -19,6 +19,14 @@ from torch import nn
 
 NumpyLayer = Callable[[np.ndarray], np.ndarray]
 
+
+def clip(values: np.ndarray, low: float | np.ndarray, high: float | np.ndarray) -> np.ndarray:
+    """
+    ``np.clip(values, low, high)`` (NaN stays NaN) for ``low <= high``, as two ufuncs: ``np.clip``'s Python wrapper
+    costs more than the clipping itself on the few values of one step (3.4 us against 1.5 us for 25 values).
+    """
+    return np.minimum(np.maximum(values, low), high)
+
 #: A network with a possible twin: its features extractor, its observation space and the layers after the extractor
 TwinnableNetwork = tuple[BaseFeaturesExtractor, spaces.Space, Sequence[nn.Module]]
 

@@ -14,7 +14,7 @@ from torch import nn
 from sb3_policy_shaping import BoltzmannDQN, BoltzmannQRDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
 from sb3_policy_shaping.common import FeedbackEnsemble
 from sb3_policy_shaping.common.torch_layers import MultiHeadLinear, ObservationNormalizer
-from sb3_policy_shaping.numpy_twin import NumpyTwin, layer_twin
+from sb3_policy_shaping.numpy_twin import NumpyTwin, clip, layer_twin
 from sb3_policy_shaping.teachers import QValueOracle
 
 OBS_SPACE = spaces.Box(-1, 1, shape=(3, 2), dtype=np.float32)
@@ -218,3 +218,16 @@ def test_predict_on_numpy_observations_skips_the_tensors_and_answers_as_sb3(cls,
     policy.set_training_mode(True)
     policy.predict(observations)
     assert not policy.training and not any(module.training for module in policy.modules())
+
+
+def test_clip_is_numpys():
+    rng = np.random.default_rng(0)
+    values = rng.normal(scale=100.0, size=(7, 5, 3))
+    values[0, 0, 0], values[1, 2, 1], values[2, 1, 2] = np.nan, np.inf, -np.inf
+    for low, high in [(-80.0, 80.0), (0.0, 0.0), (rng.normal(size=(7, 1, 1)) - 1.0, rng.normal(size=(7, 1, 1)) + 1.0)]:
+        expected = np.clip(values, low, high)
+        result = clip(values, low, high)
+        assert result.dtype == expected.dtype
+        np.testing.assert_array_equal(result, expected)  # (NaN where np.clip gives NaN)
+    float32 = values.astype(np.float32)
+    assert clip(float32, -10.0, 10.0).dtype == np.float32

@@ -9,6 +9,7 @@ from torch.nn import functional as F
 
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import check_attenuation, check_consistency
+from sb3_policy_shaping.numpy_twin import clip
 
 # Probabilities of optimality are floored at this value before their log is taken (only reached when beta = 0.5)
 _PROBABILITY_FLOOR = 1e-30
@@ -120,7 +121,7 @@ def shaped_logits_np(
     else:
         beta = np.asarray(beta, dtype=np.float64)
         low, high = np.log(np.maximum(0.5 - beta, _PROBABILITY_FLOOR)), np.log(0.5 + beta)
-    return logits + np.clip(feedback_log_probs, low, high)
+    return logits + clip(feedback_log_probs, low, high)
 
 
 def shaped_log_probs(
@@ -186,12 +187,13 @@ def head_probabilities(logits: np.ndarray) -> np.ndarray:
     network's logits (batch, n_heads, n_actions). Logits are clipped to [-80, 80]: probabilities stay exact down to
     about 1e-35, far below the clamping floor of ``shaped_logits_np``.
     """
-    return 1.0 / (1.0 + np.exp(-np.clip(np.asarray(logits, dtype=np.float64), -80.0, 80.0)))
+    return 1.0 / (1.0 + np.exp(-clip(np.asarray(logits, dtype=np.float64), -80.0, 80.0)))
 
 
 def ensemble_mean(head_probs: np.ndarray) -> np.ndarray:
     """pi_F (section 3.2): the mean over the heads (axis 1) of their probabilities of optimality."""
-    return head_probs.mean(axis=1)
+    # (np.mean's own arithmetic, a sum then a division, without its Python wrapper: this runs at every step)
+    return np.add.reduce(head_probs, axis=1) / head_probs.shape[1]
 
 
 def feedback_log_probs(logits: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
-from sb3_policy_shaping.numpy_twin import NumpyLayer
+from sb3_policy_shaping.numpy_twin import NumpyLayer, clip
 
 
 class MultiHeadLinear(nn.Module):
@@ -83,8 +83,8 @@ class ObservationNormalizer(nn.Module):
         return ((x - self.mean) / self.std).clamp(-self.clip, self.clip)
 
     def numpy_twin(self) -> NumpyLayer:
-        mean, std, clip = self.mean.numpy(), self.std.numpy(), self.clip
-        return lambda x: np.clip((x - mean) / std, -clip, clip)
+        mean, std, bound = self.mean.numpy(), self.std.numpy(), self.clip
+        return lambda x: clip((x - mean) / std, -bound, bound)
 
     def extra_repr(self) -> str:
         return f"n_features={len(self.mean)}, clip={self.clip}"
