@@ -27,6 +27,7 @@ def clip(values: np.ndarray, low: float | np.ndarray, high: float | np.ndarray) 
     """
     return np.minimum(np.maximum(values, low), high)
 
+
 #: A network with a possible twin: its features extractor, its observation space and the layers after the extractor
 TwinnableNetwork = tuple[BaseFeaturesExtractor, spaces.Space, Sequence[nn.Module]]
 
