@@ -134,33 +134,45 @@ class _BlockUniforms:
 
 
 class _Replay:
-    """K replay buffers filled in lockstep (the same size at every step), sampled run by run."""
+    """
+    K replay buffers filled in lockstep (the same size at every step), sampled run by run.
+
+    One float32 row per transition holds its observation, next observation, action, reward and done side by side
+    (the actions, small integers, are exact in float32), so that a minibatch of K runs is one gather of rows,
+    each from one or two cache lines: the buffers of a batch are far larger than the caches, and five gathers from
+    five arrays missed them five times as often.
+    """
 
     def __init__(self, n_runs: int, capacity: int, observation_size: int) -> None:
         self.capacity, self.size, self.position = capacity, 0, 0
-        self.observations = np.zeros((n_runs, capacity, observation_size), dtype=np.float32)
-        self.next_observations = np.zeros_like(self.observations)
-        self.actions = np.zeros((n_runs, capacity), dtype=np.int64)
-        self.rewards = np.zeros((n_runs, capacity), dtype=np.float32)
-        self.dones = np.zeros((n_runs, capacity), dtype=np.float32)
+        self.observation_size = observation_size
+        self.rows = np.zeros((n_runs, capacity, 2 * observation_size + 3), dtype=np.float32)
+        self._flat_rows = self.rows.reshape(n_runs * capacity, -1)
+        self._offsets = (np.arange(n_runs) * capacity)[:, None]
 
     def add(self, observations, next_observations, actions, rewards, dones) -> None:
-        i = self.position
-        self.observations[:, i], self.next_observations[:, i] = observations, next_observations
-        self.actions[:, i], self.rewards[:, i], self.dones[:, i] = actions, rewards, dones
+        i, d = self.position, self.observation_size
+        row = self.rows[:, i]
+        row[:, :d], row[:, d : 2 * d] = observations, next_observations
+        row[:, 2 * d], row[:, 2 * d + 1], row[:, 2 * d + 2] = actions, rewards, dones
         self.position = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
     def sample(self, uniforms: _BlockUniforms, device: th.device) -> tuple[th.Tensor, ...]:
-        """A minibatch of each run's buffer (of the size of ``uniforms``' draws), uniformly with replacement."""
+        """
+        A minibatch of each run's buffer (of the size of ``uniforms``' draws), uniformly with replacement:
+        observations, actions (int64), rewards, next observations, dones, each (K, batch, ...).
+        """
         indices = uniforms.integers(self.size)
-        runs = np.arange(len(indices))[:, None]
+        rows = np.take(self._flat_rows, (indices + self._offsets).reshape(-1), axis=0)
+        rows = th.from_numpy(rows).to(device).view(*indices.shape, -1)
+        d = self.observation_size
         return (
-            th.from_numpy(self.observations[runs, indices]).to(device),
-            th.from_numpy(self.actions[runs, indices][..., None]).to(device),
-            th.from_numpy(self.rewards[runs, indices][..., None]).to(device),
-            th.from_numpy(self.next_observations[runs, indices]).to(device),
-            th.from_numpy(self.dones[runs, indices][..., None]).to(device),
+            rows[..., :d],
+            rows[..., 2 * d : 2 * d + 1].long(),
+            rows[..., 2 * d + 1 : 2 * d + 2],
+            rows[..., d : 2 * d],
+            rows[..., 2 * d + 2 :],
         )
 
 
