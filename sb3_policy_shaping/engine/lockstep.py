@@ -352,9 +352,12 @@ def _train_in_lockstep(
         # (each teacher's flips from its own generator, drawn 1,024 steps at a time: on the labelled steps only)
         flip_uniforms = _BlockUniforms([teacher.rng for teacher in labelling_teachers]) if flips is not None else None
         label_uniforms = streams(2, (first.feedback_batch_size,))
-        labelled_obs = np.zeros((n_runs, first.feedback_stop, observation_size), dtype=np.float32)
-        labelled_actions = np.zeros((n_runs, first.feedback_stop), dtype=np.int64)
-        labels = np.zeros((n_runs, first.feedback_stop), dtype=np.float32)
+        # (one float32 row per label, its observation, action and label side by side: a minibatch is one gather)
+        labelled_rows = np.zeros((n_runs, first.feedback_stop, observation_size + 2), dtype=np.float32)
+        flat_labelled_rows = labelled_rows.reshape(n_runs * first.feedback_stop, -1)
+        label_offsets = (np.arange(n_runs) * first.feedback_stop)[:, None]
+        labelled_obs = labelled_rows[..., :observation_size]
+        labelled_actions, labels = labelled_rows[..., observation_size], labelled_rows[..., observation_size + 1]
         n_labels = 0
         label_sums = np.zeros((n_runs, observation_size))
         label_square_sums = np.zeros((n_runs, observation_size))
@@ -379,12 +382,12 @@ def _train_in_lockstep(
             ensemble.mean.copy_(th.from_numpy(mean[:, None, :]).to(device))
             ensemble.std.copy_(th.from_numpy(np.sqrt(variance + 1e-8)[:, None, :]).to(device))
             statistics_size = n_labels
-        runs = np.arange(n_runs)[:, None]
         for _ in range(gradient_steps):
             indices = label_uniforms.integers(n_labels)
-            obs = th.from_numpy(labelled_obs[runs, indices]).to(device)
-            acts = th.from_numpy(labelled_actions[runs, indices]).to(device)
-            labs = th.from_numpy(labels[runs, indices]).to(device)
+            rows = np.take(flat_labelled_rows, (indices + label_offsets).reshape(-1), axis=0)
+            rows = th.from_numpy(rows).to(device).view(*indices.shape, -1)
+            obs = rows[..., :observation_size]
+            acts, labs = rows[..., observation_size].long(), rows[..., observation_size + 1]
             if kind == "dps":
                 weights = every_label
                 if weights is None:
@@ -499,6 +502,9 @@ def _train_in_lockstep(
             model.query_schedule.queries = min(steps, first.feedback_stop)
             label_steps = np.arange(0, model.query_schedule.queries, label_period)
             model.feedback_buffer.add(
-                labelled_obs[run, :n_labels], labelled_actions[run, :n_labels], labels[run, :n_labels], label_steps
+                labelled_obs[run, :n_labels],
+                labelled_actions[run, :n_labels].astype(np.int64),
+                labels[run, :n_labels],
+                label_steps,
             )
     return LockstepResult(cumulative, wall_time)
