@@ -30,7 +30,14 @@ from sb3_policy_shaping.common.policies import (
     set_training_flags,
 )
 from sb3_policy_shaping.common.queries import QuerySchedule
-from sb3_policy_shaping.common.shaping import consistency_loss, ensemble_mean, head_probabilities, shaping_beta
+from sb3_policy_shaping.common.shaping import (
+    consistency_log_likelihood,
+    consistency_log_likelihood_grad,
+    consistency_loss,
+    ensemble_mean,
+    head_probabilities,
+    shaping_beta,
+)
 from sb3_policy_shaping.subnormals import subnormals_flushed
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
 
@@ -59,6 +66,11 @@ def accepted_keywords(cls: type, after: type) -> set[str]:
         if not any(p.kind is p.VAR_KEYWORD for p in parameters.values()):
             break
     return names
+
+
+def labelled_index(actions: th.Tensor, n_heads: int) -> th.Tensor:
+    """The index of each labelled action in the feedback network's outputs (batch, n_heads, n_actions), for gather(2)."""
+    return actions.long().view(-1, 1, 1).expand(-1, n_heads, 1)
 
 
 class FeedbackMixin:
@@ -237,7 +249,7 @@ class FeedbackMixin:
         policy = self.policy  # type: ignore[attr-defined]
         self._update_observation_statistics()
         optimizer = policy.feedback_optimizer
-        losses = []
+        losses: list[float] = []
         scalars: dict[str, float] = {}
         # (subnormal weights of dead units would slow every product down several times: see subnormals)
         with subnormals_flushed():
@@ -246,12 +258,9 @@ class FeedbackMixin:
             set_training_flags(policy.feedback_net, True)
             for step in range(gradient_steps):
                 samples = self.feedback_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[attr-defined]
-                # The diagnostics to log cost as much as a gradient step: only on the last one
-                loss, scalars = self._feedback_loss(samples, with_scalars=step == gradient_steps - 1)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                losses.append(loss.item())
+                # The diagnostics to log cost a good part of a gradient step: only on the last one
+                loss, scalars = self._feedback_gradient_step(samples, with_scalars=step == gradient_steps - 1)
+                losses.append(loss)
             # Drop the gradients so that nothing else sees them: DQN.train clips the gradient norm over all the
             # policy's parameters, and must find only the Q-network's
             optimizer.zero_grad(set_to_none=True)
@@ -266,6 +275,22 @@ class FeedbackMixin:
             for key, value in scalars.items():
                 logger.record(f"feedback/{key}", value)
         return mean_loss
+
+    def _feedback_gradient_step(self, samples: FeedbackSamples, with_scalars: bool) -> tuple[float, dict[str, float]]:
+        """
+        One gradient step of the feedback network on a batch of feedback (``_feedback_loss``, autograd, then the
+        feedback optimizer's step).
+
+        :param samples: the batch
+        :param with_scalars: whether to also compute the diagnostics to log
+        :return: the loss (before the step) and the diagnostics
+        """
+        optimizer = self.policy.feedback_optimizer  # type: ignore[attr-defined]
+        loss, scalars = self._feedback_loss(samples, with_scalars=with_scalars)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        return loss.item(), scalars
 
     def _before_feedback_training(self) -> None:
         """What to do with the feedback network as it is before a training (it has not trained on the new labels)."""
@@ -424,36 +449,64 @@ class PolicyShapingMixin(FeedbackMixin):
         super()._log_schedules()  # type: ignore[misc]
         self.logger.record("shaping/beta", self.policy.beta.item())  # type: ignore[attr-defined]
 
-    def _feedback_loss(self, samples: FeedbackSamples, with_scalars: bool = False) -> tuple[th.Tensor, dict[str, float]]:
-        logits = self.policy.feedback_net(samples.observations)  # type: ignore[attr-defined]
-        n_heads = logits.shape[1]
-        index = samples.actions.long().view(-1, 1, 1).expand(-1, n_heads, 1)
-        labelled_logits = logits.gather(2, index).squeeze(2)
+    def _loss_terms(
+        self, samples: FeedbackSamples, n_heads: int, device: th.device
+    ) -> tuple[th.Tensor | None, float | th.Tensor]:
+        """The weight of each (label, head) term of the loss (``None``: all 1) and the consistency of each label."""
         # Each head learns from its own view of the labels (all of them with feedback_bootstrap = 1)
         assert samples.indices is not None and samples.trainers is not None
         weights = None
         if self.feedback_bootstrap < 1.0:
             views = bootstrap_weights(samples.indices, n_heads, self.feedback_bootstrap, self.bootstrap_seed)
-            weights = th.as_tensor(views, device=logits.device)
+            weights = th.as_tensor(views, device=device)
         estimator = self.consistency_estimator
         consistency: float | th.Tensor = self.consistency  # type: ignore[assignment]
         if estimator is not None:
-            consistency = th.as_tensor(estimator.loss_consistency(samples.trainers), device=logits.device).view(-1, 1)
+            consistency = th.as_tensor(estimator.loss_consistency(samples.trainers), device=device).view(-1, 1)
+        return weights, consistency
+
+    def _feedback_loss(self, samples: FeedbackSamples, with_scalars: bool = False) -> tuple[th.Tensor, dict[str, float]]:
+        logits = self.policy.feedback_net(samples.observations)  # type: ignore[attr-defined]
+        labelled_logits = logits.gather(2, labelled_index(samples.actions, logits.shape[1])).squeeze(2)
+        weights, consistency = self._loss_terms(samples, logits.shape[1], logits.device)
         loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), consistency, weights)
-        if not with_scalars:
-            return loss, {}
+        return loss, (self._feedback_scalars(labelled_logits.detach(), samples) if with_scalars else {})
+
+    def _feedback_gradient_step(self, samples: FeedbackSamples, with_scalars: bool) -> tuple[float, dict[str, float]]:
+        # The ensemble's gradients written out (common.backprop) where it can: the same loss and gradients as
+        # autograd's, for less than half the cost of a step on a CPU; the step is the feedback optimizer's
+        feedback_net = self.policy.feedback_net  # type: ignore[attr-defined]
+        backprop = feedback_net.manual_backprop()
+        if backprop is None or getattr(self._feedback_loss, "__func__", None) is not PolicyShapingMixin._feedback_loss:
+            return super()._feedback_gradient_step(samples, with_scalars)
+        optimizer = self.policy.feedback_optimizer  # type: ignore[attr-defined]
+        with th.no_grad():
+            logits = backprop.forward(feedback_net.extract_features(samples.observations, feedback_net.features_extractor))
+            index = labelled_index(samples.actions, logits.shape[1])
+            labelled_logits = logits.gather(2, index).squeeze(2)
+            weights, consistency = self._loss_terms(samples, logits.shape[1], logits.device)
+            labels = samples.labels.view(-1, 1)
+            log_likelihood = consistency_log_likelihood(labelled_logits, labels, consistency)
+            grad = consistency_log_likelihood_grad(labelled_logits, labels, consistency)
+            if weights is not None:  # (consistency_loss: the mean of -weight * log-likelihood)
+                log_likelihood, grad = log_likelihood * weights, grad * weights
+            loss = -log_likelihood.mean()
+            grad_logits = th.zeros_like(logits).scatter_(2, index, grad.mul_(-1.0 / grad.numel()).unsqueeze(2))
+            backprop.backward(grad_logits)  # (it replaces every parameter's .grad: no zero_grad needed)
+        optimizer.step()
+        return loss.item(), (self._feedback_scalars(labelled_logits, samples) if with_scalars else {})
+
+    def _feedback_scalars(self, labelled_logits: th.Tensor, samples: FeedbackSamples) -> dict[str, float]:
+        """The diagnostics of a training: the heads' spread and the ensemble's accuracy on the labelled pairs."""
         # In NumPy: a handful of small NumPy operations cost less than their torch twins on a CPU
-        head_probs = head_probabilities(logits.detach().cpu().numpy())
-        actions = samples.actions.cpu().numpy().reshape(-1)
+        head_probs = head_probabilities(labelled_logits.cpu().numpy())
         labels = samples.labels.cpu().numpy().reshape(-1)
-        labelled_head_probs = head_probs[np.arange(len(actions)), :, actions]
-        ensemble_std = float(labelled_head_probs.std(axis=1, ddof=1).mean()) if n_heads > 1 else 0.0
-        labelled_pi_f = ensemble_mean(head_probs)[np.arange(len(actions)), actions]
-        accuracy = (labelled_pi_f > 0.5) == (labels > 0.5)
+        ensemble_std = float(head_probs.std(axis=1, ddof=1).mean()) if head_probs.shape[1] > 1 else 0.0
+        accuracy = (ensemble_mean(head_probs) > 0.5) == (labels > 0.5)
         scalars = {"ensemble_std": ensemble_std, "label_accuracy": float(accuracy.mean())}
-        if estimator is not None:
-            scalars.update(self._consistency_scalars(estimator))
-        return loss, scalars
+        if self.consistency_estimator is not None:
+            scalars.update(self._consistency_scalars(self.consistency_estimator))
+        return scalars
 
     def _before_feedback_training(self) -> None:
         estimator = self.consistency_estimator

@@ -9,6 +9,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
+from sb3_policy_shaping.common.backprop import ChainBackprop
 from sb3_policy_shaping.common.torch_layers import MultiHeadLinear, ObservationNormalizer
 from sb3_policy_shaping.numpy_twin import NumpyTwin, TwinnableNetwork
 
@@ -82,6 +83,11 @@ class FeedbackEnsemble(BaseModel):
         #: ``forward`` computed with NumPy, for acting: ``numpy_twin(observations)`` gives the logits (float32), or
         #: ``None`` when the network has no twin (not a flat Box observation, or not on the CPU)
         self.numpy_twin = NumpyTwin(self._twin_network)
+        # The gradients written out, for training on a CPU (flat observations and linear heads: see manual_backprop)
+        supported = isinstance(features_extractor, FlattenExtractor) and ChainBackprop.supports(
+            self._layers, (ObservationNormalizer,)
+        )
+        self._backprop = ChainBackprop(self._layers, (ObservationNormalizer,)) if supported else None
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -92,6 +98,15 @@ class FeedbackEnsemble(BaseModel):
         for layer in self._layers:
             x = layer.forward(x)
         return x
+
+    def manual_backprop(self) -> ChainBackprop | None:
+        """
+        The network's forward pass and gradients without autograd (``ChainBackprop``, on the features), when it has
+        them: a ``FlattenExtractor``, linear heads (no ``head_arch``), ReLU or Tanh, on the CPU; else ``None``.
+        """
+        if self._backprop is None or not self.heads[0].weight.is_cpu:
+            return None
+        return self._backprop
 
     def set_observation_statistics(self, observations: np.ndarray) -> None:
         """
