@@ -1,7 +1,7 @@
 """
 The batched engine against the SB3 classes: runs of the paper's protocol per core-hour, side by side.
 
-    python benchmarks/engine.py [--steps 100000] [--batch 16] [--sb3-runs 2] [--algorithms dqn dps tamer]
+    python benchmarks/engine.py [--steps 100000] [--batch 64] [--sb3-runs 2] [--algorithms dqn dps tamer]
 
 For each algorithm: ``--sb3-runs`` runs through the SB3 classes one after the other (``experiments.train_run``,
 one process, one torch thread), then one batch of ``--batch`` runs through the batched engine
@@ -27,7 +27,7 @@ from sb3_policy_shaping.experiments.sweep import execute_batch
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=100_000, help="steps per run (default: 100000)")
-    parser.add_argument("--batch", type=int, default=32, help="runs in the batched engine's batch (default: 32)")
+    parser.add_argument("--batch", type=int, default=64, help="runs in the batched engine's batch (default: 64, sweep's)")
     parser.add_argument("--sb3-runs", type=int, default=2, help="runs through the SB3 classes per algorithm (default: 2)")
     parser.add_argument("--algorithms", nargs="+", default=["dqn", "dps", "tamer"], choices=["dqn", "dps", "tamer"])
     parser.add_argument("--results", type=pathlib.Path, default=None, help="also write the figures there (JSON)")

@@ -37,7 +37,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10, help="runs per engine, algorithm and P (default: 10)")
     parser.add_argument("--correctness", type=float, nargs="+", default=[1.0, 0.75], help="values of P")
     parser.add_argument("--algorithms", nargs="+", default=["dps"], choices=["dqn", "dps", "tamer"])
-    parser.add_argument("--batch-size", type=int, default=32, help="runs per batch of the batched engine")
+    parser.add_argument("--batch-size", type=int, default=64, help="runs per batch of the batched engine")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes")
     parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("benchmark_runs/learning"), help="run records")
     parser.add_argument("--results", type=pathlib.Path, default=None, help="also write one JSON line per run there")

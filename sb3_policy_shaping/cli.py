@@ -357,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="batched (default): the runs it can train in lockstep batches (DPS, DQN-TAMER, DQN on the sparse Reacher, "
         "without --tensorboard-log), the others through the SB3 classes; sb3: every run through the SB3 classes",
     )
-    sweep.add_argument("--batch-size", type=int, default=32, help="runs per batch of the batched engine (default: 32)")
+    sweep.add_argument("--batch-size", type=int, default=64, help="runs per batch of the batched engine (default: 64)")
     sweep.add_argument(
         "--device", default="cpu", help="where the batched engine's networks run: cpu (default) or cuda (a GPU torch finds)"
     )

@@ -194,7 +194,7 @@ def run_sweep(
     progress: bool = True,
     run_function: Callable[[RunSpec], dict[str, Any]] = execute_run,
     engine: str = "sb3",
-    batch_size: int = 32,
+    batch_size: int = 64,
     batch_function: Callable[..., list[dict[str, Any]]] = execute_batch,
     device: str = "cpu",
 ) -> dict[str, int]:
