@@ -7,7 +7,7 @@ import pytest
 import torch as th
 from torch import nn
 
-from sb3_policy_shaping import PolicyShapingDQN
+from sb3_policy_shaping import PolicyShapingDQN, PolicyShapingQRDQN
 from sb3_policy_shaping.common.backprop import ChainBackprop
 from sb3_policy_shaping.common.shaping import consistency_log_likelihood, consistency_log_likelihood_grad
 from sb3_policy_shaping.common.torch_layers import MultiHeadLinear, ObservationNormalizer
@@ -89,6 +89,23 @@ def test_consistency_gradient_is_the_likelihoods_derivative(consistency):
     derivative = consistency_log_likelihood_grad(logits, labels, consistency)
     assert th.isfinite(derivative).all()
     th.testing.assert_close(derivative, leaf.grad, rtol=1e-7, atol=1e-7)
+    # In float32, saturated logits keep their small gradients (relative to the exact value, in float64:
+    # y (1 - y) (2 c_h - 1) / (c_h y + (1 - c_h)(1 - y)), written with e = exp(-|z|) so that nothing cancels)
+    saturated = th.cat([th.linspace(-40.0, -12.0, 50), th.linspace(12.0, 40.0, 50)]).double().view(-1, 1)
+    saturated = saturated.expand(-1, 2).reshape(-1, 1)
+    labels = th.tensor([0.0, 1.0], dtype=th.float64).repeat(100).view(-1, 1)
+    if isinstance(consistency, th.Tensor):
+        consistency = consistency[:200]
+    c = th.as_tensor(consistency, dtype=th.float64)
+    c_h = th.where(labels > 0.5, c, 1.0 - c)
+    e = th.exp(-saturated.abs())
+    # (for z > 0: y = 1 / (1 + e), 1 - y = e / (1 + e); for z < 0 the other way round)
+    denominator = th.where(saturated > 0, c_h + (1.0 - c_h) * e, c_h * e + (1.0 - c_h))
+    exact = e * (2.0 * c_h - 1.0) / ((1.0 + e) * denominator)
+    in_float32 = consistency_log_likelihood_grad(
+        saturated.float(), labels.float(), consistency.float() if isinstance(consistency, th.Tensor) else consistency
+    )
+    th.testing.assert_close(in_float32.double(), exact, rtol=1e-3, atol=1e-30)  # (C near 0.5 cancels a little)
 
 
 def autograd_only(model: PolicyShapingDQN) -> PolicyShapingDQN:
@@ -106,17 +123,29 @@ def autograd_only(model: PolicyShapingDQN) -> PolicyShapingDQN:
         dict(consistency=1.0, feedback_bootstrap=0.5),
         dict(consistency="auto"),
         dict(consistency=0.9, feedback_net_arch=[32], feedback_normalize_observations=False),
+        dict(consistency=0.8, feedback_net_arch=[], n_feedback_heads=1),
+        dict(consistency=0.7, policy_kwargs=dict(activation_fn=nn.Tanh)),
+        dict(cls=PolicyShapingQRDQN, consistency=0.75),
     ],
 )
-def test_policy_shaping_trains_its_ensemble_as_with_autograd(settings):
+def test_policy_shaping_trains_its_ensemble_as_with_autograd(settings, monkeypatch):
     rng = np.random.default_rng(0)
-    model = PolicyShapingDQN("MlpPolicy", ENV, seed=0, **settings)
+    settings = dict(settings)
+    model = settings.pop("cls", PolicyShapingDQN)("MlpPolicy", ENV, seed=0, **settings)
     n_labels = 3000
     observations = rng.normal(size=(n_labels, 10)).astype(np.float32) * rng.uniform(0.1, 3.0, size=10).astype(np.float32)
     model.feedback_buffer.add(observations, rng.integers(0, 5, n_labels), (rng.random(n_labels) < 0.4).astype(np.float32), 0)
     assert model.policy.feedback_net.manual_backprop() is not None
     reference = autograd_only(model)
     assert reference.policy.feedback_net is not model.policy.feedback_net
+    manual_steps = []
+    backward = ChainBackprop.backward
+
+    def counting_backward(self, grad_output):
+        manual_steps.append(self)
+        return backward(self, grad_output)
+
+    monkeypatch.setattr(ChainBackprop, "backward", counting_backward)
     logged = []
     for trained in (model, reference):
         calls = []
@@ -131,6 +160,9 @@ def test_policy_shaping_trains_its_ensemble_as_with_autograd(settings):
         np.random.seed(3)  # (the minibatches)
         trained.train_feedback(gradient_steps=5)
         logged.append(calls)
+        # The model's steps are written out, the reference's are autograd's
+        assert len(manual_steps) == 5
+    assert len(logged[0]) == len(logged[1]) == 5
     # The same losses and diagnostics at every step, and the same weights and optimizer state afterwards
     for (loss, scalars), (reference_loss, reference_scalars) in zip(*logged):
         assert loss == pytest.approx(reference_loss, rel=1e-5)
@@ -143,8 +175,33 @@ def test_policy_shaping_trains_its_ensemble_as_with_autograd(settings):
         assert parameter.grad is None  # (dropped after the training, as with autograd)
     states = [model.policy.feedback_optimizer.state_dict(), reference.policy.feedback_optimizer.state_dict()]
     for key, state in states[0]["state"].items():
+        th.testing.assert_close(state["exp_avg"], states[1]["state"][key]["exp_avg"], rtol=1e-3, atol=1e-7)
         th.testing.assert_close(state["exp_avg_sq"], states[1]["state"][key]["exp_avg_sq"], rtol=1e-3, atol=1e-9)
         assert state["step"] == states[1]["state"][key]["step"]
+
+
+def test_autograd_where_the_hand_written_gradients_would_differ():
+    def ensemble():
+        return PolicyShapingDQN("MlpPolicy", ENV, seed=0).policy.feedback_net
+
+    assert ensemble().manual_backprop() is not None
+    hooked = ensemble()
+    hooked.base[0].register_forward_hook(lambda module, inputs, output: output * 2.0)
+    assert hooked.manual_backprop() is None
+    frozen = ensemble()
+    frozen.base[0].weight.requires_grad_(False)
+    assert frozen.manual_backprop() is None
+    hooked_parameter = ensemble()
+    hooked_parameter.heads[0].bias.register_hook(lambda grad: grad * 0.0)
+    assert hooked_parameter.manual_backprop() is None
+
+    class ScaledEnsemble(type(ensemble())):
+        def forward(self, obs):
+            return 2.0 * super().forward(obs)
+
+    scaled = ensemble()
+    scaled.__class__ = ScaledEnsemble
+    assert scaled.manual_backprop() is None
 
 
 def test_autograd_where_the_ensemble_has_hidden_head_layers():

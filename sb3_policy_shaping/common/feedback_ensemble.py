@@ -84,7 +84,7 @@ class FeedbackEnsemble(BaseModel):
         #: ``None`` when the network has no twin (not a flat Box observation, or not on the CPU)
         self.numpy_twin = NumpyTwin(self._twin_network)
         # The gradients written out, for training on a CPU (flat observations and linear heads: see manual_backprop)
-        supported = isinstance(features_extractor, FlattenExtractor) and ChainBackprop.supports(
+        supported = type(features_extractor) is FlattenExtractor and ChainBackprop.supports(
             self._layers, (ObservationNormalizer,)
         )
         self._backprop = ChainBackprop(self._layers, (ObservationNormalizer,)) if supported else None
@@ -101,12 +101,28 @@ class FeedbackEnsemble(BaseModel):
 
     def manual_backprop(self) -> ChainBackprop | None:
         """
-        The network's forward pass and gradients without autograd (``ChainBackprop``, on the features), when it has
-        them: a ``FlattenExtractor``, linear heads (no ``head_arch``), ReLU or Tanh, on the CPU; else ``None``.
+        The network's forward pass and gradients without autograd (``ChainBackprop``, on the features), when they
+        are the same as autograd's: a ``FlattenExtractor``, linear heads (no ``head_arch``), ReLU or Tanh, on the
+        CPU, ``forward`` and ``extract_features`` as defined here, no hooks on the modules or the parameters and
+        every parameter trained; else ``None`` (then autograd).
         """
-        if self._backprop is None or not self.heads[0].weight.is_cpu:
+        if (
+            self._backprop is None
+            or not self.heads[0].weight.is_cpu
+            or type(self).forward is not FeedbackEnsemble.forward
+            or type(self).extract_features is not FeedbackEnsemble.extract_features
+        ):
             return None
+        for module in self._modules_with_layers():
+            if module._forward_hooks or module._forward_pre_hooks or module._backward_hooks or module._backward_pre_hooks:
+                return None
+        for parameter in self.parameters():
+            if not parameter.requires_grad or parameter._backward_hooks or parameter._post_accumulate_grad_hooks:
+                return None
         return self._backprop
+
+    def _modules_with_layers(self) -> list[nn.Module]:
+        return [self, self.features_extractor, *self._layers]
 
     def set_observation_statistics(self, observations: np.ndarray) -> None:
         """

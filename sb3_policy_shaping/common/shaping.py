@@ -257,7 +257,12 @@ def consistency_log_likelihood_grad(logits: th.Tensor, labels: th.Tensor, consis
         )
     # logit(c_h) = logit(C) for h = 1, -logit(C) for h = 0
     label_log_odds = th.where(labels > 0.5, log_odds, -log_odds)
-    return th.sigmoid(logits + label_log_odds) - th.sigmoid(logits)
+    # For z > 0 the same difference as sigmoid(-z) - sigmoid(-z - logit(c_h)): two small numbers rather than two
+    # near 1, so that a saturated logit keeps its small gradient (in float32, 1 - sigmoid(z) is 0 from z = 17 on)
+    positive = logits > 0
+    flipped = th.where(positive, -logits, logits)
+    difference = th.sigmoid(flipped + th.where(positive, -label_log_odds, label_log_odds)) - th.sigmoid(flipped)
+    return th.where(positive, -difference, difference)
 
 
 def consistency_loss(
