@@ -1,4 +1,5 @@
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
@@ -179,3 +180,24 @@ def test_bad_actions_raise(actions, accepted):
     batched.reset([0, 1])
     with pytest.raises(ValueError, match=rf"actions.*{accepted}"):
         batched.step(actions)
+
+
+def test_collision_detection_is_skipped_only_where_nothing_can_collide():
+    from sb3_policy_shaping.envs.batched_reacher import can_collide
+
+    reacher = BatchedSparseReacher(1).model
+    assert not can_collide(reacher) and reacher.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+    ball = (
+        '<mujoco><worldbody><geom type="plane" size="1 1 1"/>'
+        '<body pos="0 0 1"><freejoint/><geom size=".1"/></body></worldbody></mujoco>'
+    )
+    assert can_collide(mujoco.MjModel.from_xml_string(ball))
+    no_bits = ball.replace('<geom type="plane"', '<geom contype="0" conaffinity="0" type="plane"').replace(
+        '<geom size=".1"/>', '<geom name="ball" contype="0" conaffinity="0" size=".1"/>'
+    )
+    assert not can_collide(mujoco.MjModel.from_xml_string(no_bits))
+    paired = no_bits.replace(
+        '<geom contype="0" conaffinity="0" type="plane"', '<geom name="floor" contype="0" conaffinity="0" type="plane"'
+    )
+    paired = paired.replace("</worldbody>", '</worldbody><contact><pair geom1="floor" geom2="ball"/></contact>')
+    assert can_collide(mujoco.MjModel.from_xml_string(paired))

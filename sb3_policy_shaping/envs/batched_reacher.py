@@ -25,6 +25,17 @@ REACHER_FRAME_SKIP = 2
 SPARSE_REACHER_EPISODE_STEPS = 50
 
 
+def can_collide(model: mujoco.MjModel) -> bool:
+    """
+    Whether MuJoCo's collision detection could ever find a contact in ``model``: an explicit contact pair, or two
+    geoms whose contype and conaffinity share a bit (MuJoCo's filter; a conservative test: it ignores the other
+    filters, e.g. geoms of one body).
+    """
+    contypes = np.bitwise_or.reduce(model.geom_contype) if model.ngeom else 0
+    conaffinities = np.bitwise_or.reduce(model.geom_conaffinity) if model.ngeom else 0
+    return model.npair > 0 or bool(contypes & conaffinities)
+
+
 class BatchedSparseReacher:
     """
     ``n_envs`` independent copies of ``DiscreteSparseReacher-v0``, stepped together.
@@ -58,6 +69,10 @@ class BatchedSparseReacher:
         self.frame_skip = REACHER_FRAME_SKIP
         #: The one model every copy steps (timestep, integrator and options from Gymnasium's ``reacher.xml``)
         self.model = mujoco.MjModel.from_xml_path(expand_model_path(REACHER_XML))
+        if not can_collide(self.model):
+            # No two geoms of the Reacher can touch (every contype is 0): collision detection, which MuJoCo runs at
+            # every step anyway (a fifth of a step's time), finds nothing, so skipping it leaves every state the same
+            self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         self._datas = [mujoco.MjData(self.model) for _ in range(self.n_envs)]
         # ReacherEnv's init_qpos and init_qvel: the state of a fresh MjData
         self._init_qpos = self._datas[0].qpos.ravel().copy()
