@@ -87,14 +87,14 @@ class ChainBackprop:
         :param grad_output: the derivative of the loss with respect to the output of the last ``forward``
         """
         grad = grad_output
-        first = next(i for i, layer in enumerate(self.layers) if isinstance(layer, nn.Linear))
-        for index in range(len(self.layers) - 1, first - 1, -1):
+        # (self.layers starts with the first Linear: no gradient is needed before it)
+        for index in range(len(self.layers) - 1, -1, -1):
             layer, saved = self.layers[index], self._saved[index]
             if isinstance(layer, nn.Linear):
                 layer.weight.grad = grad.t() @ saved
                 if layer.bias is not None:
                     layer.bias.grad = grad.sum(dim=0)
-                if index > first:
+                if index > 0:
                     grad = grad @ layer.weight
             # (the kernels autograd itself runs for these layers: the gradient where the output is > 0, else 0;
             # grad * (1 - output^2). A th.where on the mask costs 15 times more on a CPU)

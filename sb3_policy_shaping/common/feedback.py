@@ -31,7 +31,6 @@ from sb3_policy_shaping.common.policies import (
 )
 from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.shaping import (
-    consistency_log_likelihood,
     consistency_log_likelihood_grad,
     consistency_loss,
     ensemble_mean,
@@ -486,11 +485,11 @@ class PolicyShapingMixin(FeedbackMixin):
             labelled_logits = logits.gather(2, index).squeeze(2)
             weights, consistency = self._loss_terms(samples, logits.shape[1], logits.device)
             labels = samples.labels.view(-1, 1)
-            log_likelihood = consistency_log_likelihood(labelled_logits, labels, consistency)
+            loss = consistency_loss(labelled_logits, labels, consistency, weights)
+            # (the loss is the mean of -weight * log-likelihood: its derivative with respect to each term's logit)
             grad = consistency_log_likelihood_grad(labelled_logits, labels, consistency)
-            if weights is not None:  # (consistency_loss: the mean of -weight * log-likelihood)
-                log_likelihood, grad = log_likelihood * weights, grad * weights
-            loss = -log_likelihood.mean()
+            if weights is not None:
+                grad = grad * weights
             grad_logits = th.zeros_like(logits).scatter_(2, index, grad.mul_(-1.0 / grad.numel()).unsqueeze(2))
             backprop.backward(grad_logits)  # (it replaces every parameter's .grad: no zero_grad needed)
         optimizer.step()

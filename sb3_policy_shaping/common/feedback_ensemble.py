@@ -113,16 +113,13 @@ class FeedbackEnsemble(BaseModel):
             or type(self).extract_features is not FeedbackEnsemble.extract_features
         ):
             return None
-        for module in self._modules_with_layers():
+        for module in (self, self.features_extractor, *self._layers):
             if module._forward_hooks or module._forward_pre_hooks or module._backward_hooks or module._backward_pre_hooks:
                 return None
         for parameter in self.parameters():
             if not parameter.requires_grad or parameter._backward_hooks or parameter._post_accumulate_grad_hooks:
                 return None
         return self._backprop
-
-    def _modules_with_layers(self) -> list[nn.Module]:
-        return [self, self.features_extractor, *self._layers]
 
     def set_observation_statistics(self, observations: np.ndarray) -> None:
         """

@@ -133,6 +133,15 @@ class _BlockUniforms:
         return np.minimum((self.next() * high).astype(np.int64), high - 1)
 
 
+def take_rows(flat_rows: np.ndarray, offsets: np.ndarray, indices: np.ndarray, device: th.device) -> th.Tensor:
+    """
+    Rows of K runs' buffers kept one after the other in ``flat_rows`` (run k's from row ``offsets[k]`` on), in one
+    gather: ``indices`` (K, batch) gives the rows of each run; the result has shape (K, batch, row size).
+    """
+    rows = np.take(flat_rows, (indices + offsets).reshape(-1), axis=0)
+    return th.from_numpy(rows).to(device).view(*indices.shape, -1)
+
+
 class _Replay:
     """
     K replay buffers filled in lockstep (the same size at every step), sampled run by run.
@@ -163,9 +172,7 @@ class _Replay:
         A minibatch of each run's buffer (of the size of ``uniforms``' draws), uniformly with replacement:
         observations, actions (int64), rewards, next observations, dones, each (K, batch, ...).
         """
-        indices = uniforms.integers(self.size)
-        rows = np.take(self._flat_rows, (indices + self._offsets).reshape(-1), axis=0)
-        rows = th.from_numpy(rows).to(device).view(*indices.shape, -1)
+        rows = take_rows(self._flat_rows, self._offsets, uniforms.integers(self.size), device)
         d = self.observation_size
         return (
             rows[..., :d],
@@ -384,8 +391,7 @@ def _train_in_lockstep(
             statistics_size = n_labels
         for _ in range(gradient_steps):
             indices = label_uniforms.integers(n_labels)
-            rows = np.take(flat_labelled_rows, (indices + label_offsets).reshape(-1), axis=0)
-            rows = th.from_numpy(rows).to(device).view(*indices.shape, -1)
+            rows = take_rows(flat_labelled_rows, label_offsets, indices, device)
             obs = rows[..., :observation_size]
             acts, labs = rows[..., observation_size].long(), rows[..., observation_size + 1]
             if kind == "dps":
