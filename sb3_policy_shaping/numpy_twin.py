@@ -157,3 +157,47 @@ def _chain(twins: list[NumpyLayer]) -> Callable[[np.ndarray], np.ndarray]:
         return x
 
     return forward
+
+
+class BufferValues:
+    """
+    The values of a module's 0-d buffers (a temperature, a counter of updates), read and written through NumPy views
+    of them where they live on the CPU. Acting reads several at every step, and the algorithm sets some of them at
+    every step: there ``Tensor.item()``, ``fill_`` and ``nn.Module``'s attribute lookup of a buffer cost more than
+    the arithmetic they serve. A buffer replaced (``load_state_dict(assign=True)``, a cast) or moved is seen at the
+    next access; a buffer that is not on the CPU is read with ``item()`` and written with ``fill_``.
+
+    :param module: the module whose buffers they are
+    """
+
+    def __init__(self, module: nn.Module) -> None:
+        self._buffers = module._buffers
+        self._views: dict[str, tuple[th.Tensor, int, np.ndarray | None]] = {}
+
+    def _bound(self, name: str) -> tuple[th.Tensor, int, np.ndarray | None]:
+        tensor = self._buffers[name]
+        bound = self._views.get(name)
+        if bound is None or bound[0] is not tensor or bound[1] != tensor.data_ptr():
+            view = tensor.detach().numpy() if tensor.device.type == "cpu" and tensor.dim() == 0 else None
+            bound = self._views[name] = (tensor, tensor.data_ptr(), view)
+        return bound
+
+    def get(self, name: str) -> float:
+        """The value of buffer ``name``."""
+        tensor, _, view = self._bound(name)
+        return float(view) if view is not None else tensor.item()
+
+    def set(self, name: str, value: float) -> None:
+        """Set buffer ``name`` to ``value`` (rounded to its dtype, as ``fill_`` does)."""
+        tensor, _, view = self._bound(name)
+        if view is not None:
+            view[()] = value
+        else:
+            tensor.fill_(value)
+
+    # The views are not copied or pickled: a copy binds its own on first use
+    def __getstate__(self) -> dict:
+        return {"_buffers": self._buffers}
+
+    def __setstate__(self, state: dict) -> None:
+        self._buffers, self._views = state["_buffers"], {}

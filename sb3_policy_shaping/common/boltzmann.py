@@ -112,10 +112,10 @@ class BoltzmannExplorationMixin:
 
     def _update_schedules(self) -> None:
         """Set the policy's time-dependent quantities (here the temperature) from ``num_timesteps``."""
-        self.policy.temperature.fill_(self.temperature)  # type: ignore[attr-defined]
+        self.policy.buffer_values.set("temperature", self.temperature)  # type: ignore[attr-defined]
 
     def _log_schedules(self) -> None:
-        self.logger.record("shaping/temperature", self.policy.temperature.item())  # type: ignore[attr-defined]
+        self.logger.record("shaping/temperature", self.policy.buffer_values.get("temperature"))  # type: ignore[attr-defined]
 
     def _setup_model(self) -> None:
         check_policy_partners(self)

@@ -9,7 +9,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import check_non_negative_int, check_positive_int
-from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer
+from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, are_binary
 from sb3_policy_shaping.common.queries import QuerySchedule, check_callback_queries, choose_schedule
 from sb3_policy_shaping.common.recent_steps import RecentSteps
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
@@ -108,7 +108,7 @@ class LabelingCallback(FeedbackCallback):
             if len(trainers) != len(labels):
                 raise ValueError(f"trainer: got {len(trainers)} trainer names for {len(labels)} labels")
         given = ~np.isnan(labels)
-        if not np.isin(labels[given], (0.0, 1.0)).all():
+        if not are_binary(labels[given]):
             raise ValueError(f"labels must be 0, 1 or NaN (no label), got {np.unique(labels[given]).tolist()}")
         n_actions = int(self.learner.feedback_buffer.action_space.n)
         stored = given & self.recent_steps.contains(timesteps) & (actions >= 0) & (actions < n_actions)

@@ -149,6 +149,8 @@ class FeedbackMixin:
         # SB3's load() builds the model with _init_setup_model=False, then puts the saved attributes in place
         self.feedback_format = FEEDBACK_FORMAT if _init_setup_model else None
         self._statistics_size = -1  # labels behind the feedback network's observation statistics (-1: none yet)
+        # Their buffer and running sums of its observations and their squares (float64), where they are flat
+        self._statistics_sums: tuple[FeedbackBuffer, np.ndarray, np.ndarray] | None = None
         self._resolve_settings()
         policy_kwargs = merge_policy_kwargs(policy_kwargs, type(self).__name__, **policy_values)
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=_init_setup_model, **kwargs)  # type: ignore[call-arg]
@@ -298,13 +300,30 @@ class FeedbackMixin:
         """Give the feedback network's observation standardisation (if any) the statistics of the labelled
         observations, when there are new ones (as the network sees them: through VecNormalize if the env has one)."""
         feedback_net = self.policy.feedback_net  # type: ignore[attr-defined]
-        size = len(self.feedback_buffer)
-        if getattr(feedback_net, "observation_normalizer", None) is None or size == self._statistics_size:
+        buffer = self.feedback_buffer
+        size = len(buffer)
+        normalizer = getattr(feedback_net, "observation_normalizer", None)
+        if normalizer is None or size == self._statistics_size:
             return
-        observations = self.feedback_buffer.observations[:size]
-        if self._vec_normalize_env is not None:  # type: ignore[attr-defined]
-            observations = self._vec_normalize_env.normalize_obs(observations)  # type: ignore[attr-defined]
-        feedback_net.set_observation_statistics(observations)
+        if self._vec_normalize_env is not None or not isinstance(buffer.observations, np.ndarray):  # type: ignore[attr-defined]
+            # (VecNormalize's own statistics change as it goes: all the labelled observations are normalised again)
+            observations = buffer.observations[:size]
+            if self._vec_normalize_env is not None:  # type: ignore[attr-defined]
+                observations = self._vec_normalize_env.normalize_obs(observations)  # type: ignore[attr-defined]
+            feedback_net.set_observation_statistics(observations)
+        else:
+            # Running sums over the labels added since the last training: the batched engine's arithmetic, and
+            # no pass over the whole buffer at every training (it cost more than a gradient step at 5,000 labels)
+            sums = self._statistics_sums
+            start = self._statistics_size
+            if sums is None or sums[0] is not buffer or not 0 <= start <= size:
+                sums, start = (buffer, np.zeros(normalizer.mean.shape[0]), np.zeros(normalizer.mean.shape[0])), 0
+                self._statistics_sums = sums
+            new = np.asarray(buffer.observations[start:size], dtype=np.float64).reshape(size - start, -1)
+            sums[1][:] += new.sum(axis=0)
+            sums[2][:] += np.square(new).sum(axis=0)
+            mean = sums[1] / size
+            normalizer.set_moments(mean, np.maximum(sums[2] / size - np.square(mean), 0.0))
         self._statistics_size = size
 
     def save_feedback_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
@@ -368,7 +387,7 @@ class FeedbackMixin:
     def _excluded_save_params(self) -> list[str]:
         # The teacher may be a person behind a GUI; the buffer is saved on its own, like the replay buffer
         # (_statistics_size describes the buffer, which a loaded model does not have)
-        return [*super()._excluded_save_params(), "teacher", "feedback_buffer", "_statistics_size"]  # type: ignore[misc]
+        return [*super()._excluded_save_params(), "teacher", "feedback_buffer", "_statistics_size", "_statistics_sums"]  # type: ignore[misc]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()  # type: ignore[misc]
@@ -416,7 +435,8 @@ class PolicyShapingMixin(FeedbackMixin):
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
         # Keep the ensemble's outputs that acting computed on this step (for the queries by uncertainty)
         policy = self.policy  # type: ignore[attr-defined]
-        policy.last_feedback_outputs = None
+        # (object.__setattr__: nn.Module's own costs more than a small network's layer, at every step)
+        object.__setattr__(policy, "last_feedback_outputs", None)
         actions, buffer_actions = super()._sample_action(learning_starts, action_noise, n_envs)  # type: ignore[misc]
         self._step_feedback_outputs = policy.last_feedback_outputs
         self._step_actions = actions
@@ -442,11 +462,11 @@ class PolicyShapingMixin(FeedbackMixin):
 
     def _update_schedules(self) -> None:
         super()._update_schedules()  # type: ignore[misc]
-        self.policy.beta.fill_(self.beta)  # type: ignore[attr-defined]
+        self.policy.buffer_values.set("beta", self.beta)  # type: ignore[attr-defined]
 
     def _log_schedules(self) -> None:
         super()._log_schedules()  # type: ignore[misc]
-        self.logger.record("shaping/beta", self.policy.beta.item())  # type: ignore[attr-defined]
+        self.logger.record("shaping/beta", self.policy.buffer_values.get("beta"))  # type: ignore[attr-defined]
 
     def _loss_terms(
         self, samples: FeedbackSamples, n_heads: int, device: th.device

@@ -24,6 +24,12 @@ class FeedbackSamples(NamedTuple):
     trainers: np.ndarray | None = None
 
 
+def are_binary(labels: np.ndarray) -> bool:
+    """Whether every one of ``labels`` is 0 or 1 (two comparisons: ``np.isin`` costs several times more on the few
+    labels of one step)."""
+    return bool(((labels == 0.0) | (labels == 1.0)).all())
+
+
 class FeedbackBuffer:
     """
     Every (observation, action, label, time step) a teacher labelled; what the feedback networks train on.
@@ -97,7 +103,8 @@ class FeedbackBuffer:
     def recent_positive_rate(self, window: int) -> float:
         """Fraction of the last ``window`` labels that are positive (0.0 when there are none)."""
         start = max(self.size - window, 0)
-        return float(self.labels[start : self.size].mean()) if self.size else 0.0
+        # (labels are 0 or 1: their float32 sum is exact)
+        return float(self.labels[start : self.size].sum()) / (self.size - start) if self.size > start else 0.0
 
     def _grow(self, needed: int) -> None:
         capacity = self.capacity
@@ -138,7 +145,7 @@ class FeedbackBuffer:
         n = len(actions)
         if len(labels) != n:
             raise ValueError(f"got {len(labels)} labels for {n} actions")
-        if not np.isin(labels, (0.0, 1.0)).all():
+        if not are_binary(labels):
             raise ValueError(f"labels must be 0 or 1, got {np.unique(labels)}")
         if n == 0:
             return
@@ -153,7 +160,7 @@ class FeedbackBuffer:
             self.observations[self.size : end] = np.asarray(observations).reshape((n, *self.observations.shape[1:]))
         self.actions[self.size : end] = actions
         self.labels[self.size : end] = labels
-        self.timesteps[self.size : end] = np.broadcast_to(np.asarray(timesteps, dtype=np.int64), (n,))
+        self.timesteps[self.size : end] = timesteps  # (one time step for all, or one each)
         if trainer not in self.trainer_names:
             self.trainer_names.append(str(trainer))
         self.trainers[self.size : end] = self.trainer_names.index(trainer)

@@ -113,12 +113,15 @@ class FeedbackEnsemble(BaseModel):
             or type(self).extract_features is not FeedbackEnsemble.extract_features
         ):
             return None
+        # (the modules forward() runs, and their parameters: a walk over all the modules costs more, at every step)
         for module in (self, self.features_extractor, *self._layers):
             if module._forward_hooks or module._forward_pre_hooks or module._backward_hooks or module._backward_pre_hooks:
                 return None
-        for parameter in self.parameters():
-            if not parameter.requires_grad or parameter._backward_hooks or parameter._post_accumulate_grad_hooks:
-                return None
+            for parameter in module._parameters.values():
+                if parameter is not None and (
+                    not parameter.requires_grad or parameter._backward_hooks or parameter._post_accumulate_grad_hooks
+                ):
+                    return None
         return self._backprop
 
     def set_observation_statistics(self, observations: np.ndarray) -> None:

@@ -18,7 +18,7 @@ from sb3_policy_shaping.common.shaping import (
     sample_from_logits,
     shaped_logits_np,
 )
-from sb3_policy_shaping.numpy_twin import NumpyTwin, TwinnableNetwork
+from sb3_policy_shaping.numpy_twin import BufferValues, NumpyTwin, TwinnableNetwork
 
 
 class NatureCnnDefault:
@@ -110,6 +110,8 @@ class BoltzmannPolicyMixin:
         super()._build(lr_schedule)  # type: ignore[misc]
         self.register_buffer("temperature", th.tensor(1.0, device=self.device))  # type: ignore[attr-defined]
         self._q_twin = NumpyTwin(self._q_value_network)
+        #: The 0-d buffers' values (temperature, and those of subclasses), read and set cheaply at every step
+        self.buffer_values = BufferValues(self)  # type: ignore[arg-type]
 
     def set_training_mode(self, mode: bool) -> None:
         """
@@ -146,7 +148,7 @@ class BoltzmannPolicyMixin:
         Unnormalised log-probabilities of the policy's action distribution, a float64 NumPy array (batch, n_actions).
         (Action selection runs in NumPy: on a CPU, a few small NumPy operations cost less than their torch twins.)
         """
-        return boltzmann_logits_np(self.q_values_numpy(obs), self.temperature.item())
+        return boltzmann_logits_np(self.q_values_numpy(obs), self.buffer_values.get("temperature"))
 
     def action_log_probs(self, obs: PyTorchObs) -> np.ndarray:
         """Log-probabilities of the policy's action distribution, a float64 NumPy array (batch, n_actions)."""
@@ -269,7 +271,7 @@ class FeedbackNetPolicyMixin:
     @property
     def has_feedback(self) -> bool:
         """Whether the feedback network has been trained at all (before that it carries no information)."""
-        return bool(self.feedback_updates.item() > 0)
+        return self.buffer_values.get("feedback_updates") > 0  # type: ignore[attr-defined]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()  # type: ignore[misc]
@@ -322,16 +324,17 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
         if not self.has_feedback:
             return None
         outputs = self.feedback_outputs_numpy(obs)
-        #: The ensemble's outputs of the last forward pass of acting (for the queries by uncertainty)
-        self.last_feedback_outputs = outputs
+        #: The ensemble's outputs of the last forward pass of acting (for the queries by uncertainty; set without
+        #: nn.Module.__setattr__, which costs more than a small layer, at every step)
+        object.__setattr__(self, "last_feedback_outputs", outputs)
         return feedback_log_probs(outputs)
 
     def action_logits(self, obs: PyTorchObs) -> np.ndarray:
         return shaped_logits_np(
             self.q_values_numpy(obs),  # type: ignore[attr-defined]
             self.feedback_log_probs(obs),
-            self.temperature.item(),  # type: ignore[attr-defined]
-            self.beta.item(),
+            self.buffer_values.get("temperature"),  # type: ignore[attr-defined]
+            self.buffer_values.get("beta"),  # type: ignore[attr-defined]
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:

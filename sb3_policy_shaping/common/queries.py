@@ -101,6 +101,9 @@ class QuerySchedule:
         :return: a boolean mask over ``timesteps``; never more ``True`` than the budget left
         """
         timesteps = np.asarray(timesteps, dtype=np.int64).reshape(-1)
+        if self.strategy == "every_step" and self.budget is None:  # (the paper's protocol: the cheap path)
+            self.queries += len(timesteps)
+            return np.ones(len(timesteps), dtype=bool)
         if self.strategy == "every_step":
             asked = np.ones(len(timesteps), dtype=bool)
         elif self.strategy == "random":

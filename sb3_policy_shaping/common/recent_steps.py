@@ -48,7 +48,11 @@ class RecentSteps:
         """
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         timesteps = first_timestep + np.arange(len(actions))
-        slots = timesteps % self.capacity
+        start = first_timestep % self.capacity
+        # (a slice where the steps do not wrap around the ring: cheaper than indexing by an array)
+        slots: slice | np.ndarray = (
+            slice(start, start + len(actions)) if start + len(actions) <= self.capacity else timesteps % self.capacity
+        )
         if isinstance(self.observations, dict):
             for key, value in self.observations.items():
                 value[slots] = np.asarray(observations[key]).reshape((len(actions), *value.shape[1:]))  # type: ignore[index]
@@ -70,8 +74,9 @@ class RecentSteps:
         (``contains``).
         """
         timesteps = np.asarray(timesteps, dtype=np.int64).reshape(-1)
-        if not self.contains(timesteps).all():
-            missing = timesteps[~self.contains(timesteps)]
+        kept = self.contains(timesteps)
+        if not kept.all():
+            missing = timesteps[~kept]
             raise KeyError(f"time steps {missing.tolist()} are not among the {self.capacity} most recent steps")
         slots = timesteps % self.capacity
         if isinstance(self.observations, dict):

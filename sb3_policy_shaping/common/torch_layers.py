@@ -76,8 +76,17 @@ class ObservationNormalizer(nn.Module):
         observations = np.asarray(observations, dtype=np.float64).reshape(len(observations), -1)
         if len(observations) == 0:
             return
-        self.mean.copy_(th.as_tensor(observations.mean(axis=0)))
-        self.std.copy_(th.as_tensor(np.sqrt(observations.var(axis=0) + self.epsilon)))
+        self.set_moments(observations.mean(axis=0), observations.var(axis=0))
+
+    def set_moments(self, mean: np.ndarray, variance: np.ndarray) -> None:
+        """
+        Set the statistics from the observations' mean and variance (shape (n_features,)), in place.
+
+        :param mean: the mean of each feature
+        :param variance: the variance of each feature (>= 0)
+        """
+        self.mean.copy_(th.as_tensor(mean))
+        self.std.copy_(th.as_tensor(np.sqrt(variance + self.epsilon)))
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         return ((x - self.mean) / self.std).clamp(-self.clip, self.clip)

@@ -34,10 +34,10 @@ class TamerDQNPolicy(FeedbackNetPolicyMixin, BoltzmannDQNPolicy):
     def action_logits(self, obs: PyTorchObs) -> np.ndarray:
         q_values = self.q_values_numpy(obs)
         if not self.has_feedback:
-            return boltzmann_logits_np(q_values, self.temperature.item())
-        alpha_h = self.alpha_h.item()
+            return boltzmann_logits_np(q_values, self.buffer_values.get("temperature"))
+        alpha_h = self.buffer_values.get("alpha_h")
         human_reward = self.feedback_outputs_numpy(obs)[:, 0, :]
-        return boltzmann_logits_np((1.0 - alpha_h) * q_values + alpha_h * human_reward, self.temperature.item())
+        return boltzmann_logits_np((1.0 - alpha_h) * q_values + alpha_h * human_reward, self.buffer_values.get("temperature"))
 
 
 MlpPolicy = TamerDQNPolicy

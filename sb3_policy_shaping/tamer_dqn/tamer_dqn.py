@@ -44,11 +44,11 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
 
     def _update_schedules(self) -> None:
         super()._update_schedules()
-        self.policy.alpha_h.fill_(self.alpha_h)
+        self.policy.buffer_values.set("alpha_h", self.alpha_h)
 
     def _log_schedules(self) -> None:
         super()._log_schedules()
-        self.logger.record("tamer/alpha_h", self.policy.alpha_h.item())
+        self.logger.record("tamer/alpha_h", self.policy.buffer_values.get("alpha_h"))
 
     def _feedback_loss(self, samples: FeedbackSamples, with_scalars: bool = False) -> tuple[th.Tensor, dict[str, float]]:
         human_reward = self.policy.human_reward(samples.observations)
