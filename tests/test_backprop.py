@@ -152,7 +152,7 @@ def test_policy_shaping_trains_its_ensemble_as_with_autograd(settings, monkeypat
         step = trained._feedback_gradient_step
 
         def recording_step(samples, with_scalars, step=step, calls=calls):
-            loss, scalars = step(samples, with_scalars)
+            loss, scalars = step(samples, True)  # (the diagnostics too, at every step)
             calls.append((loss, scalars))
             return loss, scalars
 
@@ -170,6 +170,11 @@ def test_policy_shaping_trains_its_ensemble_as_with_autograd(settings, monkeypat
         for key, value in scalars.items():
             assert value == pytest.approx(reference_scalars[key], rel=1e-4, abs=1e-6), key
     assert len(logged[0]) == 5 and set(logged[0][-1][1]) >= {"ensemble_std", "label_accuracy"}
+    # The diagnostics the logs get, from the last minibatch with the trained network
+    diagnostics = [model.feedback_diagnostics(), reference.feedback_diagnostics()]
+    assert diagnostics[0].keys() == diagnostics[1].keys() >= {"ensemble_std", "label_accuracy"}
+    for key, value in diagnostics[0].items():
+        assert value == pytest.approx(diagnostics[1][key], rel=1e-4, abs=1e-6), key
     for parameter, expected in zip(model.policy.feedback_net.parameters(), reference.policy.feedback_net.parameters()):
         th.testing.assert_close(parameter, expected, rtol=1e-4, atol=1e-5)
         assert parameter.grad is None  # (dropped after the training, as with autograd)

@@ -151,6 +151,7 @@ class FeedbackMixin:
         self._statistics_size = -1  # labels behind the feedback network's observation statistics (-1: none yet)
         # Their buffer and running sums of its observations and their squares (float64), where they are flat
         self._statistics_sums: tuple[FeedbackBuffer, np.ndarray, np.ndarray] | None = None
+        self._diagnostics_batch: FeedbackSamples | None = None  # the last minibatch of the last training
         self._resolve_settings()
         policy_kwargs = merge_policy_kwargs(policy_kwargs, type(self).__name__, **policy_values)
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=_init_setup_model, **kwargs)  # type: ignore[call-arg]
@@ -251,31 +252,52 @@ class FeedbackMixin:
         self._update_observation_statistics()
         optimizer = policy.feedback_optimizer
         losses: list[float] = []
-        scalars: dict[str, float] = {}
         # (subnormal weights of dead units would slow every product down several times: see subnormals)
         with subnormals_flushed():
             self._before_feedback_training()
             # (the cheap switch of modes: nn.Module.train costs more than a gradient step's forward pass here)
             set_training_flags(policy.feedback_net, True)
-            for step in range(gradient_steps):
+            for _ in range(gradient_steps):
                 samples = self.feedback_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[attr-defined]
-                # The diagnostics to log cost a good part of a gradient step: only on the last one
-                loss, scalars = self._feedback_gradient_step(samples, with_scalars=step == gradient_steps - 1)
+                loss, _ = self._feedback_gradient_step(samples, with_scalars=False)
                 losses.append(loss)
             # Drop the gradients so that nothing else sees them: DQN.train clips the gradient norm over all the
             # policy's parameters, and must find only the Q-network's
             optimizer.zero_grad(set_to_none=True)
             set_training_flags(policy.feedback_net, False)
-        policy.feedback_updates += gradient_steps
+        # The diagnostics cost a good part of a gradient step, and only the last ones before a log are written:
+        # they are computed when the logs are (dump_logs), on the last minibatch of the last training
+        self._diagnostics_batch = samples
+        updates = policy.buffer_values.get("feedback_updates") + gradient_steps
+        policy.buffer_values.set("feedback_updates", updates)
         mean_loss = float(np.mean(losses))
         # Before the first learn() (e.g. pre-training on a loaded feedback buffer) there is no logger yet
         logger = getattr(self, "_logger", None)
         if logger is not None:
             logger.record("feedback/loss", mean_loss)
-            logger.record("feedback/n_updates", round(policy.feedback_updates.item()), exclude="tensorboard")
-            for key, value in scalars.items():
-                logger.record(f"feedback/{key}", value)
+            logger.record("feedback/n_updates", round(updates), exclude="tensorboard")
         return mean_loss
+
+    def feedback_diagnostics(self) -> dict[str, float]:
+        """
+        The feedback network's diagnostics (``_feedback_loss``'s scalars, logged as ``feedback/<name>``: e.g. the
+        heads' spread and their accuracy on the labels), on the last minibatch of the last training, with the
+        network as it is now; empty before any training.
+        """
+        samples = self._diagnostics_batch
+        if samples is None:
+            return {}
+        with th.no_grad(), subnormals_flushed():
+            _, scalars = self._feedback_loss(samples, with_scalars=True)
+        return scalars
+
+    def dump_logs(self) -> None:
+        """Write the logs, as SB3 does, with the feedback network's diagnostics since the last training."""
+        if self._diagnostics_batch is not None:
+            for key, value in self.feedback_diagnostics().items():
+                self.logger.record(f"feedback/{key}", value)  # type: ignore[attr-defined]
+            self._diagnostics_batch = None
+        super().dump_logs()  # type: ignore[misc]
 
     def _feedback_gradient_step(self, samples: FeedbackSamples, with_scalars: bool) -> tuple[float, dict[str, float]]:
         """
@@ -387,7 +409,14 @@ class FeedbackMixin:
     def _excluded_save_params(self) -> list[str]:
         # The teacher may be a person behind a GUI; the buffer is saved on its own, like the replay buffer
         # (_statistics_size describes the buffer, which a loaded model does not have)
-        return [*super()._excluded_save_params(), "teacher", "feedback_buffer", "_statistics_size", "_statistics_sums"]  # type: ignore[misc]
+        return [
+            *super()._excluded_save_params(),  # type: ignore[misc]
+            "teacher",
+            "feedback_buffer",
+            "_statistics_size",
+            "_statistics_sums",
+            "_diagnostics_batch",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()  # type: ignore[misc]

@@ -96,7 +96,8 @@ def boltzmann_logits_np(q_values: np.ndarray, temperature: float | np.ndarray) -
     finite Q and T >= 1e-3 (float64 NumPy; the hot path of action selection). ``temperature``: one value, or one per
     row (shape (batch, 1)).
     """
-    return (q_values - q_values.max(axis=-1, keepdims=True)) / temperature
+    # (the ufunc's reduce: ndarray.max's Python wrapper costs more than the maximum of a few values)
+    return (q_values - np.maximum.reduce(q_values, axis=-1, keepdims=True)) / temperature
 
 
 def shaped_logits_np(
@@ -113,7 +114,7 @@ def shaped_logits_np(
     logits = boltzmann_logits_np(q_values, temperature)
     if feedback_log_probs is None:
         return logits
-    if np.ndim(beta) == 0:
+    if not isinstance(beta, np.ndarray) or beta.ndim == 0:
         if beta <= 0.0:
             return logits
         low: float | np.ndarray = math.log(max(0.5 - beta, _PROBABILITY_FLOOR))
@@ -176,7 +177,8 @@ def sample_from_logits(logits: np.ndarray) -> np.ndarray:
         ``shaped_logits_np``), so that ``exp`` neither overflows nor underflows a whole row
     :return: the actions, shape (batch,)
     """
-    cumulative = np.cumsum(np.exp(logits), axis=-1)
+    # (np.cumsum's own arithmetic, without its Python wrapper: this runs at every step)
+    cumulative = np.add.accumulate(np.exp(logits), axis=-1)
     uniform = np.random.random(cumulative.shape[:-1])[..., None] * cumulative[..., -1:]
     return (cumulative > uniform).argmax(axis=-1)
 
