@@ -6,6 +6,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_policy_shaping import BoltzmannDQN, FeedbackTrainingCallback, PolicyShapingDQN, TamerDQN, TeacherFeedbackCallback
+from sb3_policy_shaping.common import FeedbackBuffer
 from sb3_policy_shaping.teachers import CallableTeacher
 
 from .conftest import first_action_teacher
@@ -160,6 +161,16 @@ def test_feedback_net_standardises_with_the_labelled_observations(algo):
     assert np.allclose(normalizer.std.numpy(), labelled.std(axis=0), rtol=1e-4, atol=1e-4)
     off = algo("MlpPolicy", "CartPole-v1", teacher=first_action_teacher, feedback_normalize_observations=False, seed=0)
     assert off.policy.feedback_net.observation_normalizer is None
+    # (running sums over the labels added since the last training:) another buffer put in place is taken whole
+    other = FeedbackBuffer(model.observation_space, model.action_space)  # (its first 120 labels differ from the old)
+    rng = np.random.default_rng(0)
+    observations = rng.normal(5.0, [10.0, 0.1, 3.0, 1.0], size=(240, 4)).astype(np.float32)
+    other.add(observations, np.zeros(240, dtype=np.int64), np.ones(240, np.float32), 0)
+    model.feedback_buffer = other
+    model.train_feedback(1)
+    labelled = other.observations[: len(other)].astype(np.float64)
+    assert np.allclose(normalizer.mean.numpy(), labelled.mean(axis=0), atol=1e-5)
+    assert np.allclose(normalizer.std.numpy(), labelled.std(axis=0), rtol=1e-4, atol=1e-4)
 
 
 def test_feedback_net_trains_in_training_mode_and_acts_in_evaluation_mode():
@@ -192,3 +203,32 @@ def test_a_plain_function_is_a_callback_as_in_sb3(cls):
     model.learn(100, callback=stop_after_30_steps)
     assert calls == list(range(1, 31)) and model.num_timesteps == 30
     assert len(teacher.calls) == 30
+
+
+def test_the_feedback_diagnostics_are_computed_when_the_logs_are_written(tmp_path):
+    from stable_baselines3.common.logger import configure
+
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", teacher=first_action_teacher, feedback_batch_size=16, seed=0)
+    assert model.feedback_diagnostics() == {}
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    computed = []
+    diagnostics = model.feedback_diagnostics
+
+    def recording_diagnostics():
+        computed.append(model.num_timesteps)
+        return diagnostics()
+
+    model.feedback_diagnostics = recording_diagnostics
+    trainings = record_trainings(model)
+    model.learn(400, log_interval=1)
+    # Once per log written after a training, not at every training
+    assert 0 < len(computed) < len(trainings)
+    import pandas as pd
+
+    progress = pd.read_csv(tmp_path / "progress.csv")
+    assert {"feedback/ensemble_std", "feedback/label_accuracy"} <= set(progress)
+    assert progress["feedback/label_accuracy"].dropna().between(0.0, 1.0).all()
+    assert len(progress["feedback/label_accuracy"].dropna()) == len(computed)
+    # On the last training's last minibatch, with the network as it is now
+    last = diagnostics()
+    assert set(last) >= {"ensemble_std", "label_accuracy"} and last["ensemble_std"] >= 0.0

@@ -14,7 +14,7 @@ from torch import nn
 from sb3_policy_shaping import BoltzmannDQN, BoltzmannQRDQN, PolicyShapingDQN, PolicyShapingQRDQN, TamerDQN
 from sb3_policy_shaping.common import FeedbackEnsemble
 from sb3_policy_shaping.common.torch_layers import MultiHeadLinear, ObservationNormalizer
-from sb3_policy_shaping.numpy_twin import NumpyTwin, clip, layer_twin
+from sb3_policy_shaping.numpy_twin import BufferValues, NumpyTwin, clip, layer_twin
 from sb3_policy_shaping.teachers import QValueOracle
 
 OBS_SPACE = spaces.Box(-1, 1, shape=(3, 2), dtype=np.float32)
@@ -231,3 +231,50 @@ def test_clip_is_numpys():
         np.testing.assert_array_equal(result, expected)  # (NaN where np.clip gives NaN)
     float32 = values.astype(np.float32)
     assert clip(float32, -10.0, 10.0).dtype == np.float32
+
+
+def test_buffer_values_read_and_write_the_buffers_and_follow_them():
+    module = nn.Module()
+    module.register_buffer("temperature", th.tensor(2.0))
+    values = BufferValues(module)
+    assert values.get("temperature") == 2.0
+    values.set("temperature", 0.1)
+    # Written as fill_ writes it (rounded to float32), and seen by the tensor
+    assert module.temperature.item() == th.tensor(0.1).item() == values.get("temperature")
+    module.temperature.fill_(3.0)
+    assert values.get("temperature") == 3.0
+    # A buffer replaced, cast or given new storage is followed
+    module.load_state_dict({"temperature": th.tensor(4.0)}, assign=True)
+    assert values.get("temperature") == 4.0
+    module.double()
+    values.set("temperature", 0.1)
+    assert module.temperature.dtype == th.float64 and module.temperature.item() == 0.1
+    module.temperature.data = th.tensor(5.0, dtype=th.float64)
+    assert values.get("temperature") == 5.0
+    values.set("temperature", 6.0)
+    assert module.temperature.item() == 6.0
+    # A copy (or an unpickled module) has its own views
+    module.buffer_values = values
+    twin = copy.deepcopy(module)
+    twin.buffer_values.set("temperature", 7.0)
+    assert twin.temperature.item() == 7.0 and module.temperature.item() == 6.0
+    unpickled = pickle.loads(pickle.dumps(module))
+    unpickled.buffer_values.set("temperature", 8.0)
+    assert unpickled.temperature.item() == 8.0 and module.temperature.item() == 6.0
+    with pytest.raises(KeyError):
+        values.get("beta")
+
+
+def test_the_policies_schedules_go_through_their_buffers():
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", seed=0)
+    model.learn(20)
+    policy = model.policy
+    assert policy.temperature.item() == pytest.approx(model.temperature, rel=1e-6)
+    assert policy.beta.item() == pytest.approx(model.beta, rel=1e-6)
+    # What a user writes into the buffers is what acting uses
+    observation = model.env.reset()
+    q_values = policy.q_values_numpy(observation)
+    for temperature in (2.0, 0.01):
+        policy.temperature.fill_(temperature)
+        expected = (q_values - q_values.max(axis=1, keepdims=True)) / np.float32(temperature)
+        np.testing.assert_allclose(policy.action_logits(observation), expected, rtol=1e-12)
