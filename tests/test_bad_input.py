@@ -80,3 +80,12 @@ def test_teacher_given_at_load_is_checked_before_training(tmp_path):
 def test_not_a_teacher():
     with pytest.raises(TypeError, match="teacher must have a label"):
         PolicyShapingDQN("MlpPolicy", "CartPole-v1", teacher="oracle")
+
+
+@pytest.mark.parametrize("cls", [PolicyShapingDQN, TamerDQN])
+@pytest.mark.parametrize("arguments", [dict(gradient_steps=0), dict(batch_size=0), dict(gradient_steps=1.5)])
+def test_train_feedback_refuses_a_bad_number_of_steps_or_batch_size(cls, arguments):
+    model = cls("MlpPolicy", "CartPole-v1", seed=0)
+    name = next(iter(arguments))
+    with pytest.raises(ValueError, match=f"{name} must be an integer >= 1"):
+        model.train_feedback(**arguments)

@@ -13,6 +13,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
+from sb3_policy_shaping.checks import check_positive_int
 from sb3_policy_shaping.common.bootstrap import UNCERTAINTY_BOOTSTRAP, bootstrap_weights
 from sb3_policy_shaping.common.callbacks import (
     FeedbackTrainingCallback,
@@ -244,10 +245,12 @@ class FeedbackMixin:
         :param batch_size: minibatch size (default: ``feedback_batch_size``)
         :return: the mean loss, or ``None`` if there is no feedback yet
         """
-        if len(self.feedback_buffer) == 0:
-            return None
         gradient_steps = self.feedback_gradient_steps if gradient_steps is None else gradient_steps
         batch_size = self.feedback_batch_size if batch_size is None else batch_size
+        check_positive_int(gradient_steps, "gradient_steps")
+        check_positive_int(batch_size, "batch_size")
+        if len(self.feedback_buffer) == 0:
+            return None
         policy = self.policy  # type: ignore[attr-defined]
         self._update_observation_statistics()
         optimizer = policy.feedback_optimizer
