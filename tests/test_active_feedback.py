@@ -386,3 +386,18 @@ def test_automatic_consistency_per_trainer_is_logged(tmp_path):
     assert {"feedback/consistency", f"feedback/consistency/{names[0]}", f"feedback/consistency/{names[1]}"} <= set(progress)
     with pytest.raises(ValueError, match=r"consistency_estimates: consistency is 1\.0, not 'auto'"):
         PolicyShapingDQN("MlpPolicy", "CartPole-v1").consistency_estimates()
+
+
+def test_a_model_warns_of_a_worse_than_chance_trainer_when_it_trains_without_logs():
+    # The warning comes with the training that moved the estimates, not with the logs (here there are none)
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", seed=0, consistency="auto")
+    rng = np.random.default_rng(0)
+    with pytest.warns(UserWarning, match="trainer 'liar' agree with the feedback network less often than chance"):
+        for _ in range(12):
+            observations = rng.normal(size=(500, 4)).astype(np.float32)
+            actions = rng.integers(0, 2, 500)
+            right = (actions == (observations[:, 2] > 0)).astype(np.float32)
+            model.feedback_buffer.add(observations[:400], actions[:400], right[:400], 0, "honest")
+            model.feedback_buffer.add(observations[400:], actions[400:], 1.0 - right[400:], 0, "liar")
+            model.train_feedback(20)
+    assert model.consistency_estimates()["liar"] < 0.5 < model.consistency_estimates()["honest"]

@@ -89,3 +89,9 @@ def test_train_feedback_refuses_a_bad_number_of_steps_or_batch_size(cls, argumen
     name = next(iter(arguments))
     with pytest.raises(ValueError, match=f"{name} must be an integer >= 1"):
         model.train_feedback(**arguments)
+
+
+def test_train_feedback_takes_whole_numbers_given_as_floats():
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", teacher=first_action_teacher, seed=0)
+    model.learn(40)
+    assert model.train_feedback(gradient_steps=2.0, batch_size=8.0) > 0.0

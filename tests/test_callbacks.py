@@ -171,6 +171,18 @@ def test_feedback_net_standardises_with_the_labelled_observations(algo):
     labelled = other.observations[: len(other)].astype(np.float64)
     assert np.allclose(normalizer.mean.numpy(), labelled.mean(axis=0), atol=1e-5)
     assert np.allclose(normalizer.std.numpy(), labelled.std(axis=0), rtol=1e-4, atol=1e-4)
+    # One of the same size (far from the last one), and more labels after it
+    same_size = FeedbackBuffer(model.observation_space, model.action_space)
+    far = rng.normal(1e4, 1e-2, size=(240, 4)).astype(np.float32)
+    same_size.add(far, np.zeros(240, np.int64), np.ones(240, np.float32), 0)
+    model.feedback_buffer = same_size
+    model.train_feedback(1)
+    same_size.add(rng.normal(1e4, 1e-2, size=(60, 4)).astype(np.float32), np.zeros(60, np.int64), np.ones(60, np.float32), 0)
+    model.train_feedback(1)
+    labelled = same_size.observations[: len(same_size)].astype(np.float64)
+    assert len(labelled) == 300
+    np.testing.assert_allclose(normalizer.mean.numpy(), labelled.mean(axis=0), rtol=1e-6)
+    np.testing.assert_allclose(normalizer.std.numpy(), np.sqrt(labelled.var(axis=0) + 1e-8), rtol=1e-3)
 
 
 def test_feedback_net_trains_in_training_mode_and_acts_in_evaluation_mode():
@@ -229,6 +241,10 @@ def test_the_feedback_diagnostics_are_computed_when_the_logs_are_written(tmp_pat
     assert {"feedback/ensemble_std", "feedback/label_accuracy"} <= set(progress)
     assert progress["feedback/label_accuracy"].dropna().between(0.0, 1.0).all()
     assert len(progress["feedback/label_accuracy"].dropna()) == len(computed)
-    # On the last training's last minibatch, with the network as it is now
+    # On the last training's last minibatch, with the network as it is now: also after the logs have had them
+    model.dump_logs()
+    assert len(computed) == len(progress["feedback/label_accuracy"].dropna()) + 1
+    model.dump_logs()  # (nothing new since: not again)
+    assert len(computed) == len(progress["feedback/label_accuracy"].dropna()) + 1
     last = diagnostics()
     assert set(last) >= {"ensemble_std", "label_accuracy"} and last["ensemble_std"] >= 0.0

@@ -150,9 +150,12 @@ class FeedbackMixin:
         # SB3's load() builds the model with _init_setup_model=False, then puts the saved attributes in place
         self.feedback_format = FEEDBACK_FORMAT if _init_setup_model else None
         self._statistics_size = -1  # labels behind the feedback network's observation statistics (-1: none yet)
-        # Their buffer and running sums of its observations and their squares (float64), where they are flat
-        self._statistics_sums: tuple[FeedbackBuffer, np.ndarray, np.ndarray] | None = None
+        self._statistics_buffer: FeedbackBuffer | None = None  # the buffer they come from
+        # Its first observation and running sums of its observations less that one and of their squares (float64),
+        # where they are flat
+        self._statistics_sums: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._diagnostics_batch: FeedbackSamples | None = None  # the last minibatch of the last training
+        self._diagnostics_logged = True  # whether the logs have had the diagnostics since the last training
         self._resolve_settings()
         policy_kwargs = merge_policy_kwargs(policy_kwargs, type(self).__name__, **policy_values)
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=_init_setup_model, **kwargs)  # type: ignore[call-arg]
@@ -247,8 +250,8 @@ class FeedbackMixin:
         """
         gradient_steps = self.feedback_gradient_steps if gradient_steps is None else gradient_steps
         batch_size = self.feedback_batch_size if batch_size is None else batch_size
-        check_positive_int(gradient_steps, "gradient_steps")
-        check_positive_int(batch_size, "batch_size")
+        gradient_steps = check_positive_int(gradient_steps, "gradient_steps")
+        batch_size = check_positive_int(batch_size, "batch_size")
         if len(self.feedback_buffer) == 0:
             return None
         policy = self.policy  # type: ignore[attr-defined]
@@ -270,7 +273,7 @@ class FeedbackMixin:
             set_training_flags(policy.feedback_net, False)
         # The diagnostics cost a good part of a gradient step, and only the last ones before a log are written:
         # they are computed when the logs are (dump_logs), on the last minibatch of the last training
-        self._diagnostics_batch = samples
+        self._diagnostics_batch, self._diagnostics_logged = samples, False
         updates = policy.buffer_values.get("feedback_updates") + gradient_steps
         policy.buffer_values.set("feedback_updates", updates)
         mean_loss = float(np.mean(losses))
@@ -296,10 +299,10 @@ class FeedbackMixin:
 
     def dump_logs(self) -> None:
         """Write the logs, as SB3 does, with the feedback network's diagnostics since the last training."""
-        if self._diagnostics_batch is not None:
+        if not self._diagnostics_logged:
             for key, value in self.feedback_diagnostics().items():
                 self.logger.record(f"feedback/{key}", value)  # type: ignore[attr-defined]
-            self._diagnostics_batch = None
+            self._diagnostics_logged = True
         super().dump_logs()  # type: ignore[misc]
 
     def _feedback_gradient_step(self, samples: FeedbackSamples, with_scalars: bool) -> tuple[float, dict[str, float]]:
@@ -328,28 +331,32 @@ class FeedbackMixin:
         buffer = self.feedback_buffer
         size = len(buffer)
         normalizer = getattr(feedback_net, "observation_normalizer", None)
-        if normalizer is None or size == self._statistics_size:
+        if normalizer is None or (size == self._statistics_size and self._statistics_buffer is buffer):
             return
+        sums = self._statistics_sums if self._statistics_buffer is buffer else None
         if self._vec_normalize_env is not None or not isinstance(buffer.observations, np.ndarray):  # type: ignore[attr-defined]
             # (VecNormalize's own statistics change as it goes: all the labelled observations are normalised again)
             observations = buffer.observations[:size]
             if self._vec_normalize_env is not None:  # type: ignore[attr-defined]
                 observations = self._vec_normalize_env.normalize_obs(observations)  # type: ignore[attr-defined]
             feedback_net.set_observation_statistics(observations)
-        else:
-            # Running sums over the labels added since the last training: the batched engine's arithmetic, and
-            # no pass over the whole buffer at every training (it cost more than a gradient step at 5,000 labels)
-            sums = self._statistics_sums
+            self._statistics_sums = None
+        elif size > 0:
+            # Running sums over the labels added since the last training (no pass over the whole buffer at every
+            # training: it cost more than a gradient step at 5,000 labels), of the observations less the first one,
+            # so that a large offset does not cancel the variance out
             start = self._statistics_size
-            if sums is None or sums[0] is not buffer or not 0 <= start <= size:
-                sums, start = (buffer, np.zeros(normalizer.mean.shape[0]), np.zeros(normalizer.mean.shape[0])), 0
+            if sums is None or not 0 <= start <= size:
+                shift = np.asarray(buffer.observations[0], dtype=np.float64).reshape(-1)
+                sums, start = (shift, np.zeros_like(shift), np.zeros_like(shift)), 0
                 self._statistics_sums = sums
-            new = np.asarray(buffer.observations[start:size], dtype=np.float64).reshape(size - start, -1)
-            sums[1][:] += new.sum(axis=0)
-            sums[2][:] += np.square(new).sum(axis=0)
-            mean = sums[1] / size
-            normalizer.set_moments(mean, np.maximum(sums[2] / size - np.square(mean), 0.0))
-        self._statistics_size = size
+            shift, total, square_total = sums
+            new = np.asarray(buffer.observations[start:size], dtype=np.float64).reshape(size - start, -1) - shift
+            total += new.sum(axis=0)
+            square_total += np.square(new).sum(axis=0)
+            offset = total / size
+            normalizer.set_moments(shift + offset, np.maximum(square_total / size - np.square(offset), 0.0))
+        self._statistics_size, self._statistics_buffer = size, buffer
 
     def save_feedback_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """
@@ -417,8 +424,10 @@ class FeedbackMixin:
             "teacher",
             "feedback_buffer",
             "_statistics_size",
+            "_statistics_buffer",
             "_statistics_sums",
             "_diagnostics_batch",
+            "_diagnostics_logged",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -576,16 +585,21 @@ class PolicyShapingMixin(FeedbackMixin):
         predictions = ensemble_mean(head_probabilities(logits))[np.arange(len(new)), buffer.actions[new]]
         estimator.add_predictions(predictions, trained_on=len(estimator))
         estimator.update(buffer.trainers[: len(buffer)], buffer.labels[: len(buffer)])
+        # (at the training that moved the estimates, whether or not logs are written)
+        self._warn_of_unreliable_trainers(estimator)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_step_feedback_outputs", "_step_actions"]
 
-    def _consistency_scalars(self, estimator: ConsistencyEstimator) -> dict[str, float]:
-        names = self.feedback_buffer.trainer_names
-        for message in estimator.check_better_than_chance(names):
+    def _warn_of_unreliable_trainers(self, estimator: ConsistencyEstimator) -> None:
+        """Say (a warning, and the log) when a trainer's estimated consistency falls below 0.5, once per trainer."""
+        for message in estimator.check_better_than_chance(self.feedback_buffer.trainer_names):
             logger = getattr(self, "_logger", None)
             if logger is not None:
                 logger.log(message)
+
+    def _consistency_scalars(self, estimator: ConsistencyEstimator) -> dict[str, float]:
+        names = self.feedback_buffer.trainer_names
         scalars = {"consistency": estimator.pooled_estimate()}
         if len(names) > 1:
             scalars.update({f"consistency/{name}": value for name, value in self.consistency_estimates().items()})
