@@ -101,11 +101,11 @@ class QuerySchedule:
         :return: a boolean mask over ``timesteps``; never more ``True`` than the budget left
         """
         timesteps = np.asarray(timesteps, dtype=np.int64).reshape(-1)
-        if self.strategy == "every_step" and self.budget is None:  # (the paper's protocol: the cheap path)
-            self.queries += len(timesteps)
-            return np.ones(len(timesteps), dtype=bool)
         if self.strategy == "every_step":
             asked = np.ones(len(timesteps), dtype=bool)
+            if self.budget is None:  # (the paper's protocol: every step asked, nothing to cap or sum up)
+                self.queries += len(timesteps)
+                return asked
         elif self.strategy == "random":
             position = np.searchsorted(self._chosen, timesteps)
             asked = (position < len(self._chosen)) & (self._chosen[np.minimum(position, len(self._chosen) - 1)] == timesteps)
