@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN
+from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.common.bootstrap import bootstrap_weights
 from sb3_policy_shaping.common.feedback_buffer import FeedbackSamples
 from sb3_policy_shaping.engine import (
@@ -14,6 +14,7 @@ from sb3_policy_shaping.engine import (
     clip_grad_norm_per_run,
     double_dqn_losses,
     feedback_losses,
+    human_reward_losses,
 )
 
 ENV = "DiscreteSparseReacher-v0"
@@ -167,3 +168,44 @@ def test_feedback_ensemble_steps_equal_policy_shaping_train_feedback():
     # The two runs' heads did train on different views: run 0's weights are not those of the same steps without
     # the views (so the test sees the weights of the bootstrap)
     assert (weights[0] == 0).any() and (weights[1] == 1).all()
+
+
+def test_human_reward_steps_equal_tamer_dqn_train_feedback():
+    rng = np.random.default_rng(1)
+    models = [TamerDQN("MlpPolicy", ENV, seed=seed, feedback_learning_rate=lr) for seed, lr in enumerate((1e-3, 3e-4))]
+    ensemble = StackedEnsemble(2, 10, [64, 64], 1, 5)
+    n_labels = 600
+    for run, model in enumerate(models):
+        observations = rng.normal(size=(n_labels, 10)).astype(np.float32) * rng.uniform(0.1, 3.0, size=10).astype(np.float32)
+        labels = (rng.random(n_labels) < 0.4).astype(np.float32)
+        model.feedback_buffer.add(observations, rng.integers(0, 5, n_labels), labels, np.arange(n_labels))
+        ensemble.mlp.load_run(run, th.nn.Sequential(*model.policy.feedback_net._layers[1:-1]))
+        ensemble.set_statistics(run, observations)
+    optimizer = StackedAdam(
+        list(ensemble.parameters()),
+        th.tensor([m.policy.feedback_learning_rate for m in models]),
+        th.tensor([2.0 * m.policy.feedback_l2 for m in models]),
+    )
+    initial = ensemble.mlp.weights[0].detach().clone()
+    for _ in range(3):
+        batches: list[FeedbackSamples] = []
+        for model in models:
+            batch = model.feedback_buffer.sample(256)
+            batches.append(batch)
+            model.feedback_buffer.sample = lambda *args, batch=batch, **kwargs: batch
+            model.train_feedback(gradient_steps=1)
+        losses = human_reward_losses(
+            ensemble,
+            th.stack([batch.observations for batch in batches]),
+            th.stack([batch.actions for batch in batches]),
+            th.stack([batch.labels for batch in batches]),
+        )
+        optimizer.zero_grad()
+        losses.sum().backward()
+        optimizer.step()
+        for run, model in enumerate(models):
+            layers = StackedMLP.linear_layers(th.nn.Sequential(*model.policy.feedback_net._layers))
+            for stacked, layer in zip(ensemble.mlp.weights, layers):
+                th.testing.assert_close(stacked[run].detach(), layer.weight.detach().T, rtol=1e-5, atol=1e-6)
+    # The weights did move: the comparison is not of untouched weights
+    assert not th.allclose(ensemble.mlp.weights[0].detach(), initial)

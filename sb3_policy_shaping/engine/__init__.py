@@ -14,7 +14,7 @@ from sb3_policy_shaping.engine.lockstep import (
     train_in_lockstep,
 )
 from sb3_policy_shaping.engine.stacked import StackedAdam, StackedEnsemble, StackedMLP, clip_grad_norm_per_run
-from sb3_policy_shaping.engine.steps import double_dqn_losses, feedback_losses
+from sb3_policy_shaping.engine.steps import double_dqn_losses, feedback_losses, human_reward_losses
 
 __all__ = [
     "LockstepResult",
@@ -27,5 +27,6 @@ __all__ = [
     "clip_grad_norm_per_run",
     "double_dqn_losses",
     "feedback_losses",
+    "human_reward_losses",
     "train_in_lockstep",
 ]

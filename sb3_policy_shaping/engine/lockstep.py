@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from torch.nn import functional as F
 
 from sb3_policy_shaping.common.bootstrap import bootstrap_weights
 from sb3_policy_shaping.common.callbacks import next_feedback_training
@@ -32,7 +31,7 @@ from sb3_policy_shaping.common.shaping import (
     shaping_beta,
 )
 from sb3_policy_shaping.engine.stacked import StackedAdam, StackedEnsemble, StackedMLP, clip_grad_norm_per_run
-from sb3_policy_shaping.engine.steps import double_dqn_losses, feedback_losses
+from sb3_policy_shaping.engine.steps import double_dqn_losses, feedback_losses, human_reward_losses
 from sb3_policy_shaping.envs.batched_reacher import BatchedSparseReacher
 from sb3_policy_shaping.subnormals import subnormals_flushed
 
@@ -401,8 +400,7 @@ def _train_in_lockstep(
                     weights = th.from_numpy(np.stack(views)).to(device)
                 losses = feedback_losses(ensemble, obs, acts, labs, consistency, weights)
             else:
-                predicted = ensemble(obs)[:, :, 0, :].gather(2, acts[..., None]).squeeze(2)
-                losses = F.mse_loss(predicted, 2.0 * labs - 1.0, reduction="none").mean(dim=1)
+                losses = human_reward_losses(ensemble, obs, acts, labs)
             feedback_optimizer.zero_grad()
             losses.sum().backward()
             feedback_optimizer.step()

@@ -59,3 +59,20 @@ def feedback_losses(
     labelled = logits.gather(3, index).squeeze(3)
     log_likelihood = consistency_log_likelihood(labelled, labels.unsqueeze(2), consistency)
     return -(log_likelihood * weights).mean(dim=(1, 2))
+
+
+def human_reward_losses(
+    ensemble: StackedEnsemble, observations: th.Tensor, actions: th.Tensor, labels: th.Tensor
+) -> th.Tensor:
+    """
+    Each run's loss of ``TamerDQN.train_feedback``: the squared error of the human reward H(s, a) of the labelled
+    actions against the label as a reward (+1 optimal, -1 not), averaged over the run's batch.
+
+    :param ensemble: the runs' H networks (one head each)
+    :param observations: (K, batch, observation size)
+    :param actions: (K, batch), integers
+    :param labels: (K, batch), 0 or 1
+    :return: the losses, shape (K,)
+    """
+    predicted = ensemble(observations)[:, :, 0, :].gather(2, actions.long()[..., None]).squeeze(2)
+    return F.mse_loss(predicted, 2.0 * labels - 1.0, reduction="none").mean(dim=1)
