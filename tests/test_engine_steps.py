@@ -119,11 +119,10 @@ def test_one_double_dqn_step_equals_boltzmann_dqn_train():
     assert norms[1] > 0.05
 
 
-def test_feedback_ensemble_steps_equal_policy_shaping_train_feedback():
-    rng = np.random.default_rng(0)
-    settings = [dict(consistency=0.75, feedback_bootstrap=0.5), dict(consistency=1.0, feedback_bootstrap=1.0)]
-    models = [PolicyShapingDQN("MlpPolicy", ENV, seed=seed, **kwargs) for seed, kwargs in enumerate(settings)]
-    ensemble = StackedEnsemble(2, 10, [64, 64], 5, 5)
+def stacked_feedback_networks(models: list, n_heads: int, seed: int) -> tuple[StackedEnsemble, StackedAdam]:
+    """Random labels in each model's feedback buffer, and the models' feedback networks stacked, with their Adam."""
+    rng = np.random.default_rng(seed)
+    ensemble = StackedEnsemble(len(models), 10, [64, 64], n_heads, 5)
     n_labels = 600
     for run, model in enumerate(models):
         observations = rng.normal(size=(n_labels, 10)).astype(np.float32) * rng.uniform(0.1, 3.0, size=10).astype(np.float32)
@@ -137,13 +136,33 @@ def test_feedback_ensemble_steps_equal_policy_shaping_train_feedback():
         th.tensor([m.policy.feedback_learning_rate for m in models]),
         th.tensor([2.0 * m.policy.feedback_l2 for m in models]),
     )
+    return ensemble, optimizer
+
+
+def train_each_on_a_new_batch(models: list) -> list[FeedbackSamples]:
+    """One gradient step of each model's train_feedback on a minibatch of its buffer; the minibatches."""
+    batches: list[FeedbackSamples] = []
+    for model in models:
+        batch = model.feedback_buffer.sample(256)
+        batches.append(batch)
+        model.feedback_buffer.sample = lambda *args, batch=batch, **kwargs: batch
+        model.train_feedback(gradient_steps=1)
+    return batches
+
+
+def assert_same_feedback_weights(ensemble: StackedEnsemble, models: list) -> None:
+    for run, model in enumerate(models):
+        layers = StackedMLP.linear_layers(th.nn.Sequential(*model.policy.feedback_net._layers))
+        for stacked, layer in zip(ensemble.mlp.weights, layers):
+            th.testing.assert_close(stacked[run].detach(), layer.weight.detach().T, rtol=1e-5, atol=1e-6)
+
+
+def test_feedback_ensemble_steps_equal_policy_shaping_train_feedback():
+    settings = [dict(consistency=0.75, feedback_bootstrap=0.5), dict(consistency=1.0, feedback_bootstrap=1.0)]
+    models = [PolicyShapingDQN("MlpPolicy", ENV, seed=seed, **kwargs) for seed, kwargs in enumerate(settings)]
+    ensemble, optimizer = stacked_feedback_networks(models, n_heads=5, seed=0)
     for _ in range(3):
-        batches: list[FeedbackSamples] = []
-        for model in models:
-            batch = model.feedback_buffer.sample(256)
-            batches.append(batch)
-            model.feedback_buffer.sample = lambda *args, batch=batch, **kwargs: batch
-            model.train_feedback(gradient_steps=1)
+        batches = train_each_on_a_new_batch(models)
         weights = th.stack(
             [
                 th.as_tensor(bootstrap_weights(batch.indices, 5, model.feedback_bootstrap, model.bootstrap_seed))
@@ -161,39 +180,18 @@ def test_feedback_ensemble_steps_equal_policy_shaping_train_feedback():
         optimizer.zero_grad()
         losses.sum().backward()
         optimizer.step()
-        for run, model in enumerate(models):
-            layers = StackedMLP.linear_layers(th.nn.Sequential(*model.policy.feedback_net._layers))
-            for stacked, layer in zip(ensemble.mlp.weights, layers):
-                th.testing.assert_close(stacked[run].detach(), layer.weight.detach().T, rtol=1e-5, atol=1e-6)
+        assert_same_feedback_weights(ensemble, models)
     # The two runs' heads did train on different views: run 0's weights are not those of the same steps without
     # the views (so the test sees the weights of the bootstrap)
     assert (weights[0] == 0).any() and (weights[1] == 1).all()
 
 
 def test_human_reward_steps_equal_tamer_dqn_train_feedback():
-    rng = np.random.default_rng(1)
     models = [TamerDQN("MlpPolicy", ENV, seed=seed, feedback_learning_rate=lr) for seed, lr in enumerate((1e-3, 3e-4))]
-    ensemble = StackedEnsemble(2, 10, [64, 64], 1, 5)
-    n_labels = 600
-    for run, model in enumerate(models):
-        observations = rng.normal(size=(n_labels, 10)).astype(np.float32) * rng.uniform(0.1, 3.0, size=10).astype(np.float32)
-        labels = (rng.random(n_labels) < 0.4).astype(np.float32)
-        model.feedback_buffer.add(observations, rng.integers(0, 5, n_labels), labels, np.arange(n_labels))
-        ensemble.mlp.load_run(run, th.nn.Sequential(*model.policy.feedback_net._layers[1:-1]))
-        ensemble.set_statistics(run, observations)
-    optimizer = StackedAdam(
-        list(ensemble.parameters()),
-        th.tensor([m.policy.feedback_learning_rate for m in models]),
-        th.tensor([2.0 * m.policy.feedback_l2 for m in models]),
-    )
+    ensemble, optimizer = stacked_feedback_networks(models, n_heads=1, seed=1)
     initial = ensemble.mlp.weights[0].detach().clone()
     for _ in range(3):
-        batches: list[FeedbackSamples] = []
-        for model in models:
-            batch = model.feedback_buffer.sample(256)
-            batches.append(batch)
-            model.feedback_buffer.sample = lambda *args, batch=batch, **kwargs: batch
-            model.train_feedback(gradient_steps=1)
+        batches = train_each_on_a_new_batch(models)
         losses = human_reward_losses(
             ensemble,
             th.stack([batch.observations for batch in batches]),
@@ -203,9 +201,6 @@ def test_human_reward_steps_equal_tamer_dqn_train_feedback():
         optimizer.zero_grad()
         losses.sum().backward()
         optimizer.step()
-        for run, model in enumerate(models):
-            layers = StackedMLP.linear_layers(th.nn.Sequential(*model.policy.feedback_net._layers))
-            for stacked, layer in zip(ensemble.mlp.weights, layers):
-                th.testing.assert_close(stacked[run].detach(), layer.weight.detach().T, rtol=1e-5, atol=1e-6)
+        assert_same_feedback_weights(ensemble, models)
     # The weights did move: the comparison is not of untouched weights
     assert not th.allclose(ensemble.mlp.weights[0].detach(), initial)
