@@ -8,7 +8,7 @@ from stable_baselines3.common.logger import configure
 from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.common import TeacherFeedbackCallback
 from sb3_policy_shaping.common.bootstrap import bootstrap_weights
-from sb3_policy_shaping.common.consistency import ConsistencyEstimator, label_posterior
+from sb3_policy_shaping.common.consistency import ConsistencyEstimator, neighbour_pairs, pair_posterior
 from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.shaping import consistency_loss, head_probabilities
 from sb3_policy_shaping.teachers import TeacherPanel
@@ -275,37 +275,37 @@ def test_a_saved_model_keeps_its_views_estimates_and_budget(tmp_path):
     assert loaded.query_schedule.queries == model.query_schedule.queries
     np.testing.assert_array_equal(loaded.query_schedule._chosen, model.query_schedule._chosen)
     np.testing.assert_allclose(loaded.consistency_estimator.estimates(), model.consistency_estimator.estimates())
-    np.testing.assert_allclose(loaded.consistency_estimator.predictions, model.consistency_estimator.predictions)
+    assert loaded.consistency_estimator.n_pairs == model.consistency_estimator.n_pairs > 0
+    np.testing.assert_array_equal(loaded.consistency_estimator.earlier, model.consistency_estimator.earlier)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
 # consistency="auto"
 
 
-def synthetic_labels(consistency: list[float], n: int, seed: int):
+def synthetic_labels(consistency: list[float], n: int, seed: int, n_actions: int = 3):
     """
-    Labels of trainers of known consistency on actions a model knows something about: the truth is optimal
-    with probability 0.3, the model's probability is a noisy, calibrated guess of it.
+    Labels of trainers of known consistency on (observation, action) pairs of a smooth task: observations uniform
+    in the unit square, action ``a`` optimal where the observation lies on one side of a line of its own.
     """
     rng = np.random.default_rng(seed)
-    optimal = rng.random(n) < 0.3
-    # A calibrated model: p = P(optimal | what it sees), from a noisy score
-    score = np.where(optimal, 1.0, -1.0) + rng.normal(size=n)
-    prior_odds = 0.3 / 0.7
-    probabilities = 1.0 / (1.0 + np.exp(-2.0 * score) / prior_odds)
+    observations = rng.random((n, 2)).astype(np.float32)
+    actions = rng.integers(0, n_actions, n)
+    angle = np.pi * actions / n_actions
+    optimal = observations[:, 0] * np.cos(angle) + observations[:, 1] * np.sin(angle) > 0.6
     trainers = rng.integers(0, len(consistency), n)
     right = rng.random(n) < np.asarray(consistency)[trainers]
     labels = np.where(right, optimal, ~optimal).astype(np.float64)
-    return trainers, labels, probabilities
+    return observations, actions, trainers, labels
 
 
-def estimate(consistency: list[float], n: int, seed: int, prior: float = 0.8, iterations: int = 30) -> ConsistencyEstimator:
-    trainers, labels, probabilities = synthetic_labels(consistency, n, seed)
+def estimate(consistency: list[float], n: int, seed: int, prior: float = 0.8, batch: int = 100) -> ConsistencyEstimator:
+    observations, actions, trainers, labels = synthetic_labels(consistency, n, seed)
     estimator = ConsistencyEstimator(prior=prior)
-    # As in training: the labels arrive in batches, each judged by a prediction, then EM steps over all of them
-    for start in range(0, n, 500):
-        estimator.add_predictions(probabilities[start : start + 500], trained_on=start)
-        estimator.update(trainers, labels, iterations=iterations if start + 500 >= n else 1)
+    # As in training: the labels arrive in batches, each paired with the earlier ones, then one EM step over all
+    for end in range(batch, n + 1, batch):
+        estimator.add_labels(observations[:end], actions[:end])
+        estimator.update(trainers[:end], labels[:end])
     return estimator
 
 
@@ -315,52 +315,104 @@ def test_the_estimator_finds_known_consistencies(consistency):
     np.testing.assert_allclose(estimator.estimates(len(consistency)), consistency, atol=0.03)
     assert estimator.loss_consistency(np.arange(len(consistency))).min() >= 0.5
     # The prior is a starting point, not a bias: from 0.95 the estimates end in the same place
-    np.testing.assert_allclose(
-        estimate(consistency, 5000 * len(consistency), seed=0, prior=0.95).estimates(), consistency, atol=0.03
-    )
+    np.testing.assert_allclose(estimate(consistency, 5000 * len(consistency), seed=0, prior=0.95).estimates(), consistency, atol=0.03)
+
+
+def test_neighbour_pairs_are_the_nearest_earlier_labels_of_the_same_action():
+    observations = np.array([[0.0], [0.01], [0.02], [0.5], [0.021], [0.0]])
+    actions = np.array([0, 0, 1, 0, 0, 1])
+    # Labels 4 and 5 are new: 4 pairs with 1 and 0 (action 0, nearest first; not 3, too far); 5 with 2 (action 1)
+    later, earlier = neighbour_pairs(observations, actions, start=4, radius=0.2, neighbours=2)
+    assert sorted(zip(later.tolist(), earlier.tolist())) == [(4, 0), (4, 1), (5, 2)]
+    # At most `neighbours` per label, never a later one, never itself; nothing within a radius too small
+    later, earlier = neighbour_pairs(observations, actions, start=0, radius=0.2, neighbours=1)
+    assert sorted(zip(later.tolist(), earlier.tolist())) == [(1, 0), (4, 1), (5, 2)]
+    assert len(neighbour_pairs(observations, actions, start=0, radius=1e-4, neighbours=5)[0]) == 0
+    # The radius is per dimension of the standardised observations: scaling one of them changes nothing
+    scaled = np.concatenate([observations, 1000.0 * observations], axis=1)
+    later2, earlier2 = neighbour_pairs(scaled, actions, start=4, radius=0.2, neighbours=2)
+    assert sorted(zip(later2.tolist(), earlier2.tolist())) == [(4, 0), (4, 1), (5, 2)]
 
 
 def test_the_posterior_is_bayes_rule():
-    # p = 0.5, C = 0.8: a positive label makes it 0.8, a negative one 0.2; C = 0.5 leaves the prior
-    posterior = label_posterior(np.array([0.5, 0.5, 0.3]), np.array([1, 0, 1]), np.array([0.8, 0.8, 0.5]))
-    np.testing.assert_allclose(posterior, [0.8, 0.2, 0.3])
+    # Rate 0.5, both labels of trainers with C = 0.8: two positives give 0.64 / (0.64 + 0.04); a positive and a
+    # negative leave the rate; C = 0.5 for both leaves the rate whatever the labels
+    posterior = pair_posterior(
+        np.array([1, 1, 1, 0]), np.array([1, 0, 1, 0]), np.array([0.8, 0.8, 0.5, 0.8]), np.array([0.8, 0.8, 0.5, 0.8]), 0.5
+    )
+    np.testing.assert_allclose(posterior, [0.64 / 0.68, 0.5, 0.5, 0.04 / 0.68])
+    # A rate of optimal actions of 0.2, one label of a trainer with C = 0.9 and one with C = 0.5: 0.2 * 0.9 / (0.2 * 0.9 + 0.8 * 0.1)
+    np.testing.assert_allclose(pair_posterior(np.array([1]), np.array([0]), np.array([0.9]), np.array([0.5]), 0.2), [0.18 / 0.26])
 
 
 def test_a_worse_than_chance_trainer_is_flagged_not_learnt_from_in_reverse():
     estimator = estimate([0.85, 0.3], 10_000, seed=2)
     estimates = estimator.estimates(2)
-    assert estimates[0] == pytest.approx(0.85, abs=0.03) and estimates[1] < 0.4
-    with pytest.warns(UserWarning, match="trainer 'liar' agree with the feedback network less often than chance"):
+    assert estimates[0] == pytest.approx(0.85, abs=0.03) and estimates[1] == pytest.approx(0.3, abs=0.05)
+    with pytest.warns(UserWarning, match="trainer 'liar' agree with the other labels of the same states less often than chance"):
         messages = estimator.check_better_than_chance(["honest", "liar"])
     assert len(messages) == 1 and estimator.check_better_than_chance(["honest", "liar"]) == []  # said once
     np.testing.assert_allclose(estimator.loss_consistency(np.array([0, 1])), [estimates[0], 0.5])
 
 
-def test_early_predictions_do_not_count_and_the_prior_holds_until_enough_labels():
-    estimator = ConsistencyEstimator(prior=0.8, burn_in=500, min_labels=200)
-    # Labels judged by a network that had trained on fewer than 500 labels (over-confident and wrong here): not counted
-    estimator.add_predictions(np.full(500, 0.99), trained_on=300)
-    labels = np.zeros(1000)
-    estimator.update(np.zeros(1000, dtype=int), labels, iterations=10)
-    assert estimator.estimates(1)[0] == pytest.approx(0.8) and estimator.loss_consistency(np.array([0]))[0] == 0.8
-    # 100 counted labels that say the trainer is often wrong: estimated lower, but the loss keeps the prior ...
-    estimator.add_predictions(np.full(100, 0.9), trained_on=800)
-    estimator.update(np.zeros(1000, dtype=int), labels, iterations=10)
-    assert estimator.estimates(1)[0] < 0.6 and estimator.loss_consistency(np.array([0]))[0] == 0.8
-    # ... until 200 count: then the estimate (at least 0.5)
-    estimator.add_predictions(np.full(100, 0.9), trained_on=900)
-    estimator.update(np.zeros(1000, dtype=int), labels, iterations=10)
+def test_one_trainer_is_kept_on_the_side_where_they_are_right_more_often_than_wrong():
+    # Flipping every label fits the pairs as well as the truth: a lone trainer at 0.6 must come out at 0.6, not 0.4
+    # (the likelihood's mirror image, where an EM started near 0.5 may fall), and a lone liar at 0.3 at 0.7
+    for consistency, expected in ((0.6, 0.6), (0.3, 0.7)):
+        estimator = estimate([consistency], 5000, seed=3, prior=0.5 + 1e-3)
+        assert estimator.estimates(1)[0] == pytest.approx(expected, abs=0.03)
+
+
+def test_the_prior_holds_until_enough_labels_are_paired():
+    estimator = ConsistencyEstimator(prior=0.8, min_labels=200)
+    observations = np.zeros((90, 1))  # one state, one action: every label pairs with the 5 before it
+    actions = np.zeros(90, dtype=int)
+    labels = np.tile([0.0, 1.0], 45)  # which disagree as often as not: C = 0.5
+    estimator.add_labels(observations[:20], actions[:20])
+    estimator.update(np.zeros(20, dtype=int), labels[:20], iterations=20)
+    # 90 paired labels (the 5 + ... pairs' two ends) say C is low: estimated lower, but the loss keeps the prior ...
+    assert estimator.n_pairs == 1 + 2 + 3 + 4 + 5 * 15 and estimator.estimates(1)[0] < 0.75
+    assert estimator.loss_consistency(np.array([0]))[0] == 0.8
+    # ... until 200 are paired: then the estimate (at least 0.5)
+    estimator.add_labels(observations, actions)
+    estimator.update(np.zeros(90, dtype=int), labels, iterations=20)
     assert estimator.loss_consistency(np.array([0]))[0] == pytest.approx(max(estimator.estimates(1)[0], 0.5))
 
 
-def test_the_estimator_stays_at_its_prior_without_information():
+def test_the_estimator_stays_at_its_prior_without_pairs():
     estimator = ConsistencyEstimator(prior=0.7)
-    labels = np.random.default_rng(0).integers(0, 2, 5000)
-    estimator.add_predictions(np.full(5000, 0.5), trained_on=1000)  # a model that knows nothing
-    estimator.update(np.zeros(5000, dtype=int), labels, iterations=20)
-    assert estimator.estimates(1)[0] == pytest.approx(0.7, abs=1e-9)
-    with pytest.raises(ValueError, match=r"consistency_prior must be in \[0.5, 1\)"):
-        ConsistencyEstimator(prior=1.0)
+    rng = np.random.default_rng(0)
+    # Observations too far apart to pair (the labels say nothing about their trainer's consistency then)
+    observations = rng.normal(size=(500, 20))
+    estimator.add_labels(observations, rng.integers(0, 2, 500))
+    estimator.update(np.zeros(500, dtype=int), rng.integers(0, 2, 500), iterations=20)
+    assert estimator.n_pairs == 0 and len(estimator) == 500
+    assert estimator.estimates(1)[0] == pytest.approx(0.7, abs=1e-9) and estimator.pooled_estimate() == 0.7
+    for name, value in (("prior", 1.0), ("radius", 0.0), ("neighbours", 0), ("prior_strength", -1.0)):
+        with pytest.raises(ValueError, match=name):
+            ConsistencyEstimator(**{name: value})
+
+
+def test_an_estimator_saved_before_the_pairs_keeps_its_estimates_and_pairs_again():
+    old = ConsistencyEstimator.__new__(ConsistencyEstimator)
+    old.__setstate__(
+        {
+            "prior": 0.8,
+            "prior_strength": 20.0,
+            "burn_in": 2000,
+            "min_labels": 200,
+            "predictions": np.full(3, 0.9),
+            "trained_on": np.zeros(3, dtype=np.int64),
+            "_estimates": np.array([0.66]),
+            "_counts": np.array([3]),
+            "warned": set(),
+        }
+    )
+    assert old.estimates()[0] == 0.66 and len(old) == 0 and not hasattr(old, "predictions")
+    observations, actions, trainers, labels = synthetic_labels([0.9], 3000, seed=1)
+    old.add_labels(observations, actions)
+    old.update(trainers, labels, iterations=30)
+    assert old.n_pairs > 1000 and old.estimates()[0] == pytest.approx(0.9, abs=0.03)
 
 
 def test_automatic_consistency_per_trainer_is_logged(tmp_path):
@@ -392,8 +444,8 @@ def test_a_model_warns_of_a_worse_than_chance_trainer_when_it_trains_without_log
     # The warning comes with the training that moved the estimates, not with the logs (here there are none)
     model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", seed=0, consistency="auto")
     rng = np.random.default_rng(0)
-    with pytest.warns(UserWarning, match="trainer 'liar' agree with the feedback network less often than chance"):
-        for _ in range(12):
+    with pytest.warns(UserWarning, match="trainer 'liar' agree with the other labels of the same states less often than chance"):
+        for _ in range(20):
             observations = rng.normal(size=(500, 4)).astype(np.float32)
             actions = rng.integers(0, 2, 500)
             right = (actions == (observations[:, 2] > 0)).astype(np.float32)

@@ -577,13 +577,8 @@ class PolicyShapingMixin(FeedbackMixin):
             estimator.reset()
         if len(estimator) == len(buffer):
             return
-        # Judge the new labels by the ensemble's predictions before it trains on them, then one EM step over all
-        new = np.arange(len(estimator), len(buffer))
-        samples = buffer._get_samples(new, env=self._vec_normalize_env)  # type: ignore[attr-defined]
-        with th.no_grad():
-            logits = self.policy.feedback_net(samples.observations).cpu().numpy()  # type: ignore[attr-defined]
-        predictions = ensemble_mean(head_probabilities(logits))[np.arange(len(new)), buffer.actions[new]]
-        estimator.add_predictions(predictions, trained_on=len(estimator))
+        # Pair the new labels with the earlier ones on nearly the same observation, then one EM step over all pairs
+        estimator.add_labels(buffer.flat_observations(), buffer.actions[: len(buffer)])
         estimator.update(buffer.trainers[: len(buffer)], buffer.labels[: len(buffer)])
         # (at the training that moved the estimates, whether or not logs are written)
         self._warn_of_unreliable_trainers(estimator)

@@ -106,6 +106,14 @@ class FeedbackBuffer:
         # (labels are 0 or 1: their float32 sum is exact)
         return float(self.labels[start : self.size].sum()) / (self.size - start) if self.size > start else 0.0
 
+    def flat_observations(self) -> np.ndarray:
+        """Every label's observation as one flat row (a ``Dict`` observation's keys side by side, in sorted order)."""
+        if isinstance(self.observations, dict):
+            return np.concatenate(
+                [self.observations[key][: self.size].reshape(self.size, -1) for key in sorted(self.observations)], axis=1
+            )
+        return self.observations[: self.size].reshape(self.size, -1)
+
     def _grow(self, needed: int) -> None:
         capacity = self.capacity
         while capacity < needed:
