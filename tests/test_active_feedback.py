@@ -283,6 +283,9 @@ def test_a_saved_model_keeps_its_views_estimates_and_budget(tmp_path):
 # consistency="auto"
 
 
+LIAR_WARNING = "trainer 'liar' agree with the other labels of the same states less often than chance"
+
+
 def synthetic_labels(consistency: list[float], n: int, seed: int, n_actions: int = 3):
     """
     Labels of trainers of known consistency on (observation, action) pairs of a smooth task: observations uniform
@@ -315,7 +318,8 @@ def test_the_estimator_finds_known_consistencies(consistency):
     np.testing.assert_allclose(estimator.estimates(len(consistency)), consistency, atol=0.03)
     assert estimator.loss_consistency(np.arange(len(consistency))).min() >= 0.5
     # The prior is a starting point, not a bias: from 0.95 the estimates end in the same place
-    np.testing.assert_allclose(estimate(consistency, 5000 * len(consistency), seed=0, prior=0.95).estimates(), consistency, atol=0.03)
+    from_high = estimate(consistency, 5000 * len(consistency), seed=0, prior=0.95)
+    np.testing.assert_allclose(from_high.estimates(), consistency, atol=0.03)
 
 
 def test_neighbour_pairs_are_the_nearest_earlier_labels_of_the_same_action():
@@ -341,15 +345,17 @@ def test_the_posterior_is_bayes_rule():
         np.array([1, 1, 1, 0]), np.array([1, 0, 1, 0]), np.array([0.8, 0.8, 0.5, 0.8]), np.array([0.8, 0.8, 0.5, 0.8]), 0.5
     )
     np.testing.assert_allclose(posterior, [0.64 / 0.68, 0.5, 0.5, 0.04 / 0.68])
-    # A rate of optimal actions of 0.2, one label of a trainer with C = 0.9 and one with C = 0.5: 0.2 * 0.9 / (0.2 * 0.9 + 0.8 * 0.1)
-    np.testing.assert_allclose(pair_posterior(np.array([1]), np.array([0]), np.array([0.9]), np.array([0.5]), 0.2), [0.18 / 0.26])
+    # A rate of optimal actions of 0.2, a positive label of a trainer with C = 0.9 and a negative one of a trainer
+    # with C = 0.5: 0.2 * 0.9 / (0.2 * 0.9 + 0.8 * 0.1)
+    posterior = pair_posterior(np.array([1]), np.array([0]), np.array([0.9]), np.array([0.5]), 0.2)
+    np.testing.assert_allclose(posterior, [0.18 / 0.26])
 
 
 def test_a_worse_than_chance_trainer_is_flagged_not_learnt_from_in_reverse():
     estimator = estimate([0.85, 0.3], 10_000, seed=2)
     estimates = estimator.estimates(2)
     assert estimates[0] == pytest.approx(0.85, abs=0.03) and estimates[1] == pytest.approx(0.3, abs=0.05)
-    with pytest.warns(UserWarning, match="trainer 'liar' agree with the other labels of the same states less often than chance"):
+    with pytest.warns(UserWarning, match=LIAR_WARNING):
         messages = estimator.check_better_than_chance(["honest", "liar"])
     assert len(messages) == 1 and estimator.check_better_than_chance(["honest", "liar"]) == []  # said once
     np.testing.assert_allclose(estimator.loss_consistency(np.array([0, 1])), [estimates[0], 0.5])
@@ -444,7 +450,7 @@ def test_a_model_warns_of_a_worse_than_chance_trainer_when_it_trains_without_log
     # The warning comes with the training that moved the estimates, not with the logs (here there are none)
     model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", seed=0, consistency="auto")
     rng = np.random.default_rng(0)
-    with pytest.warns(UserWarning, match="trainer 'liar' agree with the other labels of the same states less often than chance"):
+    with pytest.warns(UserWarning, match=LIAR_WARNING):
         for _ in range(20):
             observations = rng.normal(size=(500, 4)).astype(np.float32)
             actions = rng.integers(0, 2, 500)

@@ -84,7 +84,7 @@ def neighbour_pairs(
     :return: the later and the earlier label of each pair (indices)
     """
     observations = np.asarray(observations, dtype=np.float64).reshape(len(actions), -1)
-    n, dimensions = observations.shape
+    dimensions = observations.shape[1]
     scale = observations.std(axis=0) + 1e-8
     standardised = (observations - observations.mean(axis=0)) / scale
     limit = radius**2 * max(dimensions, 1)
