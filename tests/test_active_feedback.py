@@ -1,5 +1,7 @@
 """Fewer labels, well chosen: the heads' own views of the labels, active queries, and consistency="auto"."""
 
+import pickle
+
 import numpy as np
 import pytest
 import torch as th
@@ -7,8 +9,10 @@ from stable_baselines3.common.logger import configure
 
 from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.common import TeacherFeedbackCallback
+from sb3_policy_shaping.common import consistency as consistency_module
 from sb3_policy_shaping.common.bootstrap import bootstrap_weights
 from sb3_policy_shaping.common.consistency import ConsistencyEstimator, neighbour_pairs, pair_posterior
+from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer
 from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.shaping import consistency_loss, head_probabilities
 from sb3_policy_shaping.teachers import TeacherPanel
@@ -276,7 +280,7 @@ def test_a_saved_model_keeps_its_views_estimates_and_budget(tmp_path):
     np.testing.assert_array_equal(loaded.query_schedule._chosen, model.query_schedule._chosen)
     np.testing.assert_allclose(loaded.consistency_estimator.estimates(), model.consistency_estimator.estimates())
     assert loaded.consistency_estimator.n_pairs == model.consistency_estimator.n_pairs > 0
-    np.testing.assert_array_equal(loaded.consistency_estimator.earlier, model.consistency_estimator.earlier)
+    np.testing.assert_array_equal(loaded.consistency_estimator.pair_counts, model.consistency_estimator.pair_counts)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -305,10 +309,10 @@ def synthetic_labels(consistency: list[float], n: int, seed: int, n_actions: int
 def estimate(consistency: list[float], n: int, seed: int, prior: float = 0.8, batch: int = 100) -> ConsistencyEstimator:
     observations, actions, trainers, labels = synthetic_labels(consistency, n, seed)
     estimator = ConsistencyEstimator(prior=prior)
-    # As in training: the labels arrive in batches, each paired with the earlier ones, then one EM step over all
+    # As in training: the labels arrive in batches, each paired with the earlier ones, then EM over every pair
     for end in range(batch, n + 1, batch):
-        estimator.add_labels(observations[:end], actions[:end])
-        estimator.update(trainers[:end], labels[:end])
+        estimator.add_labels(observations[:end], actions[:end], labels[:end], trainers[:end])
+        estimator.update()
     return estimator
 
 
@@ -322,7 +326,18 @@ def test_the_estimator_finds_known_consistencies(consistency):
     np.testing.assert_allclose(from_high.estimates(), consistency, atol=0.03)
 
 
-def test_neighbour_pairs_are_the_nearest_earlier_labels_of_the_same_action():
+def brute_force_pairs(observations, actions, start, radius, neighbours):
+    scale = observations.std(axis=0) + 1e-8
+    pairs = []
+    for i in range(start, len(actions)):
+        earlier = [j for j in range(i) if actions[j] == actions[i]]
+        distances = [np.sqrt(np.mean(((observations[i] - observations[j]) / scale) ** 2)) for j in earlier]
+        order = np.argsort(distances, kind="stable")[:neighbours]
+        pairs += [(i, earlier[k]) for k in order if distances[k] <= radius]
+    return sorted(pairs)
+
+
+def test_neighbour_pairs_are_the_nearest_earlier_labels_of_the_same_action(monkeypatch):
     observations = np.array([[0.0], [0.01], [0.02], [0.5], [0.021], [0.0]])
     actions = np.array([0, 0, 1, 0, 0, 1])
     # Labels 4 and 5 are new: 4 pairs with 1 and 0 (action 0, nearest first; not 3, too far); 5 with 2 (action 1)
@@ -332,10 +347,19 @@ def test_neighbour_pairs_are_the_nearest_earlier_labels_of_the_same_action():
     later, earlier = neighbour_pairs(observations, actions, start=0, radius=0.2, neighbours=1)
     assert sorted(zip(later.tolist(), earlier.tolist())) == [(1, 0), (4, 1), (5, 2)]
     assert len(neighbour_pairs(observations, actions, start=0, radius=1e-4, neighbours=5)[0]) == 0
+    assert len(neighbour_pairs(observations, actions, start=6, radius=1.0, neighbours=5)[0]) == 0  # nothing new
     # The radius is per dimension of the standardised observations: scaling one of them changes nothing
     scaled = np.concatenate([observations, 1000.0 * observations], axis=1)
     later2, earlier2 = neighbour_pairs(scaled, actions, start=4, radius=0.2, neighbours=2)
     assert sorted(zip(later2.tolist(), earlier2.tolist())) == [(4, 0), (4, 1), (5, 2)]
+    # Many labels, searched in blocks of the distance matrix (made small here): the same pairs as a brute force
+    rng = np.random.default_rng(0)
+    observations, actions = rng.random((300, 3)), rng.integers(0, 3, 300)
+    monkeypatch.setattr(consistency_module, "SEARCH_BLOCK", 50)
+    for start, at_least in ((0, 150), (120, 80), (299, 1)):
+        later, earlier = neighbour_pairs(observations, actions, start=start, radius=0.3, neighbours=3)
+        expected = brute_force_pairs(observations, actions, start, 0.3, 3)
+        assert sorted(zip(later.tolist(), earlier.tolist())) == expected and len(expected) >= at_least
 
 
 def test_the_posterior_is_bayes_rule():
@@ -361,27 +385,40 @@ def test_a_worse_than_chance_trainer_is_flagged_not_learnt_from_in_reverse():
     np.testing.assert_allclose(estimator.loss_consistency(np.array([0, 1])), [estimates[0], 0.5])
 
 
-def test_one_trainer_is_kept_on_the_side_where_they_are_right_more_often_than_wrong():
-    # Flipping every label fits the pairs as well as the truth: a lone trainer at 0.6 must come out at 0.6, not 0.4
-    # (the likelihood's mirror image, where an EM started near 0.5 may fall), and a lone liar at 0.3 at 0.7
+def test_the_mirror_image_is_ruled_out():
+    # Every label's meaning flipped fits the pairs as well: EM started there (C = 0.15 and 0.7 for trainers at 0.85
+    # and 0.3, a rate of optimal actions flipped too) must come back to the side where the two together are right
+    # more often than wrong
+    observations, actions, trainers, labels = synthetic_labels([0.85, 0.3], 10_000, seed=2)
+    estimator = ConsistencyEstimator()
+    estimator.add_labels(observations, actions, labels, trainers)
+    estimator._started[:] = True
+    estimator._estimates = np.array([0.15, 0.7])
+    estimator.optimal_rate = 0.7
+    estimator.update()
+    np.testing.assert_allclose(estimator.estimates(), [0.85, 0.3], atol=0.05)
+    # A lone trainer starts at EM_START whatever the prior (EM cannot leave C = 0.5): 0.6 comes out at 0.6, a lone
+    # liar at 0.3 as its mirror image 0.7 (the pairs cannot tell them apart)
     for consistency, expected in ((0.6, 0.6), (0.3, 0.7)):
-        estimator = estimate([consistency], 5000, seed=3, prior=0.5 + 1e-3)
-        assert estimator.estimates(1)[0] == pytest.approx(expected, abs=0.03)
+        assert estimate([consistency], 5000, seed=3, prior=0.5).estimates(1)[0] == pytest.approx(expected, abs=0.03)
 
 
 def test_the_prior_holds_until_enough_labels_are_paired():
-    estimator = ConsistencyEstimator(prior=0.8, min_labels=200)
-    observations = np.zeros((90, 1))  # one state, one action: every label pairs with the 5 before it
-    actions = np.zeros(90, dtype=int)
-    labels = np.tile([0.0, 1.0], 45)  # which disagree as often as not: C = 0.5
-    estimator.add_labels(observations[:20], actions[:20])
-    estimator.update(np.zeros(20, dtype=int), labels[:20], iterations=20)
-    # 90 paired labels (the 5 + ... pairs' two ends) say C is low: estimated lower, but the loss keeps the prior ...
-    assert estimator.n_pairs == 1 + 2 + 3 + 4 + 5 * 15 and estimator.estimates(1)[0] < 0.75
+    estimator = ConsistencyEstimator(prior=0.8, min_labels=200, radius=0.01)
+    n = 300
+    observations = np.arange(n, dtype=np.float64).reshape(-1, 1) // 2  # labels two by two on one state (only)
+    actions = np.zeros(n, dtype=int)
+    labels = np.tile([0.0, 1.0], n // 2)  # which disagree: C = 0.5
+    trainers = np.zeros(n, dtype=int)
+    estimator.add_labels(observations[:100], actions[:100], labels[:100], trainers[:100])
+    estimator.update()
+    # 100 paired labels (50 pairs) say C is low: estimated lower, but the loss keeps the prior ...
+    assert estimator.n_pairs == 50 and estimator.paired_labels()[0] == 100 and estimator.estimates(1)[0] < 0.7
     assert estimator.loss_consistency(np.array([0]))[0] == 0.8
     # ... until 200 are paired: then the estimate (at least 0.5)
-    estimator.add_labels(observations, actions)
-    estimator.update(np.zeros(90, dtype=int), labels, iterations=20)
+    estimator.add_labels(observations, actions, labels, trainers)
+    estimator.update()
+    assert estimator.paired_labels()[0] == n
     assert estimator.loss_consistency(np.array([0]))[0] == pytest.approx(max(estimator.estimates(1)[0], 0.5))
 
 
@@ -390,8 +427,8 @@ def test_the_estimator_stays_at_its_prior_without_pairs():
     rng = np.random.default_rng(0)
     # Observations too far apart to pair (the labels say nothing about their trainer's consistency then)
     observations = rng.normal(size=(500, 20))
-    estimator.add_labels(observations, rng.integers(0, 2, 500))
-    estimator.update(np.zeros(500, dtype=int), rng.integers(0, 2, 500), iterations=20)
+    estimator.add_labels(observations, rng.integers(0, 2, 500), rng.integers(0, 2, 500), np.zeros(500, dtype=int))
+    estimator.update()
     assert estimator.n_pairs == 0 and len(estimator) == 500
     assert estimator.estimates(1)[0] == pytest.approx(0.7, abs=1e-9) and estimator.pooled_estimate() == 0.7
     for name, value in (("prior", 1.0), ("radius", 0.0), ("neighbours", 0), ("prior_strength", -1.0)):
@@ -399,26 +436,48 @@ def test_the_estimator_stays_at_its_prior_without_pairs():
             ConsistencyEstimator(**{name: value})
 
 
+def test_another_buffer_keeps_the_estimates_as_a_starting_point():
+    observations, actions, trainers, labels = synthetic_labels([0.9, 0.6], 4000, seed=4)
+    estimator = ConsistencyEstimator()
+    estimator.add_labels(observations, actions, labels, trainers)
+    estimator.update()
+    before = estimator.estimates()
+    estimator.reset()
+    assert len(estimator) == 0 and estimator.n_pairs == 0
+    # A few pairs of the new buffer move the estimates a little from where they were, not from EM_START
+    estimator.add_labels(observations[:60], actions[:60], labels[:60], trainers[:60])
+    estimator.update()
+    assert 0 < estimator.n_pairs < 20
+    np.testing.assert_allclose(estimator.estimates(), before, atol=0.05)
+
+
 def test_an_estimator_saved_before_the_pairs_keeps_its_estimates_and_pairs_again():
     old = ConsistencyEstimator.__new__(ConsistencyEstimator)
-    old.__setstate__(
+    old.__dict__.update(
         {
             "prior": 0.8,
             "prior_strength": 20.0,
             "burn_in": 2000,
             "min_labels": 200,
-            "predictions": np.full(3, 0.9),
-            "trained_on": np.zeros(3, dtype=np.int64),
+            "predictions": np.full(300, 0.9),
+            "trained_on": np.zeros(300, dtype=np.int64),
             "_estimates": np.array([0.66]),
-            "_counts": np.array([3]),
+            "_counts": np.array([300]),
             "warned": set(),
         }
     )
-    assert old.estimates()[0] == 0.66 and len(old) == 0 and not hasattr(old, "predictions")
+    restored = pickle.loads(pickle.dumps(old))  # (pickled with the old state, unpickled by today's class)
+    assert restored.estimates()[0] == 0.66 and len(restored) == 0 and not hasattr(restored, "predictions")
+    assert restored.loss_consistency(np.array([0]))[0] == 0.66  # its 300 counted labels still count
+    # The first pairs start from the old estimate, not from EM_START; many more take it to the truth
     observations, actions, trainers, labels = synthetic_labels([0.9], 3000, seed=1)
-    old.add_labels(observations, actions)
-    old.update(trainers, labels, iterations=30)
-    assert old.n_pairs > 1000 and old.estimates()[0] == pytest.approx(0.9, abs=0.03)
+    restored.add_labels(observations[:40], actions[:40], labels[:40], trainers[:40])
+    restored.update()
+    moved = restored.estimates()[0]
+    assert restored.n_pairs > 0 and abs(moved - 0.66) < 0.04 and abs(moved - 0.66) < abs(moved - consistency_module.EM_START)
+    restored.add_labels(observations, actions, labels, trainers)
+    restored.update()
+    assert restored.n_pairs > 1000 and restored.estimates()[0] == pytest.approx(0.9, abs=0.03)
 
 
 def test_automatic_consistency_per_trainer_is_logged(tmp_path):
@@ -459,3 +518,20 @@ def test_a_model_warns_of_a_worse_than_chance_trainer_when_it_trains_without_log
             model.feedback_buffer.add(observations[400:], actions[400:], 1.0 - right[400:], 0, "liar")
             model.train_feedback(20)
     assert model.consistency_estimates()["liar"] < 0.5 < model.consistency_estimates()["honest"]
+
+
+def test_a_buffer_put_in_place_is_paired_anew():
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", seed=0, consistency="auto")
+    rng = np.random.default_rng(0)
+    observations = np.repeat(rng.normal(size=(100, 4)), 6, axis=0).astype(np.float32)  # each state 6 times
+    model.feedback_buffer.add(observations, rng.integers(0, 2, 600), rng.integers(0, 2, 600).astype(np.float32), 0)
+    model.train_feedback(1)
+    estimator = model.consistency_estimator
+    assert len(estimator) == 600 and estimator.n_pairs > 500
+    # Another buffer of the same size, whose observations are far apart: its labels have no pairs
+    other = FeedbackBuffer(model.observation_space, model.action_space)
+    far = rng.normal(size=(600, 4)).astype(np.float32)
+    other.add(far, rng.integers(0, 2, 600), rng.integers(0, 2, 600).astype(np.float32), 0)
+    model.feedback_buffer = other
+    model.train_feedback(1)
+    assert len(estimator) == 600 and estimator.n_pairs < 50

@@ -5,24 +5,30 @@ items that several annotators labelled.
 
 A person is not asked twice about one state, but an agent visits nearly the same state again and again: each new
 label is paired with the (at most ``neighbours``) earlier labels of the same action on the nearest observations,
-within ``radius`` (the root-mean-square difference per dimension of the observations standardised by the labelled
-ones' mean and standard deviation). Two labels of one pair are taken as two labels of one item, whose action is
-optimal or not for both. E-step: the posterior probability that a pair's action is optimal, from the rate of
-optimal actions and its two labels, each right with its trainer's consistency. M-step: ``C_k`` is the expected
-fraction of trainer ``k``'s paired labels that are right, with a prior of ``prior_strength`` labels at ``prior``;
-the rate of optimal actions is the mean posterior. For one trainer this is the moment ``2 a - 1 = (2 C - 1) ** 2``,
-``a`` the rate at which paired labels agree; several trainers' pairs with one another tell them apart.
+within ``radius`` (the root-mean-square difference per dimension of the flat observations, each dimension
+standardised by the labelled observations' running mean and standard deviation). The two labels of a pair are taken
+as two labels of one item, whose action is optimal for both or for neither. E-step: the posterior probability that
+a pair's action is optimal, from the rate of optimal actions and its two labels, each right with its trainer's
+consistency. M-step: ``C_k`` is the expected fraction of the ends of trainer ``k``'s pairs that are right, with a
+prior worth ``prior_strength`` of the trainer's labels at ``prior``; the rate of optimal actions is the mean
+posterior. For one trainer this is the moment ``2 a - 1 = (2 C - 1) ** 2``, ``a`` the rate at which paired labels
+agree; the pairs between several trainers tell them apart. The posterior depends only on the two trainers and the
+two labels, so the pairs are kept as counts of those (a table of ``trainers x 2 x trainers x 2``): an EM step costs
+the same whatever the number of labels.
 
-Why not judge labels by the feedback ensemble's prediction (the first design): on the Reacher that prediction is
-weak and over-confident, so the labels that disagree with it were blamed on the teacher and the estimates fell to
-0.63-0.64 at P = 0.75 (two runs of 10,000 labels; the pairs give 0.75 and 0.71 on the same labels). The pairs
-assume only that nearly the same observation has nearly the same optimal actions: pairs whose actions differ in
-truth (near the oracle's threshold) make the labels look less consistent than they are, so a larger ``radius``
-biases the estimates down and a smaller one leaves fewer pairs.
+Why not judge each label by the feedback ensemble's prediction (the first design): on the Reacher that prediction
+is weak and over-confident, so the labels that disagreed with it were blamed on the teacher and the estimates fell
+to 0.63-0.64 at P = 0.75 (two runs of 10,000 labels, whose labels, paired, give 0.74 and 0.71). The pairs assume
+that nearly the same observation has nearly the same optimal actions, and that a trainer's mistakes on two labels
+are independent. Pairs whose actions differ in truth (near the oracle's threshold) make the labels look less
+consistent than they are, so a larger ``radius`` biases the estimates down and a smaller one leaves fewer pairs.
+Mistakes that come together (the nearest earlier labels are often the previous steps of the same episode, where a
+person's attention, or a Boltzmann-rational teacher's hard cases, persist) make them look more consistent.
 
-One trainer alone who is wrong more often than right cannot be told from one who is right as often (their pairs
-agree as often): the EM keeps such a trainer on the side of its prior. With several trainers, one whose labels
-disagree with the others' on the same states gets an estimate below 0.5 and is flagged, and treated as uninformative.
+Flipping the meaning of every label fits the pairs as well as the truth: the side where the trainers, all together,
+are right more often than wrong is taken. So a trainer alone who is wrong more often than right cannot be told from
+one who is right as often; with several trainers, one whose labels disagree with the others' on the same states gets
+an estimate below 0.5, is flagged, and treated as uninformative.
 """
 
 import warnings
@@ -31,13 +37,15 @@ from typing import Any
 import numpy as np
 
 from sb3_policy_shaping.checks import check_consistency_prior, check_positive, check_positive_int
+from sb3_policy_shaping.common.running_moments import RunningMoments
 
 #: The estimate used in the posterior is kept inside [EPSILON, 1 - EPSILON]; the one used in the loss inside
 #: [0.5, 1 - EPSILON] (a trainer found worse than chance is taken as uninformative, not learnt from in reverse)
 EPSILON = 1e-3
-#: New labels whose neighbours are searched at once (bounds the distance matrix)
-SEARCH_CHUNK = 512
-#: Where EM starts for a trainer paired for the first time, if the prior is lower
+#: The most entries of one block of the distance matrix (new labels x earlier labels of one action)
+SEARCH_BLOCK = 2**22
+#: Where EM starts for a trainer paired for the first time, if the prior is lower (EM cannot leave C = 0.5, where
+#: every pair's posterior is the rate of optimal actions)
 EM_START = 0.75
 #: EM stops when no estimate moves by more than this, or after so many steps
 TOLERANCE = 1e-6
@@ -69,7 +77,12 @@ def pair_posterior(
 
 
 def neighbour_pairs(
-    observations: np.ndarray, actions: np.ndarray, start: int, radius: float, neighbours: int
+    observations: np.ndarray,
+    actions: np.ndarray,
+    start: int,
+    radius: float,
+    neighbours: int,
+    moments: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """
     Each label from index ``start`` on paired with the (at most ``neighbours``) nearest earlier labels of the same
@@ -78,27 +91,36 @@ def neighbour_pairs(
     :param observations: the labels' observations, flat (one row per label), in the buffer's order
     :param actions: their actions
     :param start: the first label whose neighbours are searched
-    :param radius: the largest root-mean-square difference per dimension, after standardising each dimension by
-        the labels' mean and standard deviation
+    :param radius: the largest root-mean-square difference per dimension of the standardised observations
     :param neighbours: the most pairs per new label
+    :param moments: each dimension's mean and variance to standardise with (default: the observations')
     :return: the later and the earlier label of each pair (indices)
     """
-    observations = np.asarray(observations, dtype=np.float64).reshape(len(actions), -1)
-    dimensions = observations.shape[1]
-    scale = observations.std(axis=0) + 1e-8
-    standardised = (observations - observations.mean(axis=0)) / scale
-    limit = radius**2 * max(dimensions, 1)
+    actions = np.asarray(actions).reshape(-1)
+    none = np.zeros(0, dtype=np.int64)
+    if start >= len(actions):
+        return none, none
+    observations = np.asarray(observations).reshape(len(actions), -1)
+    if moments is None:
+        moments = observations.mean(axis=0, dtype=np.float64), observations.var(axis=0, dtype=np.float64)
+    mean, inverse_scale = moments[0], 1.0 / (np.sqrt(moments[1]) + 1e-8)
+    limit = radius**2 * observations.shape[1]
     later: list[np.ndarray] = []
     earlier: list[np.ndarray] = []
     for action in np.unique(actions[start:]):
         same = np.flatnonzero(actions == action)
         new = same[same >= start]
-        for chunk in range(0, len(new), SEARCH_CHUNK):
-            rows = new[chunk : chunk + SEARCH_CHUNK]
-            candidates = same[same < rows[-1]]
-            if not len(candidates):
-                continue
-            distances = ((standardised[rows, None, :] - standardised[None, candidates, :]) ** 2).sum(axis=2)
+        candidates = same[same < new[-1]]
+        if not len(candidates):
+            continue
+        points = (observations[candidates] - mean) * inverse_scale
+        norms = np.square(points).sum(axis=1)
+        rows_per_block = max(1, SEARCH_BLOCK // len(candidates))
+        for block in range(0, len(new), rows_per_block):
+            rows = new[block : block + rows_per_block]
+            queries = (observations[rows] - mean) * inverse_scale
+            # |q - p|^2 = |q|^2 + |p|^2 - 2 q.p: the block's matrix, never a (rows x candidates x dimensions) array
+            distances = np.square(queries).sum(axis=1)[:, None] + norms[None, :] - 2.0 * (queries @ points.T)
             distances[candidates[None, :] >= rows[:, None]] = np.inf  # only earlier labels
             keep = min(neighbours, len(candidates))
             nearest = np.argpartition(distances, keep - 1, axis=1)[:, :keep]
@@ -106,7 +128,7 @@ def neighbour_pairs(
             later.append(np.repeat(rows, keep)[close.reshape(-1)])
             earlier.append(candidates[nearest][close])
     if not later:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return none, none
     return np.concatenate(later).astype(np.int64), np.concatenate(earlier).astype(np.int64)
 
 
@@ -116,11 +138,12 @@ class ConsistencyEstimator:
     the pairs of labels of one action on nearly the same observation (see the module's docstring).
 
     :param prior: the consistency assumed before any label, in [0.5, 1)
-    :param prior_strength: how many labels the prior weighs (> 0)
+    :param prior_strength: how many of a trainer's labels the prior weighs (> 0)
     :param radius: how close two observations must be for their labels to pair (the root-mean-square difference
         per dimension of the standardised observations, > 0)
     :param neighbours: the most earlier labels each new label pairs with (>= 1)
-    :param min_labels: paired labels of a trainer before its estimate is used in the loss and judged (>= 1)
+    :param min_labels: a trainer's labels in at least one pair before their estimate is used in the loss and judged
+        (>= 1)
     """
 
     def __init__(
@@ -136,23 +159,45 @@ class ConsistencyEstimator:
         self.radius = check_positive(radius, "radius")
         self.neighbours = check_positive_int(neighbours, "neighbours")
         self.min_labels = check_positive_int(min_labels, "min_labels")
-        #: The labels whose neighbours have been searched (the first ``n_searched`` of the buffer)
-        self.n_searched = 0
-        #: Each pair's later and earlier label (indices in the buffer)
-        self.later = np.zeros(0, dtype=np.int64)
-        self.earlier = np.zeros(0, dtype=np.int64)
         #: The estimated rate of optimal actions among the paired labels
         self.optimal_rate = 0.5
         self._estimates = np.zeros(0)
-        self._counts = np.zeros(0, dtype=np.int64)
+        #: Whether each trainer's estimate has left its starting point (EM_START, for a first pair)
+        self._started = np.zeros(0, dtype=bool)
+        #: How many of each trainer's labels have been in a pair (over every buffer, across ``reset``)
+        self._paired_counts = np.zeros(0, dtype=np.int64)
+        #: Where each trainer's prior is centred: ``prior``, then, after a ``reset``, the estimate from the last buffer
+        self._centres = np.zeros(0)
         self.warned: set[int] = set()
+        self.reset()
+
+    def reset(self) -> None:
+        """
+        Forget the pairs (another feedback buffer), keeping the estimates as the new starting point: each trainer's
+        estimate becomes the centre of their prior (worth ``prior_strength`` labels).
+        """
+        if len(self._estimates):
+            self._centres = np.where(self._started, self._estimates, self._centres)
+        #: The labels whose neighbours have been searched (the first ``n_searched`` of the buffer)
+        self.n_searched = 0
+        #: ``pair_counts[a, h, b, g]``: the pairs of a label ``h`` of trainer ``a`` and an earlier label ``g`` of ``b``
+        self.pair_counts = np.zeros((0, 2, 0, 2), dtype=np.int64)
+        #: Whether each searched label is in at least one pair, and how many of each trainer's are
+        self.paired = np.zeros(0, dtype=bool)
+        self._buffer_paired_counts = np.zeros(len(self._estimates), dtype=np.int64)
+        self._moments = RunningMoments()
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         if "predictions" in state:  # saved by 0.x before the pairs: its estimates stay, the pairs are searched anew
             for name in ("predictions", "trained_on", "burn_in"):
                 state.pop(name, None)
-            state.update(radius=0.1, neighbours=5, n_searched=0, optimal_rate=0.5)
-            state.update(later=np.zeros(0, dtype=np.int64), earlier=np.zeros(0, dtype=np.int64))
+            counts = np.asarray(state.pop("_counts", np.zeros(0, dtype=np.int64)), dtype=np.int64)
+            estimates = np.asarray(state["_estimates"], dtype=np.float64)
+            state.update(radius=0.1, neighbours=5, optimal_rate=0.5, _started=counts > 0, _paired_counts=counts)
+            state.update(_centres=np.where(counts > 0, estimates, state["prior"]))
+            self.__dict__.update(state)
+            self.reset()
+            return
         self.__dict__.update(state)
 
     def __len__(self) -> int:
@@ -161,42 +206,74 @@ class ConsistencyEstimator:
     @property
     def n_pairs(self) -> int:
         """How many pairs of labels the estimates come from."""
-        return len(self.later)
+        return int(self.pair_counts.sum())
 
-    def add_labels(self, observations: np.ndarray, actions: np.ndarray) -> None:
+    def paired_labels(self) -> np.ndarray:
+        """How many of each trainer's labels have been in at least one pair (over every buffer)."""
+        return self._paired_counts.copy()
+
+    def _grow(self, n_trainers: int) -> None:
+        extra = n_trainers - len(self._estimates)
+        if extra > 0:
+            self._estimates = np.concatenate([self._estimates, np.full(extra, self.prior)])
+            self._started = np.concatenate([self._started, np.zeros(extra, dtype=bool)])
+            self._paired_counts = np.concatenate([self._paired_counts, np.zeros(extra, dtype=np.int64)])
+            self._centres = np.concatenate([self._centres, np.full(extra, self.prior)])
+        extra = n_trainers - len(self._buffer_paired_counts)
+        if extra > 0:
+            self._buffer_paired_counts = np.concatenate([self._buffer_paired_counts, np.zeros(extra, dtype=np.int64)])
+        size = self.pair_counts.shape[0]
+        if n_trainers > size:
+            grown = np.zeros((n_trainers, 2, n_trainers, 2), dtype=np.int64)
+            grown[:size, :, :size, :] = self.pair_counts
+            self.pair_counts = grown
+
+    def add_labels(self, observations: np.ndarray, actions: np.ndarray, labels: np.ndarray, trainers: np.ndarray) -> None:
         """
         Pair the labels that came after those already searched (in the buffer's order) with their neighbours.
 
         :param observations: every label's observation so far, flat (one row per label), in the buffer's order
         :param actions: every label's action so far
+        :param labels: every label so far, 0 or 1
+        :param trainers: every label's trainer so far (an index)
         """
         actions = np.asarray(actions).reshape(-1)
-        if len(actions) <= self.n_searched:
+        start, n = self.n_searched, len(actions)
+        if n <= start:
             return
-        later, earlier = neighbour_pairs(observations, actions, self.n_searched, self.radius, self.neighbours)
-        self.later = np.concatenate([self.later, later])
-        self.earlier = np.concatenate([self.earlier, earlier])
-        self.n_searched = len(actions)
-
-    def reset(self) -> None:
-        """Forget the pairs (another feedback buffer), keeping the estimates as the new starting point."""
-        self.n_searched = 0
-        self.later = np.zeros(0, dtype=np.int64)
-        self.earlier = np.zeros(0, dtype=np.int64)
+        observations = np.asarray(observations).reshape(n, -1)
+        labels = (np.asarray(labels).reshape(-1)[:n] > 0.5).astype(np.int64)
+        trainers = np.asarray(trainers, dtype=np.int64).reshape(-1)[:n]
+        self._grow(int(trainers.max()) + 1)
+        self._moments.add(observations[start:n])
+        later, earlier = neighbour_pairs(
+            observations, actions, start, self.radius, self.neighbours, moments=self._moments.moments()
+        )
+        np.add.at(self.pair_counts, (trainers[later], labels[later], trainers[earlier], labels[earlier]), 1)
+        paired = np.concatenate([self.paired, np.zeros(n - start, dtype=bool)])
+        newly = np.zeros(n, dtype=bool)
+        newly[later] = True
+        newly[earlier] = True
+        newly &= ~paired
+        paired |= newly
+        self.paired = paired
+        newly_paired = np.bincount(trainers[newly], minlength=len(self._paired_counts))
+        self._paired_counts += newly_paired
+        self._buffer_paired_counts += newly_paired
+        self.n_searched = n
 
     def estimates(self, n_trainers: int | None = None) -> np.ndarray:
-        """The current estimate of each trainer's consistency (the prior for a trainer with no label yet)."""
-        if n_trainers is not None and n_trainers > len(self._estimates):
-            extra = n_trainers - len(self._estimates)
-            self._estimates = np.concatenate([self._estimates, np.full(extra, self.prior)])
-            self._counts = np.concatenate([self._counts, np.zeros(extra, dtype=np.int64)])
+        """The current estimate of each trainer's consistency (the prior for a trainer with no pair yet)."""
+        if n_trainers is not None:
+            self._grow(n_trainers)
         return self._estimates.copy()
 
     def pooled_estimate(self) -> float:
         """The estimate over every trainer's labels together (weighted by their numbers of paired labels)."""
-        if not self._counts.sum():
+        counts = self._paired_counts
+        if not counts.sum():
             return self.prior
-        return float((self._estimates * self._counts).sum() / self._counts.sum())
+        return float((self._estimates * counts).sum() / counts.sum())
 
     def loss_consistency(self, trainers: np.ndarray) -> np.ndarray:
         """
@@ -205,50 +282,50 @@ class ConsistencyEstimator:
         """
         trainers = np.asarray(trainers, dtype=np.int64)
         estimates = self.estimates(int(trainers.max()) + 1 if len(trainers) else None)
-        used = np.where(self._counts >= self.min_labels, np.clip(estimates, 0.5, 1.0 - EPSILON), self.prior)
+        used = np.where(self._paired_counts >= self.min_labels, np.clip(estimates, 0.5, 1.0 - EPSILON), self.prior)
         return used[trainers]
 
-    def update(self, trainers: np.ndarray, labels: np.ndarray, iterations: int | None = None) -> None:
+    def update(self, iterations: int | None = None) -> None:
         """
-        EM steps over every pair of labels found so far, from the last estimates (for a trainer paired for the first
-        time: from ``max(prior, EM_START)``, as EM cannot leave C = 0.5, where every pair's posterior is the rate).
+        EM steps over every pair found so far, from the last estimates.
 
-        :param trainers: each label's trainer (an index), for the first ``len(self)`` labels or more
-        :param labels: the labels, 0 or 1, same length
         :param iterations: EM steps, each from the estimates of the last; ``None``: until no estimate moves by more
             than ``TOLERANCE`` (at most ``MAX_ITERATIONS``)
         """
-        trainers = np.asarray(trainers, dtype=np.int64).reshape(-1)
-        labels = np.asarray(labels, dtype=np.float64).reshape(-1)
-        if not self.n_searched:
+        counts = self.pair_counts.astype(np.float64)
+        if not counts.sum():
             return
-        self.estimates(int(trainers[: self.n_searched].max()) + 1)
-        n_trainers = len(self._estimates)
-        later_trainers, earlier_trainers = trainers[self.later], trainers[self.earlier]
-        later_labels, earlier_labels = labels[self.later], labels[self.earlier]
-        counts = np.bincount(later_trainers, minlength=n_trainers) + np.bincount(earlier_trainers, minlength=n_trainers)
-        first_paired = (counts > 0) & (self._counts[:n_trainers] == 0)
-        self._estimates[first_paired] = max(self.prior, EM_START)
-        self._counts = counts
-        if not self.n_pairs:
-            return
-        pseudo_right = self.prior_strength * self.prior
+        # Each trainer's pair ends, and the prior's weight in pair ends (prior_strength of the trainer's paired labels)
+        ends = counts.sum(axis=(1, 2, 3)) + counts.sum(axis=(0, 1, 3))
+        active = ends > 0
+        first = active & ~self._started
+        self._estimates[first] = max(self.prior, EM_START)
+        self._started |= active
+        labels_paired = np.maximum(self._buffer_paired_counts, 1)
+        pseudo = self.prior_strength * ends / labels_paired
+        says_optimal = np.array([0.0, 1.0])
         for _ in range(MAX_ITERATIONS if iterations is None else iterations):
             last = self._estimates
             current = np.clip(self._estimates, EPSILON, 1.0 - EPSILON)
             rate = float(np.clip(self.optimal_rate, EPSILON, 1.0 - EPSILON))
-            posterior = pair_posterior(later_labels, earlier_labels, current[later_trainers], current[earlier_trainers], rate)
-            right = np.bincount(
-                later_trainers, weights=np.where(later_labels > 0.5, posterior, 1.0 - posterior), minlength=n_trainers
-            ) + np.bincount(
-                earlier_trainers, weights=np.where(earlier_labels > 0.5, posterior, 1.0 - posterior), minlength=n_trainers
+            # The posterior of every (trainer, label, trainer, label) cell of the table
+            posterior = pair_posterior(
+                says_optimal[None, :, None, None],
+                says_optimal[None, None, None, :],
+                current[:, None, None, None],
+                current[None, None, :, None],
+                rate,
             )
-            self._estimates = (right + pseudo_right) / (self._counts + self.prior_strength)
-            self.optimal_rate = float(posterior.mean())
+            later_right = np.where(says_optimal[None, :, None, None] > 0.5, posterior, 1.0 - posterior)
+            earlier_right = np.where(says_optimal[None, None, None, :] > 0.5, posterior, 1.0 - posterior)
+            right = (counts * later_right).sum(axis=(1, 2, 3)) + (counts * earlier_right).sum(axis=(0, 1, 3))
+            self._estimates = self._estimates.copy()
+            self._estimates[active] = (right + pseudo * self._centres)[active] / (ends + pseudo)[active]
+            self.optimal_rate = float((counts * posterior).sum() / counts.sum())
             if self.pooled_estimate() < 0.5:
                 # Flipping every label's meaning fits the pairs as well: take the side where the trainers, all
                 # together, are right more often than wrong
-                self._estimates = 1.0 - self._estimates
+                self._estimates = np.where(active, 1.0 - self._estimates, self._estimates)
                 self.optimal_rate = 1.0 - self.optimal_rate
             if iterations is None and np.abs(self._estimates - last).max() <= TOLERANCE:
                 break
@@ -264,9 +341,10 @@ class ConsistencyEstimator:
         :return: the messages of the new warnings
         """
         estimates = self.estimates(len(names))
+        counts = self._paired_counts
         messages = []
         for index, name in enumerate(names):
-            if index not in self.warned and self._counts[index] >= self.min_labels and estimates[index] < 0.5:
+            if index not in self.warned and counts[index] >= self.min_labels and estimates[index] < 0.5:
                 self.warned.add(index)
                 message = (
                     f"consistency='auto': the labels of trainer {name!r} agree with the other labels of the same states "

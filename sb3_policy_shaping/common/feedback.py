@@ -31,6 +31,7 @@ from sb3_policy_shaping.common.policies import (
     set_training_flags,
 )
 from sb3_policy_shaping.common.queries import QuerySchedule
+from sb3_policy_shaping.common.running_moments import RunningMoments
 from sb3_policy_shaping.common.shaping import (
     consistency_log_likelihood_grad,
     consistency_loss,
@@ -153,7 +154,7 @@ class FeedbackMixin:
         self._statistics_buffer: FeedbackBuffer | None = None  # the buffer they come from
         # Its first observation and running sums of its observations less that one and of their squares (float64),
         # where they are flat
-        self._statistics_sums: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._statistics_sums: RunningMoments | None = None
         self._diagnostics_batch: FeedbackSamples | None = None  # the last minibatch of the last training
         self._diagnostics_logged = True  # whether the logs have had the diagnostics since the last training
         self._resolve_settings()
@@ -333,7 +334,7 @@ class FeedbackMixin:
         normalizer = getattr(feedback_net, "observation_normalizer", None)
         if normalizer is None or (size == self._statistics_size and self._statistics_buffer is buffer):
             return
-        sums = self._statistics_sums if self._statistics_buffer is buffer else None
+        moments = self._statistics_sums if self._statistics_buffer is buffer else None
         if self._vec_normalize_env is not None or not isinstance(buffer.observations, np.ndarray):  # type: ignore[attr-defined]
             # (VecNormalize's own statistics change as it goes: all the labelled observations are normalised again)
             observations = buffer.observations[:size]
@@ -346,16 +347,11 @@ class FeedbackMixin:
             # training: it cost more than a gradient step at 5,000 labels), of the observations less the first one,
             # so that a large offset does not cancel the variance out
             start = self._statistics_size
-            if sums is None or not 0 <= start <= size:
-                shift = np.asarray(buffer.observations[0], dtype=np.float64).reshape(-1)
-                sums, start = (shift, np.zeros_like(shift), np.zeros_like(shift)), 0
-                self._statistics_sums = sums
-            shift, total, square_total = sums
-            new = np.asarray(buffer.observations[start:size], dtype=np.float64).reshape(size - start, -1) - shift
-            total += new.sum(axis=0)
-            square_total += np.square(new).sum(axis=0)
-            offset = total / size
-            normalizer.set_moments(shift + offset, np.maximum(square_total / size - np.square(offset), 0.0))
+            if moments is None or not 0 <= start <= size:
+                moments, start = RunningMoments(), 0
+                self._statistics_sums = moments
+            moments.add(buffer.observations[start:size])
+            normalizer.set_moments(*moments.moments())
         self._statistics_size, self._statistics_buffer = size, buffer
 
     def save_feedback_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
@@ -472,6 +468,8 @@ class PolicyShapingMixin(FeedbackMixin):
             self.consistency_estimator = None
         self._step_feedback_outputs: np.ndarray | None = None
         self._step_actions: np.ndarray | None = None
+        # The buffer the estimator's pairs come from (another one put in place, or loaded, is paired anew)
+        self._consistency_buffer = self.feedback_buffer
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
         # Keep the ensemble's outputs that acting computed on this step (for the queries by uncertainty)
@@ -573,18 +571,20 @@ class PolicyShapingMixin(FeedbackMixin):
         if estimator is None:
             return
         buffer = self.feedback_buffer
-        if len(estimator) > len(buffer):  # another buffer was put in place
+        if buffer is not self._consistency_buffer or len(estimator) > len(buffer):  # another buffer was put in place
             estimator.reset()
-        if len(estimator) == len(buffer):
+            self._consistency_buffer = buffer
+        size = len(buffer)
+        if len(estimator) == size:
             return
-        # Pair the new labels with the earlier ones on nearly the same observation, then one EM step over all pairs
-        estimator.add_labels(buffer.flat_observations(), buffer.actions[: len(buffer)])
-        estimator.update(buffer.trainers[: len(buffer)], buffer.labels[: len(buffer)])
+        # Pair the new labels with the earlier ones on nearly the same observation, then EM over every pair
+        estimator.add_labels(buffer.flat_observations(), buffer.actions[:size], buffer.labels[:size], buffer.trainers[:size])
+        estimator.update()
         # (at the training that moved the estimates, whether or not logs are written)
         self._warn_of_unreliable_trainers(estimator)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_step_feedback_outputs", "_step_actions"]
+        return [*super()._excluded_save_params(), "_step_feedback_outputs", "_step_actions", "_consistency_buffer"]
 
     def _warn_of_unreliable_trainers(self, estimator: ConsistencyEstimator) -> None:
         """Say (a warning, and the log) when a trainer's estimated consistency falls below 0.5, once per trainer."""
