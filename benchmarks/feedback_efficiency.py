@@ -139,23 +139,33 @@ def unknown_consistency(bench: Benchmark) -> list[list[RunSpec]]:
     bench.run(groups)
     reference = bench.aucs(baseline).mean()
     print(f"\n2. Unknown consistency ({bench.steps} steps, {bench.seeds} seeds)")
-    print("| teacher | C | AUC ratio | of the true C's AUC | final estimate of C (sd) |")
-    print("|---|---|---:|---:|---:|")
+    print(
+        "| teacher | C | AUC ratio (sd) | of the true C's AUC | auto < true C: one-sided Welch p | "
+        "final estimate of C (sd) | runs within 0.05 of P |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|")
     for p, (true_c, auto) in pairs.items():
         true_values, auto_values = bench.aucs(true_c), bench.aucs(auto)
         estimates = np.array([next(iter(r["feedback"]["consistency"].values())) for r in bench.records(auto)])
-        print(f"| P = {p} | C = P | {true_values.mean() / reference:.2f} | 100% | |")
+        true_sd = true_values.std(ddof=1) / reference
+        print(f"| P = {p} | C = P | {true_values.mean() / reference:.2f} ({true_sd:.2f}) | 100% | | | |")
         print(
-            f"| P = {p} | auto | {auto_values.mean() / reference:.2f} | {auto_values.mean() / true_values.mean():.0%} | "
-            f"{estimates.mean():.3f} ({estimates.std(ddof=1):.3f}) |"
+            f"| P = {p} | auto | {auto_values.mean() / reference:.2f} ({auto_values.std(ddof=1) / reference:.2f}) | "
+            f"{auto_values.mean() / true_values.mean():.0%} | {welch(true_values, auto_values):.2g} | "
+            f"{estimates.mean():.3f} ({estimates.std(ddof=1):.3f}) | "
+            f"{np.sum(np.abs(estimates - p) <= 0.05)} of {len(estimates)} |"
         )
     records = bench.records(panel)
     estimates = np.array([[r["feedback"]["consistency"][f"trainer{i}"] for i in range(len(PANEL))] for r in records])
     ordered = np.mean([bool(np.all(np.diff(row) < 0)) for row in estimates])
-    described = ", ".join(f"P = {p}: {m:.3f} ({s:.3f})" for p, m, s in zip(PANEL, estimates.mean(0), estimates.std(0, ddof=1)))
+    within = np.sum(np.abs(estimates - np.array(PANEL)) <= 0.07, axis=0)
+    described = ", ".join(
+        f"P = {p}: {m:.3f} ({s:.3f}), within 0.07 in {w} of {len(estimates)} runs"
+        for p, m, s, w in zip(PANEL, estimates.mean(0), estimates.std(0, ddof=1), within)
+    )
     print(
-        f"| panel {PANEL}, round robin | auto | {bench.aucs(panel).mean() / reference:.2f} | | {described}; "
-        f"ordered rightly in {ordered:.0%} of the runs |"
+        f"| panel {PANEL}, round robin | auto | {bench.aucs(panel).mean() / reference:.2f} | | | {described}; "
+        f"ordered rightly in {ordered:.0%} of the runs | |"
     )
     return groups
 
