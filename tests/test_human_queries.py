@@ -238,5 +238,7 @@ def test_uncertainty_queries_ask_about_env_0_with_its_score(monkeypatch):
     asked = asked_steps(calls)
     assert 1 <= len(asked) <= 6 and callback.query_schedule.queries == len(asked)
     feedback_frames = [frame for frame in frames if frame["action"] is not None]
-    assert [frame["step"] for frame in feedback_frames if frame["asks"]] == asked
+    # (a frame a page has not received yet is dropped for the next one: on a loaded machine some never arrive)
+    assert all(frame["asks"] == (frame["step"] in asked) for frame in feedback_frames)
+    assert any(frame["asks"] for frame in feedback_frames)
     assert all(frame["asks"] is False for frame in frames if frame["action"] is None)  # (progress after feedback)

@@ -152,8 +152,7 @@ class FeedbackMixin:
         self.feedback_format = FEEDBACK_FORMAT if _init_setup_model else None
         self._statistics_size = -1  # labels behind the feedback network's observation statistics (-1: none yet)
         self._statistics_buffer: FeedbackBuffer | None = None  # the buffer they come from
-        # Its first observation and running sums of its observations less that one and of their squares (float64),
-        # where they are flat
+        # The running moments of its observations (float64), where they are flat
         self._statistics_sums: RunningMoments | None = None
         self._diagnostics_batch: FeedbackSamples | None = None  # the last minibatch of the last training
         self._diagnostics_logged = True  # whether the logs have had the diagnostics since the last training
