@@ -444,7 +444,7 @@ def test_another_buffer_keeps_the_estimates_as_a_starting_point():
     before = estimator.estimates()
     estimator.reset()
     assert len(estimator) == 0 and estimator.n_pairs == 0
-    # A few pairs of the new buffer move the estimates a little from where they were, not from EM_START
+    # A few pairs of the new buffer move the estimates a little from where they were (the prior's new centre)
     estimator.add_labels(observations[:60], actions[:60], labels[:60], trainers[:60])
     estimator.update()
     assert 0 < estimator.n_pairs < 20
@@ -535,3 +535,56 @@ def test_a_buffer_put_in_place_is_paired_anew():
     model.feedback_buffer = other
     model.train_feedback(1)
     assert len(estimator) == 600 and estimator.n_pairs < 50
+
+
+def test_a_buffer_with_fewer_trainers_after_another():
+    observations, actions, trainers, labels = synthetic_labels([0.9, 0.7, 0.6], 3000, seed=5)
+    estimator = ConsistencyEstimator()
+    estimator.add_labels(observations, actions, labels, trainers)
+    estimator.update()
+    before = estimator.estimates()
+    estimator.reset()
+    keep = trainers < 2  # the third trainer is not in the new buffer
+    estimator.add_labels(observations[keep], actions[keep], labels[keep], trainers[keep])
+    estimator.update()
+    after = estimator.estimates()
+    assert len(after) == 3 and after[2] == before[2] and estimator.paired_labels()[2] == 0
+    np.testing.assert_allclose(after[:2], [0.9, 0.7], atol=0.05)
+
+
+def labelled_cartpole_model(consistency, n: int = 600, seed: int = 0) -> PolicyShapingDQN:
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", seed=seed, consistency=consistency)
+    rng = np.random.default_rng(seed)
+    observations = np.repeat(rng.normal(size=(n // 6, 4)), 6, axis=0).astype(np.float32)  # each state 6 times
+    model.feedback_buffer.add(observations, rng.integers(0, 2, n), rng.integers(0, 2, n).astype(np.float32), 0)
+    return model
+
+
+def test_a_loaded_model_pairs_the_buffer_it_trains_on_anew(tmp_path):
+    model = labelled_cartpole_model("auto")
+    model.train_feedback(1)
+    pairs, paired = model.consistency_estimator.n_pairs, model.consistency_estimator.paired_labels()
+    assert pairs > 500
+    model.save(tmp_path / "model")
+    model.save_feedback_buffer(tmp_path / "labels")
+    # Loaded with its buffer: the same pairs, the same labels paired (not counted twice)
+    loaded = PolicyShapingDQN.load(tmp_path / "model")
+    loaded.load_feedback_buffer(tmp_path / "labels")
+    loaded.train_feedback(1)
+    assert loaded.consistency_estimator.n_pairs == pairs
+    np.testing.assert_array_equal(loaded.consistency_estimator.paired_labels(), paired)
+    # Loaded without it, then given more labels than the old buffer had, far apart: none of the old pairs stays
+    fresh = PolicyShapingDQN.load(tmp_path / "model")
+    far = np.random.default_rng(1).normal(size=(1200, 4)).astype(np.float32)
+    fresh.feedback_buffer.add(far, np.zeros(1200, dtype=int), np.ones(1200, dtype=np.float32), 0)
+    fresh.train_feedback(1)
+    assert len(fresh.consistency_estimator) == 1200 and fresh.consistency_estimator.n_pairs < 50
+
+
+def test_a_known_consistency_keeps_no_buffer_for_the_estimator(tmp_path):
+    model = labelled_cartpole_model(0.8)
+    model.train_feedback(1)
+    model.save_feedback_buffer(tmp_path / "labels")
+    model.load_feedback_buffer(tmp_path / "labels")
+    model.train_feedback(1)
+    assert model.consistency_estimator is None and model._consistency_buffer is None

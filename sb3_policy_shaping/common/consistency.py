@@ -164,8 +164,8 @@ class ConsistencyEstimator:
         self._estimates = np.zeros(0)
         #: Whether each trainer's estimate has left its starting point (EM_START, for a first pair)
         self._started = np.zeros(0, dtype=bool)
-        #: How many of each trainer's labels have been in a pair (over every buffer, across ``reset``)
-        self._paired_counts = np.zeros(0, dtype=np.int64)
+        #: Whether each trainer has had ``min_labels`` paired labels (in some buffer): their estimate is then used
+        self._trusted = np.zeros(0, dtype=bool)
         #: Where each trainer's prior is centred: ``prior``, then, after a ``reset``, the estimate from the last buffer
         self._centres = np.zeros(0)
         self.warned: set[int] = set()
@@ -184,8 +184,9 @@ class ConsistencyEstimator:
         self.pair_counts = np.zeros((0, 2, 0, 2), dtype=np.int64)
         #: Whether each searched label is in at least one pair, and how many of each trainer's are
         self.paired = np.zeros(0, dtype=bool)
-        self._buffer_paired_counts = np.zeros(len(self._estimates), dtype=np.int64)
+        self._paired_counts = np.zeros(0, dtype=np.int64)
         self._moments = RunningMoments()
+        self._grow(len(self._estimates))
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         if "predictions" in state:  # saved by 0.x before the pairs: its estimates stay, the pairs are searched anew
@@ -193,8 +194,8 @@ class ConsistencyEstimator:
                 state.pop(name, None)
             counts = np.asarray(state.pop("_counts", np.zeros(0, dtype=np.int64)), dtype=np.int64)
             estimates = np.asarray(state["_estimates"], dtype=np.float64)
-            state.update(radius=0.1, neighbours=5, optimal_rate=0.5, _started=counts > 0, _paired_counts=counts)
-            state.update(_centres=np.where(counts > 0, estimates, state["prior"]))
+            state.update(radius=0.1, neighbours=5, optimal_rate=0.5, _started=counts > 0)
+            state.update(_trusted=counts >= state["min_labels"], _centres=np.where(counts > 0, estimates, state["prior"]))
             self.__dict__.update(state)
             self.reset()
             return
@@ -209,19 +210,21 @@ class ConsistencyEstimator:
         return int(self.pair_counts.sum())
 
     def paired_labels(self) -> np.ndarray:
-        """How many of each trainer's labels have been in at least one pair (over every buffer)."""
+        """How many of each trainer's labels (of the current buffer) are in at least one pair."""
         return self._paired_counts.copy()
 
     def _grow(self, n_trainers: int) -> None:
+        """Make room for ``n_trainers`` trainers (or more: every per-trainer array as long as the longest)."""
+        n_trainers = max(n_trainers, len(self._estimates))
         extra = n_trainers - len(self._estimates)
         if extra > 0:
             self._estimates = np.concatenate([self._estimates, np.full(extra, self.prior)])
             self._started = np.concatenate([self._started, np.zeros(extra, dtype=bool)])
-            self._paired_counts = np.concatenate([self._paired_counts, np.zeros(extra, dtype=np.int64)])
+            self._trusted = np.concatenate([self._trusted, np.zeros(extra, dtype=bool)])
             self._centres = np.concatenate([self._centres, np.full(extra, self.prior)])
-        extra = n_trainers - len(self._buffer_paired_counts)
+        extra = n_trainers - len(self._paired_counts)
         if extra > 0:
-            self._buffer_paired_counts = np.concatenate([self._buffer_paired_counts, np.zeros(extra, dtype=np.int64)])
+            self._paired_counts = np.concatenate([self._paired_counts, np.zeros(extra, dtype=np.int64)])
         size = self.pair_counts.shape[0]
         if n_trainers > size:
             grown = np.zeros((n_trainers, 2, n_trainers, 2), dtype=np.int64)
@@ -257,9 +260,8 @@ class ConsistencyEstimator:
         newly &= ~paired
         paired |= newly
         self.paired = paired
-        newly_paired = np.bincount(trainers[newly], minlength=len(self._paired_counts))
-        self._paired_counts += newly_paired
-        self._buffer_paired_counts += newly_paired
+        self._paired_counts += np.bincount(trainers[newly], minlength=len(self._paired_counts))
+        self._trusted |= self._paired_counts >= self.min_labels
         self.n_searched = n
 
     def estimates(self, n_trainers: int | None = None) -> np.ndarray:
@@ -269,29 +271,33 @@ class ConsistencyEstimator:
         return self._estimates.copy()
 
     def pooled_estimate(self) -> float:
-        """The estimate over every trainer's labels together (weighted by their numbers of paired labels)."""
+        """
+        The estimate over every trainer's labels together (weighted by their numbers of paired labels in the current
+        buffer; before any pair in it, the mean of the estimates that have left the prior, or the prior).
+        """
         counts = self._paired_counts
-        if not counts.sum():
-            return self.prior
-        return float((self._estimates * counts).sum() / counts.sum())
+        if counts.sum():
+            return float((self._estimates * counts).sum() / counts.sum())
+        return float(self._estimates[self._started].mean()) if self._started.any() else self.prior
 
     def loss_consistency(self, trainers: np.ndarray) -> np.ndarray:
         """
         The consistency of each label's trainer to use in the loss: the estimate, at least 0.5, once ``min_labels``
-        of the trainer's labels are paired; the prior before.
+        of the trainer's labels have been paired (in this buffer or an earlier one); the prior before.
         """
         trainers = np.asarray(trainers, dtype=np.int64)
         estimates = self.estimates(int(trainers.max()) + 1 if len(trainers) else None)
-        used = np.where(self._paired_counts >= self.min_labels, np.clip(estimates, 0.5, 1.0 - EPSILON), self.prior)
+        used = np.where(self._trusted, np.clip(estimates, 0.5, 1.0 - EPSILON), self.prior)
         return used[trainers]
 
     def update(self, iterations: int | None = None) -> None:
         """
         EM steps over every pair found so far, from the last estimates.
 
-        :param iterations: EM steps, each from the estimates of the last; ``None``: until no estimate moves by more
-            than ``TOLERANCE`` (at most ``MAX_ITERATIONS``)
+        :param iterations: EM steps, each from the estimates of the last; ``None``: until no estimate (nor the rate
+            of optimal actions) moves by more than ``TOLERANCE`` (at most ``MAX_ITERATIONS``)
         """
+        self._grow(len(self._estimates))
         counts = self.pair_counts.astype(np.float64)
         if not counts.sum():
             return
@@ -301,11 +307,11 @@ class ConsistencyEstimator:
         first = active & ~self._started
         self._estimates[first] = max(self.prior, EM_START)
         self._started |= active
-        labels_paired = np.maximum(self._buffer_paired_counts, 1)
+        labels_paired = np.maximum(self._paired_counts, 1)
         pseudo = self.prior_strength * ends / labels_paired
         says_optimal = np.array([0.0, 1.0])
         for _ in range(MAX_ITERATIONS if iterations is None else iterations):
-            last = self._estimates
+            last, last_rate = self._estimates, self.optimal_rate
             current = np.clip(self._estimates, EPSILON, 1.0 - EPSILON)
             rate = float(np.clip(self.optimal_rate, EPSILON, 1.0 - EPSILON))
             # The posterior of every (trainer, label, trainer, label) cell of the table
@@ -327,7 +333,8 @@ class ConsistencyEstimator:
                 # together, are right more often than wrong
                 self._estimates = np.where(active, 1.0 - self._estimates, self._estimates)
                 self.optimal_rate = 1.0 - self.optimal_rate
-            if iterations is None and np.abs(self._estimates - last).max() <= TOLERANCE:
+            moved = max(np.abs(self._estimates - last).max(), abs(self.optimal_rate - last_rate))
+            if iterations is None and moved <= TOLERANCE:
                 break
 
     def check_better_than_chance(self, names: list[str]) -> list[str]:
@@ -341,10 +348,9 @@ class ConsistencyEstimator:
         :return: the messages of the new warnings
         """
         estimates = self.estimates(len(names))
-        counts = self._paired_counts
         messages = []
         for index, name in enumerate(names):
-            if index not in self.warned and counts[index] >= self.min_labels and estimates[index] < 0.5:
+            if index not in self.warned and self._trusted[index] and estimates[index] < 0.5:
                 self.warned.add(index)
                 message = (
                     f"consistency='auto': the labels of trainer {name!r} agree with the other labels of the same states "

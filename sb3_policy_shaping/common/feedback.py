@@ -467,8 +467,9 @@ class PolicyShapingMixin(FeedbackMixin):
             self.consistency_estimator = None
         self._step_feedback_outputs: np.ndarray | None = None
         self._step_actions: np.ndarray | None = None
-        # The buffer the estimator's pairs come from (another one put in place, or loaded, is paired anew)
-        self._consistency_buffer = self.feedback_buffer
+        # The buffer the estimator's pairs come from (set at its first training: a loaded model's estimator pairs
+        # whatever buffer it trains on anew, and another one put in place is paired anew too)
+        self._consistency_buffer: FeedbackBuffer | None = None
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
         # Keep the ensemble's outputs that acting computed on this step (for the queries by uncertainty)
