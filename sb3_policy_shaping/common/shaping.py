@@ -57,6 +57,15 @@ def attenuation_weight(t: float, attenuation: float | np.ndarray) -> float | np.
     return math.exp(t * math.log(attenuation))
 
 
+def human_reward_target(labels: th.Tensor) -> th.Tensor:
+    """
+    What DQN-TAMER's human reward H(s, a) is trained towards for a label: +1 for "optimal", -1 for "not optimal".
+
+    :param labels: the labels, 0 or 1
+    """
+    return 2.0 * labels - 1.0
+
+
 def shaping_beta(t: float, attenuation: float | np.ndarray) -> float | np.ndarray:
     """
     Half-width of the interval the feedback probabilities are clamped to at time step ``t``:

@@ -3,7 +3,7 @@
 import torch as th
 from torch.nn import functional as F
 
-from sb3_policy_shaping.common.shaping import consistency_log_likelihood
+from sb3_policy_shaping.common.shaping import consistency_log_likelihood, human_reward_target
 from sb3_policy_shaping.engine.stacked import StackedEnsemble, StackedMLP
 
 
@@ -75,4 +75,4 @@ def human_reward_losses(
     :return: the losses, shape (K,)
     """
     predicted = ensemble(observations)[:, :, 0, :].gather(2, actions.long()[..., None]).squeeze(2)
-    return F.mse_loss(predicted, 2.0 * labels - 1.0, reduction="none").mean(dim=1)
+    return F.mse_loss(predicted, human_reward_target(labels), reduction="none").mean(dim=1)

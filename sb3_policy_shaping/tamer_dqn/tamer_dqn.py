@@ -9,7 +9,7 @@ from sb3_policy_shaping.common.feedback import FeedbackMixin
 from sb3_policy_shaping.common.feedback_buffer import FeedbackSamples
 from sb3_policy_shaping.common.feedback_settings import takes_settings
 from sb3_policy_shaping.common.policies import policy_aliases_of
-from sb3_policy_shaping.common.shaping import attenuation_weight
+from sb3_policy_shaping.common.shaping import attenuation_weight, human_reward_target
 from sb3_policy_shaping.tamer_dqn.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TamerDQNPolicy
 
 
@@ -53,7 +53,7 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
     def _feedback_loss(self, samples: FeedbackSamples, with_scalars: bool = False) -> tuple[th.Tensor, dict[str, float]]:
         human_reward = self.policy.human_reward(samples.observations)
         predicted = human_reward.gather(1, samples.actions.long().view(-1, 1)).squeeze(1)
-        target = 2.0 * samples.labels - 1.0  # positive feedback +1, negative -1
+        target = human_reward_target(samples.labels)
         loss = F.mse_loss(predicted, target)
         if not with_scalars:
             return loss, {}
