@@ -132,6 +132,13 @@ def neighbour_pairs(
     return np.concatenate(later).astype(np.int64), np.concatenate(earlier).astype(np.int64)
 
 
+def _padded(values: np.ndarray, length: int, fill: Any) -> np.ndarray:
+    """``values`` made ``length`` long (at least) with ``fill`` at the end, in their own dtype."""
+    if len(values) >= length:
+        return values
+    return np.concatenate([values, np.full(length - len(values), fill, dtype=values.dtype)])
+
+
 class ConsistencyEstimator:
     """
     Online EM estimates of the consistency of each trainer (indexed as the feedback buffer's ``trainer_names``), from
@@ -216,15 +223,11 @@ class ConsistencyEstimator:
     def _grow(self, n_trainers: int) -> None:
         """Make room for ``n_trainers`` trainers (or more: every per-trainer array as long as the longest)."""
         n_trainers = max(n_trainers, len(self._estimates))
-        extra = n_trainers - len(self._estimates)
-        if extra > 0:
-            self._estimates = np.concatenate([self._estimates, np.full(extra, self.prior)])
-            self._started = np.concatenate([self._started, np.zeros(extra, dtype=bool)])
-            self._trusted = np.concatenate([self._trusted, np.zeros(extra, dtype=bool)])
-            self._centres = np.concatenate([self._centres, np.full(extra, self.prior)])
-        extra = n_trainers - len(self._paired_counts)
-        if extra > 0:
-            self._paired_counts = np.concatenate([self._paired_counts, np.zeros(extra, dtype=np.int64)])
+        self._estimates = _padded(self._estimates, n_trainers, self.prior)
+        self._started = _padded(self._started, n_trainers, False)
+        self._trusted = _padded(self._trusted, n_trainers, False)
+        self._centres = _padded(self._centres, n_trainers, self.prior)
+        self._paired_counts = _padded(self._paired_counts, n_trainers, 0)
         size = self.pair_counts.shape[0]
         if n_trainers > size:
             grown = np.zeros((n_trainers, 2, n_trainers, 2), dtype=np.int64)
