@@ -342,9 +342,8 @@ class FeedbackMixin:
             feedback_net.set_observation_statistics(observations)
             self._statistics_sums = None
         elif size > 0:
-            # Running sums over the labels added since the last training (no pass over the whole buffer at every
-            # training: it cost more than a gradient step at 5,000 labels), of the observations less the first one,
-            # so that a large offset does not cancel the variance out
+            # Running moments over the labels added since the last training (no pass over the whole buffer at every
+            # training: it cost more than a gradient step at 5,000 labels)
             start = self._statistics_size
             if moments is None or not 0 <= start <= size:
                 moments, start = RunningMoments(), 0
