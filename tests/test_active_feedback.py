@@ -520,11 +520,17 @@ def test_a_model_warns_of_a_worse_than_chance_trainer_when_it_trains_without_log
     assert model.consistency_estimates()["liar"] < 0.5 < model.consistency_estimates()["honest"]
 
 
+def labelled_cartpole_model(consistency, n: int = 600, seed: int = 0) -> PolicyShapingDQN:
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", seed=seed, consistency=consistency)
+    rng = np.random.default_rng(seed)
+    observations = np.repeat(rng.normal(size=(n // 6, 4)), 6, axis=0).astype(np.float32)  # each state 6 times
+    model.feedback_buffer.add(observations, rng.integers(0, 2, n), rng.integers(0, 2, n).astype(np.float32), 0)
+    return model
+
+
 def test_a_buffer_put_in_place_is_paired_anew():
-    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", seed=0, consistency="auto")
-    rng = np.random.default_rng(0)
-    observations = np.repeat(rng.normal(size=(100, 4)), 6, axis=0).astype(np.float32)  # each state 6 times
-    model.feedback_buffer.add(observations, rng.integers(0, 2, 600), rng.integers(0, 2, 600).astype(np.float32), 0)
+    model = labelled_cartpole_model("auto")
+    rng = np.random.default_rng(1)
     model.train_feedback(1)
     estimator = model.consistency_estimator
     assert len(estimator) == 600 and estimator.n_pairs > 500
@@ -550,14 +556,6 @@ def test_a_buffer_with_fewer_trainers_after_another():
     after = estimator.estimates()
     assert len(after) == 3 and after[2] == before[2] and estimator.paired_labels()[2] == 0
     np.testing.assert_allclose(after[:2], [0.9, 0.7], atol=0.05)
-
-
-def labelled_cartpole_model(consistency, n: int = 600, seed: int = 0) -> PolicyShapingDQN:
-    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", seed=seed, consistency=consistency)
-    rng = np.random.default_rng(seed)
-    observations = np.repeat(rng.normal(size=(n // 6, 4)), 6, axis=0).astype(np.float32)  # each state 6 times
-    model.feedback_buffer.add(observations, rng.integers(0, 2, n), rng.integers(0, 2, n).astype(np.float32), 0)
-    return model
 
 
 def test_a_loaded_model_pairs_the_buffer_it_trains_on_anew(tmp_path):
