@@ -176,7 +176,9 @@ def read_until_the_end(websocket) -> list[dict]:
 
 def test_the_callbacks_own_budget_asks_the_first_steps_and_a_continued_run_goes_on_spending_it():
     model = small_model(TamerDQN, feedback_stop=40)
-    callback = HumanFeedbackCallback(fps=200, feedback_stop=40, reaction_time=0, query="every_step", budget=15)
+    # (fps=50: the test wants every frame, and the server drops a frame the page has not received when the next one
+    # comes, which a loaded machine could make happen at 200 frames a second)
+    callback = HumanFeedbackCallback(fps=50, feedback_stop=40, reaction_time=0, query="every_step", budget=15)
     training = Training(model, callback, steps=12)  # (SB3 steps 4 at a time: train_freq)
     with connect(ws_url(training.server), origin=origin(training.server)) as websocket:
         frames = [message for message in read_until_the_end(websocket) if message["type"] == "frame"]
