@@ -1,7 +1,7 @@
 """
 Feedback efficiency: how well DPS learns from the feedback a person can give (issue "Fewer, realistic labels").
 
-    python benchmarks/feedback_efficiency.py [--steps 100000] [--seeds 5] [--budgets 250 1000 2500] [--parts 1 2 3]
+    python benchmarks/feedback_efficiency.py [--steps 100000] [--seeds 5] [--budgets 250 1000 2500] [--parts 1 2 3 4]
 
 On the paper's protocol (DiscreteSparseReacher-v0, ``--steps`` steps, feedback period 10,000 steps, default
 hyper-parameters), each comparison's AUC (area under the cumulative-reward curve) as a ratio to the Boltzmann DQN's
@@ -193,12 +193,44 @@ def people_like(bench: Benchmark) -> list[list[RunSpec]]:
     return groups
 
 
+def what_limits_a_budget(bench: Benchmark, budget: int) -> list[list[RunSpec]]:
+    p = 0.75
+    baseline, every_step = bench.specs("dqn"), bench.specs("dps", p)
+    uncertainty = {"feedback_query": "uncertainty", "feedback_budget": budget}
+    variants = {
+        "uncertainty (the defaults)": uncertainty,
+        f"every step until {budget} labels (the first {budget} steps)": {
+            "feedback_query": "every_step",
+            "feedback_budget": budget,
+        },
+        "uncertainty, feedback_bootstrap=1 (every head on every label)": {**uncertainty, "feedback_bootstrap": 1.0},
+        "uncertainty, feedback_gradient_steps=1 (a quarter of the passes over the labels)": {
+            **uncertainty,
+            "feedback_gradient_steps": 1,
+        },
+        "uncertainty, feedback_l2=1e-3 (10x the L2)": {**uncertainty, "feedback_l2": 1e-3},
+    }
+    groups = {name: bench.specs("dps", p, hp) for name, hp in variants.items()}
+    bench.run([baseline, every_step, *groups.values()])
+    reference, full = bench.aucs(baseline).mean(), bench.aucs(every_step).mean()
+    print(f"\n4. What limits {budget} labels (P = C = 0.75, {bench.steps} steps, {bench.seeds} seeds; AUC / Boltzmann DQN's)")
+    print("| labels asked for | AUC ratio (sd) | of every-step AUC |")
+    print("|---|---:|---:|")
+    print(f"| every step, 10000 labels (the paper) | {full / reference:.2f} | 100% |")
+    for name, group in groups.items():
+        values = bench.aucs(group)
+        print(
+            f"| {name} | {values.mean() / reference:.2f} ({values.std(ddof=1) / reference:.2f}) | {values.mean() / full:.0%} |"
+        )
+    return [baseline, every_step, *groups.values()]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=100_000, help="steps per run (default: 100000)")
     parser.add_argument("--seeds", type=int, default=5, help="seeds per configuration (default: 5)")
     parser.add_argument("--budgets", type=int, nargs="+", default=[250, 1000, 2500], help="label budgets of part 1")
-    parser.add_argument("--parts", type=int, nargs="+", default=[1, 2, 3], choices=[1, 2, 3], help="parts to run")
+    parser.add_argument("--parts", type=int, nargs="+", default=[1, 2, 3], choices=[1, 2, 3, 4], help="parts to run")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes")
     parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("benchmark_runs/learning"), help="run records")
     parser.add_argument("--results", type=pathlib.Path, default=None, help="also write one JSON line per run there")
@@ -214,6 +246,8 @@ def main() -> None:
         groups += unknown_consistency(bench)
     if 3 in args.parts:
         groups += people_like(bench)
+    if 4 in args.parts:
+        groups += what_limits_a_budget(bench, max(args.budgets))
     if args.results is not None:
         seen: set[str] = set()
         lines = []
