@@ -16,6 +16,10 @@ hyper-parameters), each comparison's AUC (area under the cumulative-reward curve
 3. People-like feedback: a Boltzmann-rational teacher (rationality 1: about 75% right on the states it labels,
    wrong mostly where actions are close to the optimality threshold) that labels 30% of the steps (sparse), each
    label 2 +- 1 steps late, with the agent crediting labels 2 steps back (``credit_delay=2``) or not at all.
+4. What limits the largest budget of ``--budgets`` (only with ``--parts 4``): random queries with and without the
+   bootstrap views that uncertainty queries train on, the same number of labels on the first steps of the period,
+   and queries by uncertainty with every head on every label, with fewer gradient steps and with a stronger L2.
+   (``benchmarks/label_curve.py`` looks at the feedback network alone, offline.)
 
 The runs are those of the experiments command, shared with ``benchmarks/learning.py`` (same ``--output``: its
 Boltzmann DQN and every-step DPS runs are reused, and the other way round). ``--results`` gets one JSON line per
@@ -198,7 +202,13 @@ def what_limits_a_budget(bench: Benchmark, budget: int) -> list[list[RunSpec]]:
     baseline, every_step = bench.specs("dqn"), bench.specs("dps", p)
     uncertainty = {"feedback_query": "uncertainty", "feedback_budget": budget}
     variants = {
-        "uncertainty (the defaults)": uncertainty,
+        "uncertainty (the defaults: bootstrap views p = 0.5)": uncertainty,
+        "random (the defaults: every head on every label)": {"feedback_query": "random", "feedback_budget": budget},
+        "random, feedback_bootstrap=0.5 (the views of uncertainty)": {
+            "feedback_query": "random",
+            "feedback_budget": budget,
+            "feedback_bootstrap": 0.5,
+        },
         f"every step until {budget} labels (the first {budget} steps)": {
             "feedback_query": "every_step",
             "feedback_budget": budget,
@@ -212,15 +222,22 @@ def what_limits_a_budget(bench: Benchmark, budget: int) -> list[list[RunSpec]]:
     }
     groups = {name: bench.specs("dps", p, hp) for name, hp in variants.items()}
     bench.run([baseline, every_step, *groups.values()])
-    reference, full = bench.aucs(baseline).mean(), bench.aucs(every_step).mean()
+    reference, full_values = bench.aucs(baseline).mean(), bench.aucs(every_step)
+    full = full_values.mean()
     print(f"\n4. What limits {budget} labels (P = C = 0.75, {bench.steps} steps, {bench.seeds} seeds; AUC / Boltzmann DQN's)")
-    print("| labels asked for | AUC ratio (sd) | of every-step AUC |")
-    print("|---|---:|---:|")
-    print(f"| every step, 10000 labels (the paper) | {full / reference:.2f} | 100% |")
-    for name, group in groups.items():
+    defaults = bench.aucs(next(iter(groups.values())))
+    print("| queries and settings | AUC ratio (sd) | of every-step AUC | against the first row: two-sided Welch p |")
+    print("|---|---:|---:|---:|")
+    print(
+        f"| every step, 10000 labels (the paper) | {full / reference:.2f} "
+        f"({full_values.std(ddof=1) / reference:.2f}) | 100% | |"
+    )
+    for index, (name, group) in enumerate(groups.items()):
         values = bench.aucs(group)
+        p_value = "" if index == 0 else f"{stats.ttest_ind(values, defaults, equal_var=False).pvalue:.2g}"
         print(
-            f"| {name} | {values.mean() / reference:.2f} ({values.std(ddof=1) / reference:.2f}) | {values.mean() / full:.0%} |"
+            f"| {name} | {values.mean() / reference:.2f} ({values.std(ddof=1) / reference:.2f}) | "
+            f"{values.mean() / full:.0%} | {p_value} |"
         )
     return [baseline, every_step, *groups.values()]
 
@@ -230,7 +247,14 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100_000, help="steps per run (default: 100000)")
     parser.add_argument("--seeds", type=int, default=5, help="seeds per configuration (default: 5)")
     parser.add_argument("--budgets", type=int, nargs="+", default=[250, 1000, 2500], help="label budgets of part 1")
-    parser.add_argument("--parts", type=int, nargs="+", default=[1, 2, 3], choices=[1, 2, 3, 4], help="parts to run")
+    parser.add_argument(
+        "--parts",
+        type=int,
+        nargs="+",
+        default=[1, 2, 3],
+        choices=[1, 2, 3, 4],
+        help="parts to run (default 1 2 3; 4 only when asked)",
+    )
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes")
     parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("benchmark_runs/learning"), help="run records")
     parser.add_argument("--results", type=pathlib.Path, default=None, help="also write one JSON line per run there")

@@ -1,7 +1,7 @@
 """
 What a number of labels buys the feedback network, offline (issue "Fewer, realistic labels", part 1).
 
-    python benchmarks/label_curve.py [--runs 4] [--seeds 1] [--workers 2] [--output benchmark_runs/label_curve]
+    python benchmarks/label_curve.py [--runs 4] [--seeds 2] [--workers 2] [--output benchmark_runs/label_curve]
 
 Part 1 of ``benchmarks/feedback_efficiency.py`` asks whether DPS with 2,500 well-chosen labels learns as well as
 with 10,000 labels on every step. Each of its runs costs minutes, and its AUC mixes the feedback network's quality
@@ -12,22 +12,28 @@ choices of labels are compared on the same states:
    feedback period of 10,000 steps, the default hyper-parameters): each step's observation, the action taken, the
    noisy label, and the bundled oracle's optimal actions in that state (all five of them).
 2. For each choice of labels below, it trains the feedback ensemble of a fresh DPS model (the default
-   hyper-parameters of that query strategy) on the labels of one recorded run as DPS would: the chosen labels as
+   hyper-parameters of that query strategy, so the heads' bootstrap views are p = 0.5 with ``"uncertainty"`` and
+   p = 1 otherwise, unless the choice says) on the labels of one recorded run as DPS would: the chosen labels as
    their steps come, one training of ``feedback_gradient_steps`` every ``feedback_train_freq`` steps, then one
    gradient step at each of the 1,800 trainings of the 90,000 steps after the stop. The steps are chosen by the
    package's own ``QuerySchedule``; by disagreement, on the heads' spread from the network as it is at that step.
-3. It measures pi_F on the states of the other recorded runs:
-   - **optimal mass**: the probability that acting on ``clamp(pi_F, 0.05, 0.95)`` alone takes an optimal action
-     (the shaped policy when the Boltzmann factor is flat, with beta = 0.45, its value at the stop);
+3. It measures pi_F on the states of the other recorded runs, at the stop and at the end of the 100,000 steps:
+   - **optimal mass**: the probability that acting on pi_F alone, clamped as the shaped policy clamps it then
+     (``0.5 +- beta``: [0.05, 0.95] at the stop, [0.32, 0.68] at the end), takes an optimal action (the shaped
+     policy when its Boltzmann factor is flat);
    - **argmax**: how often the action of highest pi_F is optimal.
    Each is also given as the share of the gain over no feedback (a uniform choice: the fraction of optimal
    actions) that 10,000 labels on every step reach.
 
 The choices: every step (10,000 labels); 5,000, 2,500 and 1,000 at random; 2,500 by disagreement about the action
-taken (``feedback_query="uncertainty"``); the first 2,500 steps; 2,500 by disagreement about the action of highest
-pi_F, which the agent would then take (the teacher's answer simulated from the oracle with the same noise: an
-answer the recorded runs do not hold); and 2,500 at random and every step with a stronger L2 (``feedback_l2=3e-4``,
-the value that ranked best at 2,500 labels among those tried).
+taken (``feedback_query="uncertainty"``); both of these with the other's bootstrap views; the first 2,500 steps;
+2,500 by disagreement about the action of highest pi_F, which the agent would then take (the teacher's answer
+simulated from the oracle with the same noise: an answer the recorded runs do not hold); and 2,500 at random and
+every step with a stronger L2 (``feedback_l2=3e-4``: picked in a pilot on two of the same recorded runs, so those
+two rows are flattered).
+
+What it cannot show: the states are those an agent shaped by 10,000 labels visited, and its actions; an agent
+with fewer labels visits others, and the AUC of a run depends on pi_F all along, not on two snapshots.
 """
 
 import argparse
@@ -39,18 +45,23 @@ import pathlib
 
 import numpy as np
 import torch as th
+from scipy import stats
 
+from sb3_policy_shaping.common.feedback_settings import FeedbackSettings
 from sb3_policy_shaping.common.files import atomic_write
 from sb3_policy_shaping.common.queries import QuerySchedule
-from sb3_policy_shaping.common.shaping import ensemble_mean, head_probabilities
+from sb3_policy_shaping.common.shaping import ensemble_mean, head_probabilities, shaping_beta
 from sb3_policy_shaping.experiments import RunSpec
 from sb3_policy_shaping.experiments.runs import load_oracle, make_model
 
 CORRECTNESS = 0.75
 PERIOD = 10_000
 STEPS = 100_000
-#: beta at the stop (0.5 * 0.99999 ** 10,000 = 0.452): pi_F is clamped to [0.05, 0.95] there
-BETA = 0.45
+#: The moments pi_F is measured at, and its clamping half-width beta there (the default attenuation's)
+MOMENTS = {
+    "stop": shaping_beta(PERIOD, FeedbackSettings.attenuation),
+    "end": shaping_beta(STEPS, FeedbackSettings.attenuation),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +82,8 @@ CHOICES = [
     Choice("random, 2,500", "random", 2500),
     Choice("random, 1,000", "random", 1000),
     Choice("disagreement on the action taken, 2,500", "uncertainty", 2500),
+    Choice("random, 2,500, feedback_bootstrap=0.5", "random", 2500, hyperparameters={"feedback_bootstrap": 0.5}),
+    Choice("disagreement, 2,500, feedback_bootstrap=1", "uncertainty", 2500, hyperparameters={"feedback_bootstrap": 1.0}),
     Choice("first 2,500 steps", "every_step", 2500),
     Choice("disagreement on the action of highest pi_F, 2,500", "uncertainty", 2500, action="greedy"),
     Choice("random, 2,500, feedback_l2=3e-4", "random", 2500, hyperparameters={"feedback_l2": 3e-4}),
@@ -88,28 +101,31 @@ def record_run(seed: int, path: pathlib.Path) -> None:
     size = len(buffer)
     observations = buffer.flat_observations()[:size]
     optimal = load_oracle(spec).optimal_actions(observations)
-    np.savez(
-        path,
-        observations=observations,
-        actions=buffer.actions[:size].astype(np.int64),
-        labels=buffer.labels[:size],
-        timesteps=buffer.timesteps[:size],
-        optimal=optimal,
-    )
+    arrays = {
+        "observations": observations,
+        "actions": buffer.actions[:size].astype(np.int64),
+        "labels": buffer.labels[:size],
+        "timesteps": buffer.timesteps[:size],
+        "optimal": optimal,
+    }
+    atomic_write(path, lambda file: np.savez(file, **arrays))  # (a recording is whole, or not there)
 
 
-def quality(model, observations: np.ndarray, optimal: np.ndarray) -> tuple[float, float]:
-    """The optimal mass and the argmax rate of the model's pi_F on these states."""
+def quality(model, observations: np.ndarray, optimal: np.ndarray, beta: float) -> dict[str, float]:
+    """The optimal mass (pi_F clamped to ``0.5 +- beta``) and the argmax rate of the model's pi_F on these states."""
     outputs = model.policy.feedback_outputs_numpy(th.as_tensor(observations, dtype=th.float32))
     pi_f = ensemble_mean(head_probabilities(outputs))
-    clamped = np.clip(pi_f, 0.5 - BETA, 0.5 + BETA)
+    clamped = np.clip(pi_f, 0.5 - beta, 0.5 + beta)
     mass = (clamped * optimal).sum(axis=1) / clamped.sum(axis=1)
     argmax = optimal[np.arange(len(pi_f)), pi_f.argmax(axis=1)]
-    return float(mass.mean()), float(argmax.mean())
+    return {"optimal_mass": float(mass.mean()), "argmax_optimal": float(argmax.mean())}
 
 
-def train_and_measure(choice: Choice, train: dict, test: dict, seed: int) -> tuple[float, float, int]:
-    """Train a fresh DPS model's feedback ensemble on ``choice``'s labels of ``train``; its quality on ``test``."""
+def train_and_measure(choice: Choice, train: dict, test: dict, seed: int) -> dict[str, float]:
+    """
+    Train a fresh DPS model's feedback ensemble on ``choice``'s labels of ``train``; its quality on ``test`` at the
+    stop and at the end (``<moment>/optimal_mass``, ``<moment>/argmax_optimal``), and the number of labels.
+    """
     th.set_num_threads(1)
     hyperparameters = {"feedback_query": choice.query, "feedback_budget": choice.budget, **choice.hyperparameters}
     spec = RunSpec("dps", seed, STEPS, CORRECTNESS, hyperparameters=tuple(sorted(hyperparameters.items())))
@@ -123,7 +139,7 @@ def train_and_measure(choice: Choice, train: dict, test: dict, seed: int) -> tup
         actions = train["actions"][steps]
         labels = train["labels"][steps]
         scores = None
-        if model.policy.has_feedback:  # (the network does not change between trainings)
+        if choice.query == "uncertainty" and model.policy.has_feedback:  # (it does not change between trainings)
             head_probs = head_probabilities(model.policy.feedback_outputs_numpy(th.as_tensor(observations, dtype=th.float32)))
             if choice.action == "greedy":
                 actions = ensemble_mean(head_probs).argmax(axis=1)
@@ -134,9 +150,17 @@ def train_and_measure(choice: Choice, train: dict, test: dict, seed: int) -> tup
         if asked.any():
             model.feedback_buffer.add(observations[asked], actions[asked], labels[asked], steps[asked])
         model.train_feedback()
+    measured: dict[str, float] = {"labels": len(model.feedback_buffer)}
+
+    def measure(moment: str) -> None:
+        for name, value in quality(model, test["observations"], test["optimal"], MOMENTS[moment]).items():
+            measured[f"{moment}/{name}"] = value
+
+    measure("stop")
     for _ in range((STEPS - PERIOD) // model.feedback_train_freq_after_stop):
         model.train_feedback(gradient_steps=model.feedback_gradient_steps_after_stop or model.feedback_gradient_steps)
-    return (*quality(model, test["observations"], test["optimal"]), len(model.feedback_buffer))
+    measure("end")
+    return measured
 
 
 def main() -> None:
@@ -144,7 +168,7 @@ def main() -> None:
     parser.add_argument(
         "--runs", type=int, default=4, help="recorded every-step runs (>= 2: trained on one, tested on the others)"
     )
-    parser.add_argument("--seeds", type=int, default=1, help="learner seeds per recorded run (default 1)")
+    parser.add_argument("--seeds", type=int, default=2, help="learner seeds per recorded run (default 2)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes")
     parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("benchmark_runs/label_curve"), help="recordings")
     parser.add_argument("--results", type=pathlib.Path, default=None, help="also write one JSON line per trained network")
@@ -174,38 +198,44 @@ def main() -> None:
     if args.results is not None:
         by_name = {choice.name: choice for choice in CHOICES}
         lines = [
-            json.dumps(
-                {
-                    **dataclasses.asdict(by_name[name]),
-                    "recorded_run": run,
-                    "seed": seed,
-                    "labels": labels,
-                    "optimal_mass": mass,
-                    "argmax_optimal": argmax,
-                }
-            )
-            + "\n"
-            for (name, run, seed), (mass, argmax, labels) in results.items()
+            json.dumps({**dataclasses.asdict(by_name[name]), "recorded_run": run, "seed": seed, **measured}) + "\n"
+            for (name, run, seed), measured in results.items()
         ]
         atomic_write(args.results, lambda file: file.write("".join(lines).encode()))
-    uniform = float(np.mean([test["optimal"].mean() for test in tests]))
-    by_choice = {
-        choice.name: np.array([value for (name, *_), value in results.items() if name == choice.name]) for choice in CHOICES
+    report(results, float(np.mean([test["optimal"].mean() for test in tests])), args.runs, args.seeds)
+
+
+COLUMNS = ("stop/optimal_mass", "end/optimal_mass", "end/argmax_optimal")
+
+
+def report(results: dict[tuple[str, int, int], dict[str, float]], uniform: float, runs: int, seeds: int) -> None:
+    """The table: each choice's mean (sd) per column, its share of every step's gain, and its paired difference
+    with 2,500 random labels (the same recorded run and seed: the same first weights)."""
+    names = [choice.name for choice in CHOICES]
+    keys = sorted({key[1:] for key in results})
+    values = {
+        name: {column: np.array([results[(name, *key)][column] for key in keys]) for column in COLUMNS} for name in names
     }
-    reference = by_choice[CHOICES[0].name][:, :2].mean(axis=0)
-    print(f"\npi_F on held-out states, {args.runs} recorded runs x {args.seeds} seeds (P = C = {CORRECTNESS}); a uniform")
-    print(
-        f"choice takes an optimal action {uniform:.1%} of the time. Gain share: (value - uniform) / (every step's - uniform)"
-    )
-    print("| labels chosen | labels | optimal mass (sd) | gain share | argmax optimal (sd) | gain share |")
-    print("|---|---:|---:|---:|---:|---:|")
-    for name, values in by_choice.items():
-        mass, argmax = values[:, 0], values[:, 1]
-        shares = (values[:, :2].mean(axis=0) - uniform) / (reference - uniform)
-        print(
-            f"| {name} | {values[:, 2].mean():,.0f} | {mass.mean():.3f} ({mass.std(ddof=1):.3f}) | {shares[0]:.0%} | "
-            f"{argmax.mean():.3f} ({argmax.std(ddof=1):.3f}) | {shares[1]:.0%} |"
-        )
+    reference, random_2500 = values[names[0]], values["random, 2,500"]
+    print(f"\npi_F on held-out states, {runs} recorded runs x {seeds} seeds (P = C = {CORRECTNESS}); a uniform choice")
+    print(f"takes an optimal action {uniform:.1%} of the time. gain: (value - uniform) / (every step's - uniform);")
+    print("vs random: the mean paired difference with 2,500 random labels, and its two-sided paired t-test p")
+    print("| labels chosen | labels | " + " | ".join(f"{column} (sd) | gain | vs random (p)" for column in COLUMNS) + " |")
+    print("|---|---:|" + "---:|---:|---:|" * len(COLUMNS))
+    for name in names:
+        cells = []
+        for column in COLUMNS:
+            column_values = values[name][column]
+            gain = (column_values.mean() - uniform) / (reference[column].mean() - uniform)
+            difference = column_values - random_2500[column]
+            paired = (
+                ""
+                if name == "random, 2,500"
+                else f"{difference.mean():+.3f} ({stats.ttest_rel(column_values, random_2500[column]).pvalue:.2g})"
+            )
+            cells.append(f"{column_values.mean():.3f} ({column_values.std(ddof=1):.3f}) | {gain:.0%} | {paired}")
+        labels = np.mean([results[(name, *key)]["labels"] for key in keys])
+        print(f"| {name} | {labels:,.0f} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
