@@ -115,7 +115,7 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
         })"""
     )
     assert "step must be an integer" in reply
-    assert callback.server.rejected_messages == 1
+    assert training.server.rejected_messages == 1
     assert len(model.feedback_buffer) == 8
 
     # The pause button resumes; "+" makes it faster
@@ -129,7 +129,9 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
 
     # After feedback_stop: the page says so, shows progress; at the end of learn() the server is gone
     wait_for_text(page, "status", "feedback finished", timeout=40_000)
-    port = callback.server.port
+    # (the server the training started with: at 8x the speed the last 50 steps can end learn(), and let the callback
+    # drop its server, before this line runs)
+    port = training.server.port
     training.join()
     wait_for_text(page, "status", "training ended")
     assert int(text(page, "episodes")) >= 8  # 400 steps of 50-step episodes
