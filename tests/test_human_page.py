@@ -33,6 +33,21 @@ def wait_until_step_passes(page, step: int, timeout: float = 15_000) -> int:
     return int(text(page, "step"))
 
 
+# Every text the status line took, in order: from the text nodes each assignment put in, so that two assignments in
+# one task are both seen (and a text shown for less than a frame of the browser)
+WATCH_STATUS = """
+window.__statuses = [];
+new MutationObserver((records) => {
+    for (const record of records) {
+        if (record.target.id !== "status") continue;
+        for (const node of record.addedNodes) {
+            if (window.__statuses[window.__statuses.length - 1] !== node.textContent) window.__statuses.push(node.textContent);
+        }
+    }
+}).observe(document, {subtree: true, childList: true});
+"""
+
+
 def test_the_page_without_the_token_gets_403(page):
     model = small_model()
     callback = HumanFeedbackCallback(fps=100, feedback_stop=60)
@@ -52,6 +67,7 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
     log = tmp_path / "teaching.jsonl"
     callback = HumanFeedbackCallback(fps=40, feedback_stop=400, reaction_time=0, trainer="carol", feedback_log=log)
     training = Training(model, callback, steps=450)
+    page.add_init_script(WATCH_STATUS)
     page.goto(training.url)
 
     # Frames come: a non-blank image, the step and the action by name
@@ -127,13 +143,18 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
         page.keyboard.press("+")
     page.wait_for_function("(fps) => Number(document.getElementById('fps').textContent) > fps * 3", arg=fps)
 
-    # After feedback_stop: the page says so, shows progress; at the end of learn() the server is gone
-    wait_for_text(page, "status", "feedback finished", timeout=40_000)
-    # (the server the training started with: at 8x the speed the last 50 steps can end learn(), and let the callback
-    # drop its server, before this line runs)
-    port = training.server.port
+    # After feedback_stop: the page says so, shows progress; at the end of learn() the server is gone. (At 8x the
+    # speed a loaded page can fall behind: then it shows "feedback finished" for a moment only, and learn() may have
+    # ended, and the callback dropped its server, before the test gets here.)
+    page.wait_for_function(
+        "() => ['feedback finished', 'training ended'].includes(document.getElementById('status').textContent)",
+        timeout=40_000,
+    )
+    port = training.server.port  # (the server the training started with)
     training.join()
     wait_for_text(page, "status", "training ended")
+    statuses = page.evaluate("() => window.__statuses")
+    assert "feedback finished" in statuses and statuses.index("feedback finished") < statuses.index("training ended")
     assert int(text(page, "episodes")) >= 8  # 400 steps of 50-step episodes
     assert port_is_closed(port) and not server_threads()
     assert model.logger.name_to_value["feedback/rejected_messages"] == 1  # (recorded at the end of training)

@@ -15,7 +15,7 @@ from websockets.sync.client import connect
 from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.human import HumanFeedbackCallback
 
-from .test_human_page import text
+from .test_human_page import text, wait_for_text
 from .test_human_server import Training, origin, server_threads, small_model, ws_url
 
 #: Records, in the page, the step shown and whether the marker is up, every time either changes (a frame is handled
@@ -130,6 +130,7 @@ def test_random_queries_are_marked_on_the_page_within_the_budget(page, monkeypat
     finally:
         release.set()
     training.join()
+    wait_for_text(page, "status", "training ended")  # (the page has handled every message: "end" is the last)
 
     schedule = callback.query_schedule
     assert schedule is model.query_schedule  # the model's queries (same strategy, budget and period)
@@ -159,6 +160,7 @@ def test_every_step_by_default_shows_no_marker(page):
     page.add_init_script(WATCH_FRAMES)
     page.goto(training.url)
     training.join()
+    wait_for_text(page, "status", "training ended")  # (the page has handled every message)
     seen = seen_frames(page, 40)
     assert len(seen) >= 30
     assert not any(shown or outlined for shown, outlined in seen.values())
@@ -176,9 +178,9 @@ def read_until_the_end(websocket) -> list[dict]:
 
 def test_the_callbacks_own_budget_asks_the_first_steps_and_a_continued_run_goes_on_spending_it():
     model = small_model(TamerDQN, feedback_stop=40)
-    # (fps=50: the test wants every frame, and the server drops a frame the page has not received when the next one
-    # comes, which a loaded machine could make happen at 200 frames a second)
-    callback = HumanFeedbackCallback(fps=50, feedback_stop=40, reaction_time=0, query="every_step", budget=15)
+    # (fps=25: the test wants every frame, and the server drops a frame the page has not received when the next one
+    # comes, which a loaded machine could make happen at a high rate)
+    callback = HumanFeedbackCallback(fps=25, feedback_stop=40, reaction_time=0, query="every_step", budget=15)
     training = Training(model, callback, steps=12)  # (SB3 steps 4 at a time: train_freq)
     with connect(ws_url(training.server), origin=origin(training.server)) as websocket:
         frames = [message for message in read_until_the_end(websocket) if message["type"] == "frame"]
@@ -200,18 +202,19 @@ def test_the_callbacks_own_budget_asks_the_first_steps_and_a_continued_run_goes_
             messages = []
             for raw in websocket:  # (until the server closes the socket at the end of learn())
                 messages.append(json.loads(raw))
-                if messages[-1]["type"] == "frame" and messages[-1]["step"] == 25:  # not asked about: labelled anyway
+                # (step 18: not asked about, labelled anyway; 13 steps before the end, for the label to get in)
+                if messages[-1]["type"] == "frame" and messages[-1]["step"] == 18:
                     action = messages[-1]["action"]
-                    websocket.send(json.dumps({"type": "label", "step": 25, "label": 1, "action": action}))
+                    websocket.send(json.dumps({"type": "label", "step": 18, "label": 1, "action": action}))
     finally:
         thread.join(30)
     assert not thread.is_alive()
-    assert [message["step"] for message in messages if message["type"] == "ack"] == [25]
+    assert [message["step"] for message in messages if message["type"] == "ack"] == [18]
     frames = [message for message in messages if message["type"] == "frame"]
     assert [frame["step"] for frame in frames] == list(range(12, 32))
     assert [frame["step"] for frame in frames if frame["asks"]] == [12, 13, 14]
     assert callback.query_schedule.budget_left == 0 and frames[-1]["budget_left"] == 0
-    assert model.feedback_buffer.timesteps[: len(model.feedback_buffer)].tolist() == [25]
+    assert model.feedback_buffer.timesteps[: len(model.feedback_buffer)].tolist() == [18]
 
 
 def test_uncertainty_queries_ask_about_env_0_with_its_score(monkeypatch):
@@ -226,7 +229,7 @@ def test_uncertainty_queries_ask_about_env_0_with_its_score(monkeypatch):
     model.feedback_buffer.add(observations, np.arange(64) % 5, (np.arange(64) % 2).astype(np.float32), np.arange(64))
     model.train_feedback()
     calls = record_selections(monkeypatch, model.query_schedule, model)
-    callback = HumanFeedbackCallback(fps=200, feedback_stop=120, reaction_time=0)
+    callback = HumanFeedbackCallback(fps=50, feedback_stop=120, reaction_time=0)  # (frames asked about must arrive)
     training = Training(model, callback, steps=120)
     with connect(ws_url(training.server), origin=origin(training.server)) as websocket:
         frames = [message for message in read_until_the_end(websocket) if message["type"] == "frame"]

@@ -23,7 +23,15 @@ from websockets.sync.client import connect
 from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.common.callbacks import FeedbackTrainingCallback, find_callback
 from sb3_policy_shaping.human import FeedbackLog, FeedbackServer, HumanFeedbackCallback, MessageError, parse_message
-from sb3_policy_shaping.human.server import FRAME, MAX_MESSAGE_BYTES, RateLimiter, _Connection, action_labels
+from sb3_policy_shaping.human.server import (
+    CLOSE_TIMEOUT,
+    FLUSH_TIMEOUT,
+    FRAME,
+    MAX_MESSAGE_BYTES,
+    RateLimiter,
+    _Connection,
+    action_labels,
+)
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -91,11 +99,13 @@ class Training:
         self.thread = threading.Thread(target=self._learn, args=(steps,), daemon=True)
         self.thread.start()
         deadline = time.monotonic() + 30
-        while callback.url is None:
+        server = None
+        while server is None:  # (kept here: a short run can end, and the callback let go of it, at any time)
             assert self.thread.is_alive() and time.monotonic() < deadline, f"no server started ({self.error!r})"
+            running = callback.server
+            server = running if running is not None and running.running else None
             time.sleep(0.02)
-        self.url = callback.url
-        self.server = callback.server
+        self.url, self.server = server.url, server
 
     def _learn(self, steps: int) -> None:
         try:
@@ -346,16 +356,18 @@ def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
     """A client that speaks the page's protocol: critique, advice, a step too old, a step never sent, pause."""
     model = small_model()
     callback = HumanFeedbackCallback(
-        fps=200, feedback_stop=150, reaction_time=0, trainer="bob", feedback_log=tmp_path / "log.jsonl"
+        fps=200, feedback_stop=300, reaction_time=0, trainer="bob", feedback_log=tmp_path / "log.jsonl"
     )
-    callback.history = 20  # a short ring, to find a step that is no longer kept
+    # A short ring, to find a step that is no longer kept, and long enough (0.3 s at 200 fps) for the frame labelled
+    # below, the last one received before the pause, to be kept when the pause takes effect on a loaded machine
+    callback.history = 60
     training = Training(model, callback, steps=400)
     server = training.server
     with connect(ws_url(server), origin=origin(server)) as websocket:
         assert receive(websocket, "hello")["action_names"] == ["idle", "joint0+", "joint0-", "joint1+", "joint1-"]
         old = receive(websocket, "frame")
         assert old["image"].startswith("data:image/jpeg;base64,")
-        for _ in range(25):
+        for _ in range(80):
             frame = receive(websocket, "frame")
         websocket.send(json.dumps({"type": "pause"}))
         while not receive(websocket, "state")["paused"]:
@@ -446,7 +458,8 @@ def test_a_page_that_stops_reading_and_a_silent_connection_do_not_hold_up_the_en
     try:
         thread.join(30)
         assert not thread.is_alive(), "training did not end"
-        assert time.perf_counter() - last.at < 3.0  # (10 s and a RuntimeError out of learn() before)
+        # (by design about FLUSH_TIMEOUT + CLOSE_TIMEOUT; 10 s and a RuntimeError out of learn() before)
+        assert time.perf_counter() - last.at < FLUSH_TIMEOUT + CLOSE_TIMEOUT + 3.0
         assert model.num_timesteps == 200 and callback.server is None and callback.url is None
         assert not server_threads() and port_is_closed(server.port)
     finally:
