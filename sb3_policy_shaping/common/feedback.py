@@ -30,7 +30,7 @@ from sb3_policy_shaping.common.policies import (
     PolicyShapingPolicyMixin,
     set_training_flags,
 )
-from sb3_policy_shaping.common.queries import QuerySchedule
+from sb3_policy_shaping.common.queries import QuerySchedule, disagreement
 from sb3_policy_shaping.common.running_moments import RunningMoments
 from sb3_policy_shaping.common.shaping import (
     consistency_log_likelihood_grad,
@@ -489,9 +489,7 @@ class PolicyShapingMixin(FeedbackMixin):
         outputs, actions = self._step_feedback_outputs, self._step_actions
         if outputs is None or actions is None or outputs.shape[1] < 2:
             return None
-        actions = np.asarray(actions).reshape(-1)
-        head_probs = head_probabilities(outputs[np.arange(len(actions)), :, actions])
-        return head_probs.std(axis=1)
+        return disagreement(outputs, actions)
 
     @property
     def beta(self) -> float:

@@ -18,8 +18,22 @@ from typing import Any
 import numpy as np
 
 from sb3_policy_shaping.checks import check_choice, check_non_negative_int, check_positive_int, check_probability
+from sb3_policy_shaping.common.shaping import head_probabilities
 
 QUERY_STRATEGIES = ("every_step", "random", "uncertainty")
+
+
+def disagreement(outputs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """
+    The score of ``"uncertainty"``: how much the feedback ensemble's heads disagree on each row's action, the
+    standard deviation of their probabilities that it is optimal.
+
+    :param outputs: the ensemble's logits, shape (batch, n_heads, n_actions)
+    :param actions: one action per row, shape (batch,)
+    :return: shape (batch,)
+    """
+    actions = np.asarray(actions).reshape(-1)
+    return head_probabilities(outputs[np.arange(len(actions)), :, actions]).std(axis=1)
 
 
 def check_query_settings(
