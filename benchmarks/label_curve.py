@@ -49,8 +49,8 @@ from scipy import stats
 
 from sb3_policy_shaping.common.feedback_settings import FeedbackSettings
 from sb3_policy_shaping.common.files import atomic_write
-from sb3_policy_shaping.common.queries import QuerySchedule
-from sb3_policy_shaping.common.shaping import ensemble_mean, head_probabilities, shaping_beta
+from sb3_policy_shaping.common.queries import QuerySchedule, disagreement
+from sb3_policy_shaping.common.shaping import ensemble_mean, head_probabilities, shaped_action_probs, shaping_beta
 from sb3_policy_shaping.experiments import RunSpec
 from sb3_policy_shaping.experiments.runs import load_oracle, make_model
 
@@ -115,8 +115,9 @@ def quality(model, observations: np.ndarray, optimal: np.ndarray, beta: float) -
     """The optimal mass (pi_F clamped to ``0.5 +- beta``) and the argmax rate of the model's pi_F on these states."""
     outputs = model.policy.feedback_outputs_numpy(th.as_tensor(observations, dtype=th.float32))
     pi_f = ensemble_mean(head_probabilities(outputs))
-    clamped = np.clip(pi_f, 0.5 - beta, 0.5 + beta)
-    mass = (clamped * optimal).sum(axis=1) / clamped.sum(axis=1)
+    # (the shaped policy of eq. 5 with a flat Boltzmann factor: clamp(pi_F, 0.5 - beta, 0.5 + beta), normalised)
+    policy = shaped_action_probs(np.zeros_like(pi_f), pi_f, temperature=1.0, beta=beta)
+    mass = (policy * optimal).sum(axis=1)
     argmax = optimal[np.arange(len(pi_f)), pi_f.argmax(axis=1)]
     return {"optimal_mass": float(mass.mean()), "argmax_optimal": float(argmax.mean())}
 
@@ -140,12 +141,12 @@ def train_and_measure(choice: Choice, train: dict, test: dict, seed: int) -> dic
         labels = train["labels"][steps]
         scores = None
         if choice.query == "uncertainty" and model.policy.has_feedback:  # (it does not change between trainings)
-            head_probs = head_probabilities(model.policy.feedback_outputs_numpy(th.as_tensor(observations, dtype=th.float32)))
+            outputs = model.policy.feedback_outputs_numpy(th.as_tensor(observations, dtype=th.float32))
             if choice.action == "greedy":
-                actions = ensemble_mean(head_probs).argmax(axis=1)
+                actions = ensemble_mean(head_probabilities(outputs)).argmax(axis=1)
                 right = answers.random(len(steps)) < CORRECTNESS
                 labels = np.where(right, train["optimal"][steps, actions], ~train["optimal"][steps, actions]).astype(float)
-            scores = head_probs[np.arange(len(steps)), :, actions].std(axis=1)
+            scores = disagreement(outputs, actions)
         asked = schedule.select(steps, scores)
         if asked.any():
             model.feedback_buffer.add(observations[asked], actions[asked], labels[asked], steps[asked])
