@@ -201,14 +201,11 @@ def what_limits_a_budget(bench: Benchmark, budget: int) -> list[list[RunSpec]]:
     p = 0.75
     baseline, every_step = bench.specs("dqn"), bench.specs("dps", p)
     uncertainty = {"feedback_query": "uncertainty", "feedback_budget": budget}
+    random = {"feedback_query": "random", "feedback_budget": budget}
     variants = {
         "uncertainty (the defaults: bootstrap views p = 0.5)": uncertainty,
-        "random (the defaults: every head on every label)": {"feedback_query": "random", "feedback_budget": budget},
-        "random, feedback_bootstrap=0.5 (the views of uncertainty)": {
-            "feedback_query": "random",
-            "feedback_budget": budget,
-            "feedback_bootstrap": 0.5,
-        },
+        "random (the defaults: every head on every label)": random,
+        "random, feedback_bootstrap=0.5 (the views of uncertainty)": {**random, "feedback_bootstrap": 0.5},
         f"every step until {budget} labels (the first {budget} steps)": {
             "feedback_query": "every_step",
             "feedback_budget": budget,
