@@ -153,7 +153,7 @@ class FeedbackMixin:
         self._statistics_size = -1  # labels behind the feedback network's observation statistics (-1: none yet)
         self._statistics_buffer: FeedbackBuffer | None = None  # the buffer they come from
         # The running moments of its observations (float64), where they are flat
-        self._statistics_sums: RunningMoments | None = None
+        self._statistics_moments: RunningMoments | None = None
         self._diagnostics_batch: FeedbackSamples | None = None  # the last minibatch of the last training
         self._diagnostics_logged = True  # whether the logs have had the diagnostics since the last training
         self._resolve_settings()
@@ -333,21 +333,21 @@ class FeedbackMixin:
         normalizer = getattr(feedback_net, "observation_normalizer", None)
         if normalizer is None or (size == self._statistics_size and self._statistics_buffer is buffer):
             return
-        moments = self._statistics_sums if self._statistics_buffer is buffer else None
+        moments = self._statistics_moments if self._statistics_buffer is buffer else None
         if self._vec_normalize_env is not None or not isinstance(buffer.observations, np.ndarray):  # type: ignore[attr-defined]
             # (VecNormalize's own statistics change as it goes: all the labelled observations are normalised again)
             observations = buffer.observations[:size]
             if self._vec_normalize_env is not None:  # type: ignore[attr-defined]
                 observations = self._vec_normalize_env.normalize_obs(observations)  # type: ignore[attr-defined]
             feedback_net.set_observation_statistics(observations)
-            self._statistics_sums = None
+            self._statistics_moments = None
         elif size > 0:
             # Running moments over the labels added since the last training (no pass over the whole buffer at every
             # training: it cost more than a gradient step at 5,000 labels)
             start = self._statistics_size
             if moments is None or not 0 <= start <= size:
                 moments, start = RunningMoments(), 0
-                self._statistics_sums = moments
+                self._statistics_moments = moments
             moments.add(buffer.observations[start:size])
             normalizer.set_moments(*moments.moments())
         self._statistics_size, self._statistics_buffer = size, buffer
@@ -419,7 +419,7 @@ class FeedbackMixin:
             "feedback_buffer",
             "_statistics_size",
             "_statistics_buffer",
-            "_statistics_sums",
+            "_statistics_moments",
             "_diagnostics_batch",
             "_diagnostics_logged",
         ]
