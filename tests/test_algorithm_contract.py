@@ -28,20 +28,36 @@ def settings_of(algo) -> list[dataclasses.Field]:
 
 
 @pytest.mark.parametrize("algo", FEEDBACK_ALGORITHMS)
-def test_settings_are_keyword_only_parameters_with_docs(algo):
+def test_constructors_write_out_the_settings_as_the_settings_classes_define_them(algo):
+    """Each algorithm repeats the shared settings in its own constructor: they must agree with the settings classes."""
     parameters = inspect.signature(algo).parameters
     for field in settings_of(algo):
         parameter = parameters[field.name]
-        assert parameter.kind is inspect.Parameter.KEYWORD_ONLY
-        assert parameter.default == field.default
-        assert f":param {field.name}:" in algo.__doc__
-    # The settings come before **kwargs, which the parent (BoltzmannDQN, BoltzmannQRDQN) takes
-    assert list(parameters)[-1] == "kwargs"
-    assert algo.__doc__.index(":param feedback_stop:") < algo.__doc__.index(":param kwargs:")
+        assert parameter.kind is inspect.Parameter.KEYWORD_ONLY, field.name
+        assert parameter.default == field.default, field.name
+        assert parameter.annotation == field.type, field.name
+        assert algo.__doc__.count(f":param {field.name}:") == 1, field.name
     # Only the policy-shaping algorithms have a consistency and an ensemble
     assert ("consistency" in parameters) == (algo in SHAPING_ALGORITHMS)
     with pytest.raises(TypeError, match="positional"):
-        algo("MlpPolicy", "CartPole-v1", None, None, True, 0.5)
+        algo("MlpPolicy", "CartPole-v1", None, 0.5)
+
+
+@pytest.mark.parametrize("algo", [*FEEDBACK_ALGORITHMS, BoltzmannDQN, BoltzmannQRDQN])
+def test_every_parameter_is_typed_and_documented(algo):
+    parameters = inspect.signature(algo).parameters
+    assert not any(p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL) for p in parameters.values())
+    for name, parameter in parameters.items():
+        assert parameter.annotation is not inspect.Parameter.empty, name
+        assert algo.__doc__.count(f":param {name}:") == 1, name
+
+
+@pytest.mark.parametrize("algo", FEEDBACK_ALGORITHMS)
+def test_the_parent_parameters_have_the_parents_defaults(algo):
+    parent = BoltzmannQRDQN if issubclass(algo, BoltzmannQRDQN) else BoltzmannDQN
+    ours = inspect.signature(algo).parameters
+    for name, parameter in inspect.signature(parent).parameters.items():
+        assert ours[name].default == parameter.default, name
 
 
 @pytest.mark.parametrize("algo", FEEDBACK_ALGORITHMS)
@@ -139,23 +155,15 @@ def test_dqn_and_qrdqn_policies_are_not_mixed_up(algo, policy):
 
 
 def test_a_subclass_of_an_algorithm_keeps_its_settings():
-    from sb3_policy_shaping.common.feedback_settings import takes_settings
-
-    @takes_settings
     class MyDPS(PolicyShapingDQN):
-        """My DPS.
+        """My DPS."""
 
-        :param kwargs: as PolicyShapingDQN
-        """
-
-    parameters = inspect.signature(MyDPS).parameters
-    assert list(parameters).count("consistency") == 1 and parameters["feedback_stop"].default == 10_000
-    assert MyDPS.__doc__.count(":param feedback_stop:") == 1
+    assert inspect.signature(MyDPS).parameters["feedback_stop"].default == 10_000
     assert MyDPS("MlpPolicy", "CartPole-v1", consistency=0.7).consistency == 0.7
 
 
 def test_unknown_keywords_name_the_algorithm():
-    with pytest.raises(TypeError, match="PolicyShapingDQN got an unexpected keyword argument 'feedback_stpo'"):
+    with pytest.raises(TypeError, match=r"PolicyShapingDQN.__init__\(\) got an unexpected keyword argument 'feedback_stpo'"):
         PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_stpo=5)
     with pytest.raises(TypeError, match="positional"):
         PolicyShapingDQN("MlpPolicy", "CartPole-v1", None, 0.5)

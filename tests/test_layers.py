@@ -70,7 +70,7 @@ def import_graph() -> dict[str, set[str]]:
 def test_the_graph_holds_the_known_imports():
     # If the import finder found nothing, the tests below would pass trivially
     graph = import_graph()
-    assert {f"{NAME}.boltzmann_dqn", f"{NAME}.common.feedback"} <= graph[f"{NAME}.ps_dqn.ps_dqn"]
+    assert {f"{NAME}.boltzmann_dqn", f"{NAME}.common.policy_shaping"} <= graph[f"{NAME}.ps_dqn.ps_dqn"]
     assert f"{NAME}.experiments.runs" in graph[f"{NAME}.experiments.protocol"]
     assert f"{NAME}.paper" in graph[f"{NAME}.common.shaping"]
     # A function-level import counts too (experiments.runs imports the algorithms inside algorithm_registry)

@@ -236,48 +236,15 @@ def test_pretraining_on_a_loaded_feedback_buffer_before_learn(tmp_path):
     assert fresh.policy.has_feedback
 
 
-def test_model_saved_before_observation_standardisation_loads(tmp_path):
-    # A file of the earlier format: no feedback_normalize_observations in policy_kwargs, no normalizer in the state
-    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_normalize_observations=False, **SMALL)
-    assert model.policy_kwargs["feedback_normalize_observations"] is False
-    model.policy_kwargs.pop("feedback_normalize_observations")
-    model.save(tmp_path / "old")
-    loaded = PolicyShapingDQN.load(tmp_path / "old")
-    assert loaded.policy.feedback_net.observation_normalizer is None
+def test_settings_survive_a_round_trip(tmp_path):
+    model = PolicyShapingDQN(
+        "MlpPolicy", "CartPole-v1", feedback_normalize_observations=False, feedback_bootstrap=0.5, **SMALL
+    )
+    model.save(tmp_path / "model")
+    loaded = PolicyShapingDQN.load(tmp_path / "model")
+    assert loaded.policy.feedback_net.observation_normalizer is None and loaded.feedback_bootstrap == 0.5
+    assert loaded.bootstrap_seed == model.bootstrap_seed
     assert_same_state(state(model.policy), state(loaded.policy))
-    # New models keep the setting both ways
-    for normalize in (True, False):
-        PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_normalize_observations=normalize, **SMALL).save(tmp_path / "new")
-        reloaded = PolicyShapingDQN.load(tmp_path / "new").policy.feedback_net
-        assert (reloaded.observation_normalizer is not None) is normalize
-
-
-def test_model_saved_before_bootstrap_views_keeps_heads_that_see_every_label(tmp_path):
-    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_bootstrap=0.5, **SMALL)
-    assert model.feedback_format == 2 and model.feedback_bootstrap == 0.5
-    model.save(tmp_path / "new")
-    assert PolicyShapingDQN.load(tmp_path / "new").feedback_bootstrap == 0.5
-    # A file of the earlier format: none of the attributes added with the bootstrap views and the queries
-    for name in ("feedback_format", "feedback_bootstrap", "bootstrap_seed", "query_schedule", "consistency_estimator"):
-        delattr(model, name)
-    model.save(tmp_path / "old")
-    loaded = PolicyShapingDQN.load(tmp_path / "old")
-    assert loaded.feedback_bootstrap == 1.0 and loaded.feedback_format == 2
-    assert loaded.query_schedule.strategy == "every_step" and loaded.query_schedule.budget is None
-    loaded.save(tmp_path / "again")
-    assert PolicyShapingDQN.load(tmp_path / "again").feedback_bootstrap == 1.0
-
-
-@pytest.mark.parametrize("cls", [PolicyShapingDQN, TamerDQN])
-def test_model_saved_before_the_after_stop_setting_keeps_its_gradient_steps_after_the_stop(cls, tmp_path):
-    model = cls("MlpPolicy", "CartPole-v1", **SMALL)
-    assert model.feedback_gradient_steps_after_stop == 1  # (today's default)
-    model.save(tmp_path / "new")
-    assert cls.load(tmp_path / "new").feedback_gradient_steps_after_stop == 1
-    # A file saved before the setting existed: as many gradient steps after the stop as before it
-    delattr(model, "feedback_gradient_steps_after_stop")
-    model.save(tmp_path / "old")
-    assert cls.load(tmp_path / "old").feedback_gradient_steps_after_stop is None
 
 
 def test_loading_a_feedback_buffer_takes_its_statistics(tmp_path):

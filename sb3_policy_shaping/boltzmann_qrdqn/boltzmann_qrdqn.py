@@ -1,6 +1,8 @@
 from typing import Any, ClassVar
 
+import torch as th
 from sb3_contrib import QRDQN
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
@@ -22,15 +24,35 @@ class BoltzmannQRDQN(BoltzmannExplorationMixin, QRDQN):
 
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
     :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: The learning rate (the paper's DQN value, 1e-4, by default), it can be a function of the
+        current progress remaining (from 1 to 0)
+    :param buffer_size: size of the replay buffer
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+    :param batch_size: Minibatch size for each gradient update
+    :param tau: the soft update coefficient ("Polyak update", between 0 and 1) default 1 for hard update
+    :param gamma: the discount factor
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
+        like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout (see ``train_freq``)
+        Set to ``-1`` means to do as many gradient steps as steps done in the environment during the rollout.
+    :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
+        If ``None``, it will be automatically selected.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
+    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
+    :param n_steps: When n_step > 1, uses n-step returns (with the NStepReplayBuffer) for the Q-value targets
+    :param target_update_interval: update the target network every ``target_update_interval`` environment steps
+        (the paper's 2500 by default)
     :param temperature_initial: T_0, the Boltzmann temperature at step 0 (> 0)
     :param temperature_final: T_min, the temperature it decays to (> 0)
     :param temperature_decay: time constant of the decay, in environment steps (> 0)
-    :param learning_rate: QR-DQN's learning rate (the paper's DQN value, 1e-4, by default)
-    :param target_update_interval: steps between target network updates (the paper's 2500 by default)
+    :param max_grad_norm: The maximum value for the gradient clipping (if None, no clipping)
+    :param stats_window_size: Window size for the rollout logging
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
-    :param kwargs: the other parameters of ``QRDQN`` (``buffer_size``, ``policy_kwargs``, ``seed``, ...), except the
-        epsilon-greedy ones
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = policy_aliases_of(MlpPolicy, CnnPolicy, MultiInputPolicy)
@@ -41,26 +63,57 @@ class BoltzmannQRDQN(BoltzmannExplorationMixin, QRDQN):
         self,
         policy: str | type[BoltzmannQRDQNPolicy],
         env: GymEnv | str,
+        learning_rate: float | Schedule = paper.DQN_LEARNING_RATE,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 32,
+        tau: float = 1.0,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 4,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        target_update_interval: int = paper.TARGET_UPDATE_INTERVAL,
         temperature_initial: float = paper.TEMPERATURE_INITIAL,
         temperature_final: float = paper.TEMPERATURE_FINAL,
         temperature_decay: float = paper.TEMPERATURE_DECAY,
-        learning_rate: float | Schedule = paper.DQN_LEARNING_RATE,
-        target_update_interval: int = paper.TARGET_UPDATE_INTERVAL,
+        max_grad_norm: float | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
         _init_setup_model: bool = True,
-        **kwargs: Any,
     ) -> None:
-        self._init_boltzmann(temperature_initial, temperature_final, temperature_decay, kwargs.get("policy_kwargs"))
+        self._init_boltzmann(temperature_initial, temperature_final, temperature_decay, policy_kwargs)
         check_positive_int(target_update_interval, "target_update_interval")
-        if kwargs.get("policy_kwargs") is not None:  # QRDQN adds its optimizer to policy_kwargs: not to the user's dict
-            kwargs["policy_kwargs"] = dict(kwargs["policy_kwargs"])
         super().__init__(
             policy,
             make_discrete_env(env, verbose),
-            **NO_EPSILON_GREEDY,
             learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
             target_update_interval=target_update_interval,
+            **NO_EPSILON_GREEDY,
+            max_grad_norm=max_grad_norm,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            # QRDQN adds its optimizer to policy_kwargs: not to the user's dict
+            policy_kwargs=None if policy_kwargs is None else dict(policy_kwargs),
             verbose=verbose,
+            seed=seed,
+            device=device,
             _init_setup_model=_init_setup_model,
-            **kwargs,
         )

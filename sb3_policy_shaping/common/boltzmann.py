@@ -4,7 +4,7 @@ import io
 import pathlib
 import warnings
 from collections.abc import Iterable
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import torch as th
@@ -18,6 +18,11 @@ from sb3_policy_shaping.common.files import atomic_write
 from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, check_policy_partners
 from sb3_policy_shaping.common.shaping import boltzmann_temperature
 from sb3_policy_shaping.subnormals import subnormals_flushed
+
+if TYPE_CHECKING:  # the type checker sees what the mixin is mixed into; at run time it is a plain mixin
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm as _MixedInto
+else:
+    _MixedInto = object
 
 SelfBoltzmann = TypeVar("SelfBoltzmann", bound="BoltzmannExplorationMixin")
 
@@ -65,7 +70,7 @@ def fused_adam_supported(device: th.device) -> bool:
     return True
 
 
-class BoltzmannExplorationMixin:
+class BoltzmannExplorationMixin(_MixedInto):
     """
     Replaces the epsilon-greedy exploration of a value-based SB3 algorithm (DQN, QR-DQN) by Boltzmann exploration
     over its Q-values with the temperature ``T(t) = T_min + (T_0 - T_min) exp(-t / decay)`` (eq. 4).
@@ -104,7 +109,7 @@ class BoltzmannExplorationMixin:
     def temperature(self) -> float:
         """The Boltzmann temperature at the current time step."""
         return boltzmann_temperature(
-            self.num_timesteps,  # type: ignore[attr-defined]
+            self.num_timesteps,
             self.temperature_initial,
             self.temperature_final,
             self.temperature_decay,
@@ -112,27 +117,27 @@ class BoltzmannExplorationMixin:
 
     def _update_schedules(self) -> None:
         """Set the policy's time-dependent quantities (here the temperature) from ``num_timesteps``."""
-        self.policy.buffer_values.set("temperature", self.temperature)  # type: ignore[attr-defined]
+        self.policy.buffer_values.set("temperature", self.temperature)
 
     def _log_schedules(self) -> None:
-        self.logger.record("shaping/temperature", self.policy.buffer_values.get("temperature"))  # type: ignore[attr-defined]
+        self.logger.record("shaping/temperature", self.policy.buffer_values.get("temperature"))
 
     def _setup_model(self) -> None:
         check_policy_partners(self)
         self._default_to_fused_adam()
-        super()._setup_model()  # type: ignore[misc]
+        super()._setup_model()
         self._update_schedules()
 
     def _default_to_fused_adam(self) -> None:
         """Add ``fused=True`` to the default optimizer's keyword arguments (QR-DQN's own ``eps`` kept), if torch can."""
-        policy_kwargs = self.policy_kwargs = dict(self.policy_kwargs)  # type: ignore[attr-defined]  # (not the user's dict)
+        policy_kwargs = self.policy_kwargs = dict(self.policy_kwargs)  # (not the user's dict)
         optimizer_kwargs = dict(policy_kwargs.get("optimizer_kwargs") or {})
-        supported = fused_adam_supported(self.device)  # type: ignore[attr-defined]
+        supported = fused_adam_supported(self.device)
         if self._default_optimizer and optimizer_kwargs.get("fused") and not supported:
             # A model saved where torch had a fused Adam, loaded where it has none: the plain Adam, same algorithm
             del optimizer_kwargs["fused"]
             policy_kwargs["optimizer_kwargs"] = optimizer_kwargs
-            warnings.warn(f"{type(self).__name__}: no fused Adam on {self.device} here: the Q-network uses the plain Adam")  # type: ignore[attr-defined]
+            warnings.warn(f"{type(self).__name__}: no fused Adam on {self.device} here: the Q-network uses the plain Adam")
             return
         if (
             not self._default_optimizer
@@ -142,7 +147,7 @@ class BoltzmannExplorationMixin:
         ):
             return
         policy_kwargs["optimizer_kwargs"] = {**optimizer_kwargs, "fused": True}
-        if self.verbose >= 1:  # type: ignore[attr-defined]
+        if self.verbose >= 1:
             print(
                 f"{type(self).__name__}: the Q-network's optimizer is Adam with fused=True (faster: the same algorithm, "
                 "rounded differently); "
@@ -150,14 +155,14 @@ class BoltzmannExplorationMixin:
             )
 
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
-        result = super()._setup_learn(*args, **kwargs)  # type: ignore[misc]
+        result = super()._setup_learn(*args, **kwargs)
         self._update_schedules()
         return result
 
     def _on_step(self) -> None:
-        super()._on_step()  # type: ignore[misc]
+        super()._on_step()
         # SB3's exploration rate is the (zero) epsilon of epsilon-greedy: the temperature is logged instead
-        self.logger.record("rollout/exploration_rate", 0.0, exclude=_ALL_LOG_FORMATS)  # type: ignore[attr-defined]
+        self.logger.record("rollout/exploration_rate", 0.0, exclude=_ALL_LOG_FORMATS)
         self._update_schedules()
         self._log_schedules()
 
@@ -165,7 +170,7 @@ class BoltzmannExplorationMixin:
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         # Sample the Boltzmann policy from step 0: no uniform warm-up before ``learning_starts``
-        return super()._sample_action(0, action_noise, n_envs)  # type: ignore[misc]
+        return super()._sample_action(0, action_noise, n_envs)
 
     def learn(
         self: SelfBoltzmann,
@@ -187,7 +192,7 @@ class BoltzmannExplorationMixin:
         :param progress_bar: display a progress bar using tqdm and rich
         :return: the trained model
         """
-        return super().learn(  # type: ignore[misc]
+        return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
             log_interval=log_interval,
@@ -210,7 +215,7 @@ class BoltzmannExplorationMixin:
         :param exclude: names of parameters not to save, on top of the defaults
         :param include: names of parameters to save that would otherwise be excluded
         """
-        atomic_write(path, lambda file: super(BoltzmannExplorationMixin, self).save(file, exclude, include), suffix="zip")  # type: ignore[misc]
+        atomic_write(path, lambda file: super(BoltzmannExplorationMixin, self).save(file, exclude, include), suffix="zip")
 
     def predict(
         self,
@@ -230,7 +235,7 @@ class BoltzmannExplorationMixin:
         """
         # No epsilon-greedy here: the policy itself samples (see subnormals for the flushing)
         with subnormals_flushed():
-            return self.policy.predict(observation, state, episode_start, deterministic)  # type: ignore[attr-defined]
+            return self.policy.predict(observation, state, episode_start, deterministic)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         """
@@ -241,4 +246,4 @@ class BoltzmannExplorationMixin:
         :param batch_size: minibatch size
         """
         with subnormals_flushed():
-            super().train(gradient_steps, batch_size)  # type: ignore[misc]
+            super().train(gradient_steps, batch_size)

@@ -9,7 +9,6 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
-from sb3_policy_shaping.common.backprop import ChainBackprop
 from sb3_policy_shaping.common.torch_layers import MultiHeadLinear, ObservationNormalizer
 from sb3_policy_shaping.numpy_twin import NumpyTwin, TwinnableNetwork
 
@@ -83,11 +82,6 @@ class FeedbackEnsemble(BaseModel):
         #: ``forward`` computed with NumPy, for acting: ``numpy_twin(observations)`` gives the logits (float32), or
         #: ``None`` when the network has no twin (not a flat Box observation, or not on the CPU)
         self.numpy_twin = NumpyTwin(self._twin_network)
-        # The gradients written out, for training on a CPU (flat observations and linear heads: see manual_backprop)
-        supported = type(features_extractor) is FlattenExtractor and ChainBackprop.supports(
-            self._layers, (ObservationNormalizer,)
-        )
-        self._backprop = ChainBackprop(self._layers, (ObservationNormalizer,)) if supported else None
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -98,31 +92,6 @@ class FeedbackEnsemble(BaseModel):
         for layer in self._layers:
             x = layer.forward(x)
         return x
-
-    def manual_backprop(self) -> ChainBackprop | None:
-        """
-        The network's forward pass and gradients without autograd (``ChainBackprop``, on the features), when they
-        are the same as autograd's: a ``FlattenExtractor``, linear heads (no ``head_arch``), ReLU or Tanh, on the
-        CPU, ``forward`` and ``extract_features`` as defined here, no hooks on the modules or the parameters and
-        every parameter trained; else ``None`` (then autograd).
-        """
-        if (
-            self._backprop is None
-            or not self.heads[0].weight.is_cpu
-            or type(self).forward is not FeedbackEnsemble.forward
-            or type(self).extract_features is not FeedbackEnsemble.extract_features
-        ):
-            return None
-        # (the modules forward() runs, and their parameters: a walk over all the modules costs more, at every step)
-        for module in (self, self.features_extractor, *self._layers):
-            if module._forward_hooks or module._forward_pre_hooks or module._backward_hooks or module._backward_pre_hooks:
-                return None
-            for parameter in module._parameters.values():
-                if parameter is not None and (
-                    not parameter.requires_grad or parameter._backward_hooks or parameter._post_accumulate_grad_hooks
-                ):
-                    return None
-        return self._backprop
 
     def set_observation_statistics(self, observations: np.ndarray) -> None:
         """

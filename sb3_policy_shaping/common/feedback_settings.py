@@ -1,13 +1,12 @@
 """
-The settings of learning from feedback, defined once: the keyword arguments that ``PolicyShapingDQN``,
+The settings of learning from feedback, checked in one place: those that ``PolicyShapingDQN``,
 ``PolicyShapingQRDQN`` and ``TamerDQN`` share (``FeedbackSettings``) and those of the feedback ensemble of the
-policy-shaping algorithms (``ShapingSettings``). A new setting is a new field here: the algorithms take it, check
-it, store it, document it and show it in their signature through ``takes_settings``.
+policy-shaping algorithms (``ShapingSettings``). Each algorithm writes them out in its own constructor (as
+QR-DQN repeats DQN's parameters); ``tests/test_algorithm_contract.py`` checks that they agree with these classes.
 """
 
 import dataclasses
-import inspect
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import (
@@ -24,8 +23,6 @@ from sb3_policy_shaping.checks import (
 )
 from sb3_policy_shaping.common.queries import check_query_settings
 
-SettingsT = TypeVar("SettingsT", bound="Settings")
-
 
 class Settings:
     """A group of keyword arguments of an algorithm: a frozen dataclass whose docstring documents every field."""
@@ -35,12 +32,8 @@ class Settings:
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
+        """The names of the settings (the dataclass's fields)."""
         return tuple(field.name for field in dataclasses.fields(cls))  # type: ignore[arg-type]
-
-    @classmethod
-    def pop_from(cls: type[SettingsT], kwargs: dict[str, Any]) -> SettingsT:
-        """The settings among ``kwargs`` (removed from it), checked; defaults for the others."""
-        return cls(**{name: kwargs.pop(name) for name in cls.names() if name in kwargs})
 
     def algorithm_values(self) -> dict[str, Any]:
         """The values the algorithm keeps as attributes of the same names."""
@@ -49,13 +42,6 @@ class Settings:
     def policy_values(self) -> dict[str, Any]:
         """The values the policy receives as keyword arguments."""
         return {name: getattr(self, name) for name in self.policy_fields}
-
-    @classmethod
-    def parameter_docs(cls) -> list[str]:
-        """The ``:param ...:`` lines of the class docstring (with their continuation lines)."""
-        lines = inspect.cleandoc(cls.__doc__ or "").splitlines()
-        start = next(index for index, line in enumerate(lines) if line.startswith(":param"))
-        return lines[start:]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,54 +162,6 @@ class ShapingSettings(Settings):
 def _set_checked(settings: Settings, values: dict[str, Any]) -> None:
     for name, value in values.items():
         object.__setattr__(settings, name, value)
-
-
-AlgorithmT = TypeVar("AlgorithmT", bound=type)
-
-
-def takes_settings(cls: AlgorithmT) -> AlgorithmT:
-    """
-    Class decorator of an algorithm whose ``__init__`` takes the fields of its ``settings_classes`` through its
-    ``**kwargs``: the class gets an ``__init__`` of its own whose signature (``inspect.signature``, IDEs, documentation tools)
-    lists them as keyword-only parameters with their defaults, and its docstring gets their ``:param:`` lines
-    (before its ``:param kwargs:`` line), after those of the class's ``init_parameter_docs``.
-    """
-    settings_classes: tuple[type[Settings], ...] = cls.settings_classes  # type: ignore[attr-defined]
-    own_docs: list[str] = list(getattr(cls, "init_parameter_docs", ()))
-    base_init = cls.__init__  # type: ignore[misc]
-
-    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
-        base_init(self, *args, **kwargs)
-
-    parameters = list(inspect.signature(base_init).parameters.values())
-    explicit = [p for p in parameters if p.kind not in (inspect.Parameter.VAR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)]
-    keyword_only = [p for p in parameters if p.kind is inspect.Parameter.KEYWORD_ONLY]
-    var_keyword = [p for p in parameters if p.kind is inspect.Parameter.VAR_KEYWORD]
-    present = {p.name for p in parameters}  # (a subclass of a decorated algorithm has them already)
-    added = [
-        inspect.Parameter(field.name, inspect.Parameter.KEYWORD_ONLY, default=field.default, annotation=field.type)
-        for settings_class in settings_classes
-        for field in dataclasses.fields(settings_class)  # type: ignore[arg-type]
-        if field.name not in present
-    ]
-    __init__.__signature__ = inspect.Signature([*explicit, *added, *keyword_only, *var_keyword])  # type: ignore[attr-defined]
-    __init__.__qualname__ = f"{cls.__qualname__}.__init__"
-    __init__.__doc__ = base_init.__doc__
-    cls.__init__ = __init__  # type: ignore[misc]
-    docs = own_docs + [line for settings_class in settings_classes for line in settings_class.parameter_docs()]
-    if ":param feedback_stop:" not in (cls.__doc__ or ""):
-        cls.__doc__ = _insert_parameter_docs(cls.__doc__ or "", docs)
-    return cls
-
-
-def _insert_parameter_docs(docstring: str, docs: list[str]) -> str:
-    lines = docstring.splitlines()
-    indent = "    "
-    for index, line in enumerate(lines):
-        if line.strip().startswith(":param kwargs:"):
-            indent = line[: len(line) - len(line.lstrip())]
-            return "\n".join([*lines[:index], *(indent + doc for doc in docs), *lines[index:]])
-    return "\n".join([*lines, *(indent + doc for doc in docs)]) + "\n"
 
 
 def merge_policy_kwargs(policy_kwargs: dict[str, Any] | None, owner: str, **values: Any) -> dict[str, Any]:

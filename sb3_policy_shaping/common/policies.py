@@ -1,7 +1,7 @@
 """Policy mixins: Boltzmann sampling over Q-values and the feedback ensemble that shapes it."""
 
 from collections.abc import Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
@@ -10,22 +10,21 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.common.utils import is_vectorized_observation, obs_as_tensor
 
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
-from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, ShapingSettings
-from sb3_policy_shaping.common.shaping import (
-    _log_softmax,
-    boltzmann_logits_np,
-    feedback_log_probs,
-    sample_from_logits,
-    shaped_logits_np,
-)
+from sb3_policy_shaping.common.feedback_settings import FeedbackSettings
+from sb3_policy_shaping.common.shaping import _log_softmax, boltzmann_logits_np, sample_from_logits
 from sb3_policy_shaping.numpy_twin import BufferValues, NumpyTwin, TwinnableNetwork
+
+if TYPE_CHECKING:  # the type checker sees what the policy mixins are mixed into; at run time they are plain mixins
+    from stable_baselines3.common.policies import BasePolicy as _PolicyMixedInto
+else:
+    _PolicyMixedInto = object
 
 
 class NatureCnnDefault:
     """Policy mixin: ``NatureCNN`` as the default features extractor (SB3's ``CnnPolicy``), for image observations."""
 
     def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)  # type: ignore[call-arg]
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
 
 
 class CombinedExtractorDefault:
@@ -35,7 +34,7 @@ class CombinedExtractorDefault:
     def __init__(
         self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any
     ) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)  # type: ignore[call-arg]
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
 
 
 def make_adam(params: Iterable[th.nn.Parameter], learning_rate: float, **kwargs: Any) -> th.optim.Adam:
@@ -95,7 +94,7 @@ def policy_aliases_of(mlp_policy: type, cnn_policy: type, multi_input_policy: ty
     return {"MlpPolicy": mlp_policy, "CnnPolicy": cnn_policy, "MultiInputPolicy": multi_input_policy}
 
 
-class BoltzmannPolicyMixin:
+class BoltzmannPolicyMixin(_PolicyMixedInto):
     """
     Makes a Q-value policy (SB3's ``DQNPolicy``, sb3-contrib's ``QRDQNPolicy``) act by Boltzmann exploration:
     ``predict(deterministic=False)`` samples from ``softmax(Q / T)``, ``deterministic=True`` takes the mode.
@@ -107,11 +106,11 @@ class BoltzmannPolicyMixin:
     temperature: th.Tensor
 
     def _build(self, lr_schedule: Schedule) -> None:
-        super()._build(lr_schedule)  # type: ignore[misc]
-        self.register_buffer("temperature", th.tensor(1.0, device=self.device))  # type: ignore[attr-defined]
+        super()._build(lr_schedule)
+        self.register_buffer("temperature", th.tensor(1.0, device=self.device))
         self._q_twin = NumpyTwin(self._q_value_network)
         #: The 0-d buffers' values (temperature, and those of subclasses), read and set cheaply at every step
-        self.buffer_values = BufferValues(self)  # type: ignore[arg-type]
+        self.buffer_values = BufferValues(self)
 
     def set_training_mode(self, mode: bool) -> None:
         """
@@ -119,7 +118,7 @@ class BoltzmannPolicyMixin:
 
         :param mode: True for training mode
         """
-        set_training_flags(self, mode)  # type: ignore[arg-type]
+        set_training_flags(self, mode)
 
     def q_values(self, obs: PyTorchObs) -> th.Tensor:
         """Q-values of every action, shape (batch, n_actions)."""
@@ -173,7 +172,7 @@ class BoltzmannPolicyMixin:
         """
         The policy's action, as SB3's ``BasePolicy.predict``. A NumPy observation goes straight to the networks'
         NumPy twins when they have them (flat ``Box`` observations on the CPU), without the round trip through a
-        tensor (which cost more than the networks here: 57 us against 22 us a call); anything else takes SB3's path.
+        tensor (which costs more than these small networks); anything else takes SB3's path.
 
         :param observation: the input observation
         :param state: unused (no recurrent policies)
@@ -182,11 +181,11 @@ class BoltzmannPolicyMixin:
         :return: the action and the state (``None``)
         """
         if not isinstance(observation, np.ndarray) or not self._acts_in_numpy():
-            return super().predict(observation, state, episode_start, deterministic)  # type: ignore[misc]
-        if self.training:  # type: ignore[attr-defined]
+            return super().predict(observation, state, episode_start, deterministic)
+        if self.training:
             self.set_training_mode(False)
-        vectorized = is_vectorized_observation(observation, self.observation_space)  # type: ignore[attr-defined]
-        actions = self._actions(observation.reshape((-1, *self.observation_space.shape)), deterministic)  # type: ignore[attr-defined]
+        vectorized = is_vectorized_observation(observation, self.observation_space)
+        actions = self._actions(observation.reshape((-1, *self.observation_space.shape)), deterministic)
         return (actions if vectorized else actions.squeeze(axis=0)), None
 
     def _acts_in_numpy(self) -> bool:
@@ -194,9 +193,9 @@ class BoltzmannPolicyMixin:
         return self._q_twin.available
 
 
-class FeedbackNetPolicyMixin:
+class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
     """
-    Gives a policy a network trained on teacher feedback (``feedback_net``) and its optimizer
+    Gives a Boltzmann policy a network trained on teacher feedback (``feedback_net``) and its optimizer
     (``feedback_optimizer``, Adam with L2 regularisation ``feedback_l2``). The network's features extractor is
     of the same class as the policy's (a CNN for images, a combined extractor for ``Dict`` observations), but
     its own instance. ``feedback_updates`` counts the gradient steps it has had.
@@ -233,37 +232,37 @@ class FeedbackNetPolicyMixin:
         raise NotImplementedError
 
     def _make_feedback_ensemble(self, n_heads: int, head_arch: list[int]) -> FeedbackEnsemble:
-        features_extractor = self.make_features_extractor()  # type: ignore[attr-defined]
+        features_extractor = self.make_features_extractor()
         return FeedbackEnsemble(
-            self.observation_space,  # type: ignore[attr-defined]
-            self.action_space,  # type: ignore[attr-defined]
+            self.observation_space,
+            self.action_space,
             features_extractor=features_extractor,
             features_dim=features_extractor.features_dim,
             n_heads=n_heads,
             net_arch=self.feedback_net_arch,
             head_arch=head_arch,
-            activation_fn=self.activation_fn,  # type: ignore[attr-defined]
-            normalize_images=self.normalize_images,  # type: ignore[attr-defined]
+            activation_fn=self.activation_fn,
+            normalize_images=self.normalize_images,
             normalize_observations=self.feedback_normalize_observations,
-        ).to(self.device)  # type: ignore[attr-defined]
+        ).to(self.device)
 
     def _build(self, lr_schedule: Schedule) -> None:
-        super()._build(lr_schedule)  # type: ignore[misc]
+        super()._build(lr_schedule)
         self.feedback_net = self.make_feedback_net()
         # Adam's (coupled) weight decay adds wd * w to the gradient: the gradient of (wd / 2) ||w||^2
         self.feedback_optimizer = make_adam(
             self.feedback_net.parameters(), self.feedback_learning_rate, weight_decay=2.0 * self.feedback_l2
         )
         # A float buffer, as every entry of an SB3 policy's state_dict (exact to 2^24 updates; MPS has no float64)
-        self.register_buffer("feedback_updates", th.tensor(0.0, dtype=th.float32, device=self.device))  # type: ignore[attr-defined]
+        self.register_buffer("feedback_updates", th.tensor(0.0, dtype=th.float32, device=self.device))
         self.feedback_net.set_training_mode(False)
 
     def feedback_outputs_numpy(self, obs: PyTorchObs) -> np.ndarray:
         """The feedback network's outputs, shape (batch, n_heads, n_actions), float64; with NumPy when it can."""
-        outputs = self.feedback_net.numpy_twin(obs)  # type: ignore[arg-type]
+        outputs = self.feedback_net.numpy_twin(obs)
         if outputs is None:
             if isinstance(obs, np.ndarray):  # (from predict's NumPy path)
-                obs = obs_as_tensor(obs, self.device)  # type: ignore[attr-defined]
+                obs = obs_as_tensor(obs, self.device)
             with th.no_grad():
                 outputs = self.feedback_net(obs).cpu().numpy()
         return outputs.astype(np.float64)
@@ -271,73 +270,14 @@ class FeedbackNetPolicyMixin:
     @property
     def has_feedback(self) -> bool:
         """Whether the feedback network has been trained at all (before that it carries no information)."""
-        return self.buffer_values.get("feedback_updates") > 0  # type: ignore[attr-defined]
+        return self.buffer_values.get("feedback_updates") > 0
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()  # type: ignore[misc]
+        data = super()._get_constructor_parameters()
         data.update(
             feedback_learning_rate=self.feedback_learning_rate,
             feedback_l2=self.feedback_l2,
             feedback_normalize_observations=self.feedback_normalize_observations,
             feedback_net_arch=self.feedback_net_arch,
         )
-        return data
-
-
-class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
-    """
-    Deep Policy Shaping on a Boltzmann policy (eq. 5): ``pi ∝ softmax(Q / T) * clamp(pi_F, 0.5 - beta, 0.5 + beta)``
-    with pi_F the mean of a ``FeedbackEnsemble``. Until the ensemble has been trained, pi_F is uniform and the
-    policy is the Boltzmann policy. ``beta`` is a buffer set by the algorithm from its schedule.
-
-    :param n_feedback_heads: size of the ensemble (number of heads)
-    :param feedback_head_arch: hidden layer sizes of each head
-    :param kwargs: the parameters of ``FeedbackNetPolicyMixin`` and of the Q-value policy
-    """
-
-    beta: th.Tensor
-    feedback_net: FeedbackEnsemble
-
-    def __init__(
-        self,
-        *args: Any,
-        n_feedback_heads: int = ShapingSettings.n_feedback_heads,
-        feedback_head_arch: list[int] | None = ShapingSettings.feedback_head_arch,
-        **kwargs: Any,
-    ) -> None:
-        self.n_feedback_heads = n_feedback_heads
-        self.feedback_head_arch = [] if feedback_head_arch is None else list(feedback_head_arch)
-        super().__init__(*args, **kwargs)
-
-    def make_feedback_net(self) -> FeedbackEnsemble:
-        return self._make_feedback_ensemble(self.n_feedback_heads, self.feedback_head_arch)
-
-    def _build(self, lr_schedule: Schedule) -> None:
-        super()._build(lr_schedule)
-        self.register_buffer("beta", th.tensor(0.5, device=self.device))  # type: ignore[attr-defined]
-
-    def feedback_log_probs(self, obs: PyTorchObs) -> np.ndarray | None:
-        """
-        Log of pi_F, the ensemble's mean probability that each action is optimal (float64 NumPy array, batch x
-        n_actions); ``None`` before any feedback.
-        """
-        if not self.has_feedback:
-            return None
-        outputs = self.feedback_outputs_numpy(obs)
-        #: The ensemble's outputs of the last forward pass of acting (for the queries by uncertainty; set without
-        #: nn.Module.__setattr__, which costs more than a small layer, at every step)
-        object.__setattr__(self, "last_feedback_outputs", outputs)
-        return feedback_log_probs(outputs)
-
-    def action_logits(self, obs: PyTorchObs) -> np.ndarray:
-        return shaped_logits_np(
-            self.q_values_numpy(obs),  # type: ignore[attr-defined]
-            self.feedback_log_probs(obs),
-            self.buffer_values.get("temperature"),  # type: ignore[attr-defined]
-            self.buffer_values.get("beta"),  # type: ignore[attr-defined]
-        )
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(n_feedback_heads=self.n_feedback_heads, feedback_head_arch=self.feedback_head_arch)
         return data

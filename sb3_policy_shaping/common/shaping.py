@@ -242,40 +242,6 @@ def consistency_log_likelihood(logits: th.Tensor, labels: th.Tensor, consistency
     return th.logaddexp(log_c_h + log_y, log_not_c_h + (log_y - logits))
 
 
-def consistency_log_likelihood_grad(logits: th.Tensor, labels: th.Tensor, consistency: float | th.Tensor) -> th.Tensor:
-    """
-    The derivative of ``consistency_log_likelihood`` with respect to the logits, elementwise:
-    ``sigmoid(logits + logit(c_h)) - sigmoid(logits)``, with ``c_h = C`` for a label h = 1 and ``1 - C`` for h = 0:
-    the posterior probability that the action is optimal given the label, minus the network's own probability
-    (0 at C = 0.5; ``h - sigmoid(logits)`` at C = 1).
-
-    :param logits: as ``consistency_log_likelihood``'s
-    :param labels: feedback h in {0, 1}, broadcastable to ``logits``
-    :param consistency: C in [0, 1], one value or a tensor broadcastable to ``logits``
-    :return: the derivatives, of the broadcast shape
-    """
-    if isinstance(consistency, th.Tensor):
-        consistency = consistency.to(logits.dtype)
-        log_odds: float | th.Tensor = th.log(consistency) - th.log1p(-consistency)
-    else:
-        check_consistency(consistency)
-        log_odds = (
-            math.inf
-            if consistency == 1.0
-            else -math.inf
-            if consistency == 0.0
-            else math.log(consistency / (1.0 - consistency))
-        )
-    # logit(c_h) = logit(C) for h = 1, -logit(C) for h = 0
-    label_log_odds = th.where(labels > 0.5, log_odds, -log_odds)
-    # For z > 0 the same difference as sigmoid(-z) - sigmoid(-z - logit(c_h)): two small numbers rather than two
-    # near 1, so that a saturated logit keeps its small gradient (in float32, 1 - sigmoid(z) is 0 from z = 17 on)
-    positive = logits > 0
-    flipped = th.where(positive, -logits, logits)
-    difference = th.sigmoid(flipped + th.where(positive, -label_log_odds, label_log_odds)) - th.sigmoid(flipped)
-    return th.where(positive, -difference, difference)
-
-
 def consistency_loss(
     logits: th.Tensor, labels: th.Tensor, consistency: float | th.Tensor, weights: th.Tensor | None = None
 ) -> th.Tensor:

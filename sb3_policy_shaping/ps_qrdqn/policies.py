@@ -1,5 +1,6 @@
 from sb3_policy_shaping.boltzmann_qrdqn.policies import BoltzmannQRDQNPolicy
-from sb3_policy_shaping.common.policies import CombinedExtractorDefault, NatureCnnDefault, PolicyShapingPolicyMixin
+from sb3_policy_shaping.common.policies import CombinedExtractorDefault, NatureCnnDefault
+from sb3_policy_shaping.common.policy_shaping import PolicyShapingPolicyMixin
 
 
 class PolicyShapingQRDQNPolicy(PolicyShapingPolicyMixin, BoltzmannQRDQNPolicy):
