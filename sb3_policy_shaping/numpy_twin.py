@@ -2,7 +2,7 @@
 NumPy twins of small flat-input networks, for acting on a CPU.
 
 Choosing an action runs one tiny network on one observation per environment: on a CPU torch's overhead per
-operation (tens of microseconds) costs more than the arithmetic, and a few NumPy matrix products cost far less.
+operation costs more than the arithmetic, and a few NumPy matrix products cost far less.
 A twin reads the parameters through NumPy views of the (CPU) tensors, so it sees every in-place update
 (optimizer steps, ``load_state_dict``); ``NumpyTwin`` rebuilds it when a tensor has moved (``.to()``, a cast) or
 been replaced (``load_state_dict(assign=True)``). Replacing a whole layer of the network is not seen: build a new
@@ -23,7 +23,7 @@ NumpyLayer = Callable[[np.ndarray], np.ndarray]
 def clip(values: np.ndarray, low: float | np.ndarray, high: float | np.ndarray) -> np.ndarray:
     """
     ``np.clip(values, low, high)`` (NaN stays NaN) for ``low <= high``, as two ufuncs: ``np.clip``'s Python wrapper
-    costs more than the clipping itself on the few values of one step (3.4 us against 1.5 us for 25 values).
+    costs more than the clipping itself on the few values of one step.
     """
     return np.minimum(np.maximum(values, low), high)
 
@@ -87,7 +87,7 @@ class NumpyTwin:
         self.network = network
         self._forward: Callable[[np.ndarray], np.ndarray] | None = None
         self._slots: list[tuple[dict, str]] = []
-        self._tensors: list = []
+        self._tensors: list[th.Tensor] = []
         self._pointers: list[int] | None = None
 
     def _stale(self) -> bool:
@@ -115,7 +115,7 @@ class NumpyTwin:
             and all(twin is not None for twin in twins)
             and all(tensor.device.type == "cpu" for tensor in self._tensors)
         )
-        self._forward = _chain(twins) if eligible else None  # type: ignore[arg-type]
+        self._forward = _chain([twin for twin in twins if twin is not None]) if eligible else None
 
     @property
     def available(self) -> bool:
@@ -124,7 +124,7 @@ class NumpyTwin:
             self._build()
         return self._forward is not None
 
-    def __call__(self, observations: np.ndarray | th.Tensor) -> np.ndarray | None:
+    def __call__(self, observations: np.ndarray | th.Tensor | dict[str, th.Tensor]) -> np.ndarray | None:
         """
         The network's output for a batch of observations (float32), or ``None`` if it has no twin (or the
         observations are not a NumPy array or a CPU tensor: a ``Dict`` observation, a GPU tensor).
@@ -146,7 +146,7 @@ class NumpyTwin:
         return {"network": self.network}
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(state["network"])  # type: ignore[misc]
+        NumpyTwin.__init__(self, state["network"])
 
 
 def _chain(twins: list[NumpyLayer]) -> Callable[[np.ndarray], np.ndarray]:
@@ -176,6 +176,7 @@ class BufferValues:
 
     def _bound(self, name: str) -> tuple[th.Tensor, int, np.ndarray | None]:
         tensor = self._buffers[name]
+        assert tensor is not None, f"{name}: not a buffer of the module"
         bound = self._views.get(name)
         if bound is None or bound[0] is not tensor or bound[1] != tensor.data_ptr():
             view = tensor.detach().numpy() if tensor.device.type == "cpu" and tensor.dim() == 0 else None

@@ -119,7 +119,7 @@ class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
         self.double_q = bool(double_q)
         super().__init__(
             policy,
-            make_discrete_env(env, verbose),
+            make_discrete_env(env, verbose),  # type: ignore[arg-type]  # (SB3's annotation omits the None its load() passes)
             learning_rate=learning_rate,
             buffer_size=buffer_size,
             learning_starts=learning_starts,

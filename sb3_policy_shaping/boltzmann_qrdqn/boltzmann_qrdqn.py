@@ -92,7 +92,7 @@ class BoltzmannQRDQN(BoltzmannExplorationMixin, QRDQN):
         check_positive_int(target_update_interval, "target_update_interval")
         super().__init__(
             policy,
-            make_discrete_env(env, verbose),
+            make_discrete_env(env, verbose),  # type: ignore[arg-type]  # (SB3's annotation omits the None its load() passes)
             learning_rate=learning_rate,
             buffer_size=buffer_size,
             learning_starts=learning_starts,

@@ -52,6 +52,8 @@ def make_discrete_env(env: GymEnv | str | None, verbose: int = 0) -> GymEnv | No
     :param env: the environment or its Gymnasium id (``None`` when loading a model)
     :param verbose: verbosity level
     """
+    if env is None:
+        return None
     env = maybe_make_env(env, verbose)
     if env is not None and not isinstance(env.action_space, spaces.Discrete):
         raise UnsupportedActionSpaceError(
@@ -88,6 +90,7 @@ class BoltzmannExplorationMixin(_MixedInto):
 
     #: The policy mixin the algorithm's policy needs (``check_policy_partners`` checks every class's)
     policy_partner: type = BoltzmannPolicyMixin
+    policy: BoltzmannPolicyMixin
     temperature_initial: float
     temperature_final: float
     temperature_decay: float
@@ -108,11 +111,8 @@ class BoltzmannExplorationMixin(_MixedInto):
     @property
     def temperature(self) -> float:
         """The Boltzmann temperature at the current time step."""
-        return boltzmann_temperature(
-            self.num_timesteps,
-            self.temperature_initial,
-            self.temperature_final,
-            self.temperature_decay,
+        return float(
+            boltzmann_temperature(self.num_timesteps, self.temperature_initial, self.temperature_final, self.temperature_decay)
         )
 
     def _update_schedules(self) -> None:

@@ -365,7 +365,7 @@ def next_feedback_training(timestep: int, train_freq: int, train_freq_after_stop
     return (max(timestep, stop) // train_freq_after_stop + 1) * train_freq_after_stop
 
 
-def find_callback(callback: BaseCallback | None, callback_class: type[BaseCallback]) -> BaseCallback | None:
+def find_callback(callback: BaseCallback | None, callback_class: type) -> BaseCallback | None:
     """The first callback of class ``callback_class`` in ``callback`` (looking into ``CallbackList``s)."""
     if callback is None:
         return None

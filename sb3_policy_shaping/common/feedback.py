@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file, save_to_pkl
 from stable_baselines3.common.type_aliases import MaybeCallback
@@ -99,6 +100,7 @@ class FeedbackMixin(BoltzmannExplorationMixin):
         super()._setup_model()
         # A buffer may already be there: loaded with save(include=["feedback_buffer"])
         if not isinstance(getattr(self, "feedback_buffer", None), FeedbackBuffer):
+            assert isinstance(self.action_space, spaces.Discrete)  # (make_discrete_env has checked it)
             self.feedback_buffer = FeedbackBuffer(self.observation_space, self.action_space, self.device)
         if not isinstance(getattr(self, "query_schedule", None), QuerySchedule):  # (a loaded model has its own)
             seed = None if self.seed is None else self.seed + 1
@@ -244,9 +246,10 @@ class FeedbackMixin(BoltzmannExplorationMixin):
         moments = self._statistics_moments if self._statistics_buffer is buffer else None
         if self._vec_normalize_env is not None or not isinstance(buffer.observations, np.ndarray):
             # (VecNormalize's own statistics change as it goes: all the labelled observations are normalised again)
+            assert isinstance(buffer.observations, np.ndarray)  # (a normalizer is only made for a flat Box)
             observations = buffer.observations[:size]
             if self._vec_normalize_env is not None:
-                observations = self._vec_normalize_env.normalize_obs(observations)
+                observations = np.asarray(self._vec_normalize_env.normalize_obs(observations))
             feedback_net.set_observation_statistics(observations)
             self._statistics_moments = None
         elif size > 0:
@@ -295,18 +298,22 @@ class FeedbackMixin(BoltzmannExplorationMixin):
         :param exact_match: whether the state dicts must match exactly
         :param device: where to load the parameters
         """
-        params = load_path_or_dict
-        if not isinstance(params, dict):
-            _, params, _ = load_from_zip_file(params, device=device, load_data=False)
+        params: dict[str, Any]
+        if isinstance(load_path_or_dict, dict):
+            params = load_path_or_dict
+        else:
+            _, loaded, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+            params = loaded or {}
         try:
             super().set_parameters(params, exact_match=exact_match, device=device)
         except ValueError as error:
-            saved = (params or {}).get("policy.optimizer", {}).get("param_groups", [{}])[0].get("params")
+            optimizer_state: Any = params.get("policy.optimizer", {})
+            saved = optimizer_state.get("param_groups", [{}])[0].get("params")
             policy = self.policy
             n_optimized = len(policy.optimizer.param_groups[0]["params"])
             if saved is None or len(saved) != len(list(policy.parameters())) or len(saved) == n_optimized:
                 raise
-            params = {**params, "policy.optimizer": dict(params["policy.optimizer"])}  # (not the caller's dict)  # type: ignore[index]
+            params = {**params, "policy.optimizer": dict(params["policy.optimizer"])}  # (not the caller's dict)
             groups = [dict(group) for group in params["policy.optimizer"]["param_groups"]]
             groups[0]["params"] = saved[:n_optimized]
             params["policy.optimizer"]["param_groups"] = groups

@@ -34,6 +34,7 @@ class FeedbackEnsemble(BaseModel):
     """
 
     action_space: spaces.Discrete
+    features_extractor: BaseFeaturesExtractor
 
     def __init__(
         self,

@@ -94,7 +94,7 @@ class FeedbackSettings(Settings):
     )
 
     def __post_init__(self) -> None:
-        checked = {
+        checked: dict[str, Any] = {
             "attenuation": check_attenuation(self.attenuation),
             "feedback_stop": check_non_negative_int(self.feedback_stop, "feedback_stop"),
             "feedback_learning_rate": check_positive(self.feedback_learning_rate, "feedback_learning_rate"),

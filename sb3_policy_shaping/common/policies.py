@@ -5,6 +5,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.common.utils import is_vectorized_observation, obs_as_tensor
@@ -14,20 +15,31 @@ from sb3_policy_shaping.common.feedback_settings import FeedbackSettings
 from sb3_policy_shaping.common.shaping import _log_softmax, boltzmann_logits_np, sample_from_logits
 from sb3_policy_shaping.numpy_twin import BufferValues, NumpyTwin, TwinnableNetwork
 
+#: What acting takes: SB3's observations as tensors, or a NumPy batch (``predict``'s path to the NumPy twins)
+ActingObs = PyTorchObs | np.ndarray
+
 if TYPE_CHECKING:  # the type checker sees what the policy mixins are mixed into; at run time they are plain mixins
-    from stable_baselines3.common.policies import BasePolicy as _PolicyMixedInto
+    from stable_baselines3.common.policies import BasePolicy
+    from torch import nn
+
+    class _PolicyMixedInto(BasePolicy):
+        """What the policy mixins are mixed into: a Q-value policy (SB3's ``DQNPolicy``, sb3-contrib's ``QRDQNPolicy``)."""
+
+        activation_fn: type[nn.Module]
+
+        def _build(self, lr_schedule: Schedule) -> None: ...
 else:
     _PolicyMixedInto = object
 
 
-class NatureCnnDefault:
+class NatureCnnDefault(_PolicyMixedInto):
     """Policy mixin: ``NatureCNN`` as the default features extractor (SB3's ``CnnPolicy``), for image observations."""
 
     def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any) -> None:
         super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
 
 
-class CombinedExtractorDefault:
+class CombinedExtractorDefault(_PolicyMixedInto):
     """Policy mixin: ``CombinedExtractor`` as the default features extractor (SB3's ``MultiInputPolicy``), for
     ``Dict`` observations."""
 
@@ -135,21 +147,24 @@ class BoltzmannPolicyMixin(_PolicyMixedInto):
         """Q-values from the outputs of the NumPy twin of ``_q_value_network`` (the identity for a Q-network)."""
         return outputs
 
-    def q_values_numpy(self, obs: PyTorchObs) -> np.ndarray:
+    def q_values_numpy(self, obs: ActingObs) -> np.ndarray:
         """``q_values`` as a float64 NumPy array, computed with NumPy when the Q-network is a CPU MLP."""
         outputs = self._q_twin(obs)
         if outputs is not None:
             return self._q_values_from_twin(outputs.astype(np.float64))
-        return self.q_values(obs).cpu().numpy().astype(np.float64)
+        if isinstance(obs, np.ndarray):
+            obs = obs_as_tensor(obs, self.device)
+        with th.no_grad():
+            return self.q_values(obs).cpu().numpy().astype(np.float64)
 
-    def action_logits(self, obs: PyTorchObs) -> np.ndarray:
+    def action_logits(self, obs: ActingObs) -> np.ndarray:
         """
         Unnormalised log-probabilities of the policy's action distribution, a float64 NumPy array (batch, n_actions).
         (Action selection runs in NumPy: on a CPU, a few small NumPy operations cost less than their torch twins.)
         """
         return boltzmann_logits_np(self.q_values_numpy(obs), self.buffer_values.get("temperature"))
 
-    def action_log_probs(self, obs: PyTorchObs) -> np.ndarray:
+    def action_log_probs(self, obs: ActingObs) -> np.ndarray:
         """Log-probabilities of the policy's action distribution, a float64 NumPy array (batch, n_actions)."""
         return _log_softmax(self.action_logits(obs))
 
@@ -157,7 +172,7 @@ class BoltzmannPolicyMixin(_PolicyMixedInto):
         # A CPU tensor: BasePolicy.predict moves it to NumPy at once
         return th.from_numpy(self._actions(obs, deterministic))
 
-    def _actions(self, obs: PyTorchObs | np.ndarray, deterministic: bool) -> np.ndarray:
+    def _actions(self, obs: ActingObs, deterministic: bool) -> np.ndarray:
         """The actions for a batch of observations: the mode of the policy's distribution, or a draw from it."""
         logits = self.action_logits(obs)
         return logits.argmax(axis=1) if deterministic else sample_from_logits(logits)
@@ -185,7 +200,7 @@ class BoltzmannPolicyMixin(_PolicyMixedInto):
         if self.training:
             self.set_training_mode(False)
         vectorized = is_vectorized_observation(observation, self.observation_space)
-        actions = self._actions(observation.reshape((-1, *self.observation_space.shape)), deterministic)
+        actions = self._actions(observation.reshape((-1, *(self.observation_space.shape or ()))), deterministic)
         return (actions if vectorized else actions.squeeze(axis=0)), None
 
     def _acts_in_numpy(self) -> bool:
@@ -233,6 +248,7 @@ class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
 
     def _make_feedback_ensemble(self, n_heads: int, head_arch: list[int]) -> FeedbackEnsemble:
         features_extractor = self.make_features_extractor()
+        assert isinstance(self.action_space, spaces.Discrete)  # (the algorithm has checked it)
         return FeedbackEnsemble(
             self.observation_space,
             self.action_space,
@@ -257,7 +273,7 @@ class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
         self.register_buffer("feedback_updates", th.tensor(0.0, dtype=th.float32, device=self.device))
         self.feedback_net.set_training_mode(False)
 
-    def feedback_outputs_numpy(self, obs: PyTorchObs) -> np.ndarray:
+    def feedback_outputs_numpy(self, obs: ActingObs) -> np.ndarray:
         """The feedback network's outputs, shape (batch, n_heads, n_actions), float64; with NumPy when it can."""
         outputs = self.feedback_net.numpy_twin(obs)
         if outputs is None:

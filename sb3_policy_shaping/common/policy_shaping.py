@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.common.type_aliases import Schedule
 
 from sb3_policy_shaping.common.bootstrap import UNCERTAINTY_BOOTSTRAP, bootstrap_weights
 from sb3_policy_shaping.common.consistency import ConsistencyEstimator
@@ -18,7 +18,7 @@ from sb3_policy_shaping.common.feedback import FeedbackMixin
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
 from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, ShapingSettings
-from sb3_policy_shaping.common.policies import FeedbackNetPolicyMixin
+from sb3_policy_shaping.common.policies import ActingObs, FeedbackNetPolicyMixin
 from sb3_policy_shaping.common.queries import disagreement
 from sb3_policy_shaping.common.shaping import (
     consistency_loss,
@@ -64,7 +64,7 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
         super()._build(lr_schedule)
         self.register_buffer("beta", th.tensor(0.5, device=self.device))
 
-    def feedback_log_probs(self, obs: PyTorchObs) -> np.ndarray | None:
+    def feedback_log_probs(self, obs: ActingObs) -> np.ndarray | None:
         """
         Log of pi_F, the ensemble's mean probability that each action is optimal (float64 NumPy array, batch x
         n_actions); ``None`` before any feedback.
@@ -76,7 +76,7 @@ class PolicyShapingPolicyMixin(FeedbackNetPolicyMixin):
         object.__setattr__(self, "last_feedback_outputs", outputs)
         return feedback_log_probs(outputs)
 
-    def action_logits(self, obs: PyTorchObs) -> np.ndarray:
+    def action_logits(self, obs: ActingObs) -> np.ndarray:
         return shaped_logits_np(
             self.q_values_numpy(obs),
             self.feedback_log_probs(obs),
@@ -170,7 +170,7 @@ class PolicyShapingMixin(FeedbackMixin):
     @property
     def beta(self) -> float:
         """The clamping half-width beta at the current time step."""
-        return shaping_beta(self.num_timesteps, self.attenuation)
+        return float(shaping_beta(self.num_timesteps, self.attenuation))
 
     def _update_schedules(self) -> None:
         super()._update_schedules()

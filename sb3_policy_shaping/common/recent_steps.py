@@ -55,7 +55,7 @@ class RecentSteps:
         )
         if isinstance(self.observations, dict):
             for key, value in self.observations.items():
-                value[slots] = np.asarray(observations[key]).reshape((len(actions), *value.shape[1:]))  # type: ignore[index]
+                value[slots] = np.asarray(observations[key]).reshape((len(actions), *value.shape[1:]))
         else:
             self.observations[slots] = np.asarray(observations).reshape((len(actions), *self.observations.shape[1:]))
         self.actions[slots] = actions

@@ -62,6 +62,9 @@ class ObservationNormalizer(nn.Module):
     :param epsilon: added to the variance (as VecNormalize's)
     """
 
+    mean: th.Tensor
+    std: th.Tensor
+
     def __init__(self, n_features: int, clip: float = 10.0, epsilon: float = 1e-8) -> None:
         super().__init__()
         self.clip, self.epsilon = clip, epsilon

@@ -4,7 +4,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_policy_shaping.boltzmann_dqn.policies import BoltzmannDQNPolicy
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
-from sb3_policy_shaping.common.policies import CombinedExtractorDefault, FeedbackNetPolicyMixin, NatureCnnDefault
+from sb3_policy_shaping.common.policies import ActingObs, CombinedExtractorDefault, FeedbackNetPolicyMixin, NatureCnnDefault
 from sb3_policy_shaping.common.shaping import boltzmann_logits_np
 
 
@@ -31,7 +31,7 @@ class TamerDQNPolicy(FeedbackNetPolicyMixin, BoltzmannDQNPolicy):
         """H(s, .), the learned human reward of every action, shape (batch, n_actions)."""
         return self.feedback_net(obs)[:, 0, :]
 
-    def action_logits(self, obs: PyTorchObs) -> np.ndarray:
+    def action_logits(self, obs: ActingObs) -> np.ndarray:
         q_values = self.q_values_numpy(obs)
         if not self.has_feedback:
             return boltzmann_logits_np(q_values, self.buffer_values.get("temperature"))

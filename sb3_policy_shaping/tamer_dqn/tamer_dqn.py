@@ -186,7 +186,7 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
     @property
     def alpha_h(self) -> float:
         """The weight of the human reward at the current time step, ``attenuation ** t``."""
-        return attenuation_weight(self.num_timesteps, self.attenuation)
+        return float(attenuation_weight(self.num_timesteps, self.attenuation))
 
     def _update_schedules(self) -> None:
         super()._update_schedules()
