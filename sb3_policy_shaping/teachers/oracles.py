@@ -115,8 +115,17 @@ class NoisyTeacher:
 
     def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
         labels = np.asarray(self.teacher.label(observations, actions), dtype=np.float32).reshape(-1)
-        flip = self.rng.random(len(labels)) >= self.correctness
-        return np.where(flip, 1.0 - labels, labels).astype(np.float32)
+        return np.where(self.flips(len(labels)), 1.0 - labels, labels).astype(np.float32)
+
+    def flips(self, n: int) -> np.ndarray:
+        """
+        Whether each of its next ``n`` labels is flipped, drawn from its generator as ``label`` draws them (one draw a
+        label): the flips of ``n`` labels taken at once are those of ``n`` labels given one by one.
+
+        :param n: the number of labels
+        :return: a boolean array of shape (n,), True where the label is flipped
+        """
+        return self.rng.random(n) >= self.correctness
 
     def __repr__(self) -> str:
         return f"NoisyTeacher({self.teacher!r}, correctness={self.correctness}, seed={self.seed})"

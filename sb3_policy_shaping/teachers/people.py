@@ -111,6 +111,18 @@ class PeriodicTeacher(TeacherWrapper):
             return _labels_of(self.teacher, observations, actions)
         return np.full(len(np.asarray(actions).reshape(-1)), np.nan, dtype=np.float32)
 
+    def labelled_steps(self, n: int) -> np.ndarray:
+        """
+        The steps it labels among the next ``n`` it is asked about (0: the next one), as ``label`` picks them; it
+        abstains on the others. Nothing is asked and nothing changes (a caller that asks the wrapped teacher about
+        these steps itself, as the batched engine does, leaves this teacher's count of steps where it was).
+
+        :param n: the number of steps
+        :return: their indices in [0, n), increasing
+        """
+        first = -self.steps % self.period
+        return np.arange(first, n, self.period)
+
     def __repr__(self) -> str:
         return f"PeriodicTeacher({self.teacher!r}, period={self.period})"
 
