@@ -68,10 +68,12 @@ def test_a_label_every_period_steps_as_learn_asks_for_it(reacher_oracle):
     np.testing.assert_array_equal(models[0].feedback_buffer.timesteps[:30], reference.feedback_buffer.timesteps[:30])
     np.testing.assert_array_equal(models[0].feedback_buffer.timesteps[:30], np.arange(0, 300, 10))
     assert models[0].query_schedule.queries == reference.query_schedule.queries == 300
-    with pytest.raises(ValueError, match="either every teacher is a PeriodicTeacher of one period or none is"):
+    with pytest.raises(ValueError, match="teachers: the batched engine implements a batch whose teachers label the same"):
         train_in_lockstep([build(PolicyShapingDQN, 0), build(PolicyShapingDQN, 1)], 10, [teachers[0], reacher_oracle])
-    with pytest.raises(ValueError, match=r"a teacher abstained \(NaN\)"):
+    with pytest.raises(ValueError, match="teachers: the batched engine implements one teacher per model, labelling"):
         train_in_lockstep([build(PolicyShapingDQN, 0)], 50, [SparseTeacher(reacher_oracle, 0.2, seed=0)])
+    with pytest.raises(ValueError, match=r"a teacher abstained \(NaN\)"):
+        train_in_lockstep([build(PolicyShapingDQN, 0)], 50, [lambda observations, actions: np.full(len(actions), np.nan)])
 
 
 def test_runs_are_reproducible_and_seeds_differ(reacher_oracle):
@@ -119,19 +121,19 @@ def test_the_action_distributions_are_the_papers_equations():
 
 def test_what_the_engine_cannot_train_is_refused_before_training(reacher_oracle):
     teacher = [NoisyTeacher(reacher_oracle, 1.0)]
-    with pytest.raises(ValueError, match="one algorithm per batch"):
+    with pytest.raises(ValueError, match="algorithm: the batched engine implements one algorithm per batch"):
         train_in_lockstep([build(PolicyShapingDQN, 0), build(TamerDQN, 1)], 10, teacher * 2)
-    with pytest.raises(ValueError, match="DiscreteSparseReacher-v0 only"):
+    with pytest.raises(ValueError, match="env: the batched engine implements 'DiscreteSparseReacher-v0' as registered"):
         train_in_lockstep([BoltzmannDQN("MlpPolicy", "CartPole-v1")], 10)
-    with pytest.raises(ValueError, match="asks the teacher about every step"):
+    with pytest.raises(ValueError, match="feedback_query: the batched engine implements 'every_step'"):
         train_in_lockstep([build(PolicyShapingDQN, 0, feedback_query="random", feedback_budget=10)], 10, teacher)
-    with pytest.raises(ValueError, match="consistency='auto'"):
+    with pytest.raises(ValueError, match="consistency: the batched engine implements a number in"):
         train_in_lockstep([build(PolicyShapingDQN, 0, consistency="auto")], 10, teacher)
-    with pytest.raises(ValueError, match="learning_starts must be the same for every run"):
-        train_in_lockstep([build(BoltzmannDQN, 0), BoltzmannDQN("MlpPolicy", ENV, learning_starts=5)], 10)
+    with pytest.raises(ValueError, match="learning_starts: the batched engine implements one value for every run"):
+        train_in_lockstep([build(BoltzmannDQN, 0), BoltzmannDQN("MlpPolicy", ENV, **{**SCHEDULE, "learning_starts": 5})], 10)
     with pytest.raises(ValueError, match=r"teachers: give one teacher per model \(2\)"):
         train_in_lockstep([build(PolicyShapingDQN, 0), build(PolicyShapingDQN, 1)], 10, teacher)
-    with pytest.raises(ValueError, match="trains BoltzmannDQN, PolicyShapingDQN and TamerDQN"):
+    with pytest.raises(ValueError, match="algorithm: the batched engine implements BoltzmannDQN, PolicyShapingDQN"):
         from sb3_policy_shaping import PolicyShapingQRDQN
 
         train_in_lockstep([PolicyShapingQRDQN("MlpPolicy", ENV)], 10, teacher)
@@ -167,16 +169,15 @@ def test_the_device_is_checked_before_training():
 def test_subnormals_are_flushed_while_a_batch_trains_and_the_setting_is_put_back(before):
     seen = []
 
-    class ProbeTeacher:
+    def probe_teacher(observations, actions):
         # (asked about every step of the feedback period, from inside the batch's training)
-        def label(self, observations, actions):
-            seen.append(flushing_subnormals())
-            return np.ones(len(actions), dtype=np.float32)
+        seen.append(flushing_subnormals())
+        return np.ones(len(actions), dtype=np.float32)
 
     th.set_flush_denormal(before)
     try:
         assert flushing_subnormals() is before
-        train_in_lockstep([build(PolicyShapingDQN, 0)], 320, [ProbeTeacher()])
+        train_in_lockstep([build(PolicyShapingDQN, 0)], 320, [probe_teacher])
         assert len(seen) == 300 and all(seen) and flushing_subnormals() is before
     finally:
         th.set_flush_denormal(False)

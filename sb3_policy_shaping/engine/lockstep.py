@@ -5,7 +5,9 @@ gives each its initial weights) and trains them together on ``BatchedSparseReach
 runs, with the schedule of the SB3 classes (Boltzmann temperature, beta or alpha_h, Double-DQN updates every
 ``train_freq`` steps after ``learning_starts``, hard target updates, the feedback network trained every
 ``feedback_train_freq`` steps while feedback comes, then every ``feedback_train_freq_after_stop``). The trained
-weights and the feedback are written back into the models.
+weights and the feedback are written back into the models. What it implements of the models' settings, algorithms,
+environment and teachers is in one table, ``engine.support.ENGINE_SUPPORT``; anything else is refused before
+anything trains.
 
 What differs from running each model's ``learn``: the random streams (each run has its own generators, seeded from
 its seed, so a run is reproducible but not the same draw as its SB3 twin) and the floating-point rounding of
@@ -32,27 +34,10 @@ from sb3_policy_shaping.common.shaping import (
 )
 from sb3_policy_shaping.engine.stacked import StackedAdam, StackedEnsemble, StackedMLP, clip_grad_norm_per_run
 from sb3_policy_shaping.engine.steps import double_dqn_losses, feedback_losses, human_reward_losses
+from sb3_policy_shaping.engine.support import check_batchable, labelled_steps, labelling_teacher
 from sb3_policy_shaping.envs.batched_reacher import BatchedSparseReacher
 from sb3_policy_shaping.subnormals import subnormals_flushed
-
-#: The settings every run of a batch must share (the schedule of the lockstep), by attribute of the models
-SHARED_SETTINGS = (
-    "learning_starts",
-    "batch_size",
-    "gradient_steps",
-    "target_update_interval",
-    "tau",
-    "n_steps",
-    "double_q",
-    "feedback_stop",
-    "feedback_batch_size",
-    "feedback_gradient_steps",
-    "feedback_gradient_steps_after_stop",
-    "feedback_train_freq",
-    "feedback_train_freq_after_stop",
-    "feedback_query",
-    "feedback_budget",
-)
+from sb3_policy_shaping.teachers import NoisyTeacher, QValueOracle
 
 
 @dataclasses.dataclass
@@ -61,51 +46,6 @@ class LockstepResult:
 
     cumulative_rewards: np.ndarray
     wall_time: float
-
-
-def _kind(model: Any) -> str:
-    from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
-    from sb3_policy_shaping.ps_dqn import PolicyShapingDQN
-    from sb3_policy_shaping.tamer_dqn import TamerDQN
-
-    for kind, cls in (("dps", PolicyShapingDQN), ("tamer", TamerDQN)):
-        if type(model) is cls:
-            return kind
-    if type(model) is BoltzmannDQN:
-        return "dqn"
-    raise ValueError(
-        f"models: the lockstep engine trains BoltzmannDQN, PolicyShapingDQN and TamerDQN, got {type(model).__name__}"
-    )
-
-
-def check_lockstep_models(models: Sequence[Any]) -> str:
-    """
-    The algorithm of ``models`` ("dqn", "dps", "tamer") if the lockstep engine can train them together, else a
-    ``ValueError`` that says why (then train them with their own ``learn``: ``--engine sb3``).
-    """
-    if not models:
-        raise ValueError("models: give at least one model")
-    kinds = {_kind(model) for model in models}
-    if len(kinds) > 1:
-        raise ValueError(f"models: one algorithm per batch, got {sorted(kinds)}")
-    kind = kinds.pop()
-    for model in models:
-        if model.env.num_envs != 1 or model.get_vec_normalize_env() is not None:
-            raise ValueError("models: the lockstep engine runs one DiscreteSparseReacher-v0 per model, without VecNormalize")
-        spec = model.env.envs[0].unwrapped.spec if hasattr(model.env, "envs") else None
-        if spec is None or spec.id != "DiscreteSparseReacher-v0":
-            raise ValueError("models: the lockstep engine trains on DiscreteSparseReacher-v0 only")
-        if model.train_freq.frequency < 1 or model.train_freq.unit.value != "step":
-            raise ValueError("models: train_freq must be counted in steps")
-        if kind != "dqn" and model.feedback_query != "every_step":
-            raise ValueError("models: the lockstep engine asks the teacher about every step (feedback_query='every_step')")
-        if kind == "dps" and model.consistency == "auto":
-            raise ValueError("models: consistency='auto' is not in the lockstep engine yet")
-    for name in (*SHARED_SETTINGS, "train_freq"):
-        values = {repr(getattr(model, name, None)) for model in models}
-        if len(values) > 1:
-            raise ValueError(f"models: {name} must be the same for every run of a batch, got {sorted(values)}")
-    return kind
 
 
 class _BlockUniforms:
@@ -215,34 +155,15 @@ def action_logits(
     return boltzmann_logits_np(q_values, temperature)
 
 
-def _label_period(teachers: Sequence[Any]) -> tuple[int, list[Any]]:
+def _shared_oracle(teachers: Sequence[Any]) -> QValueOracle | None:
     """
-    The steps from one label to the next and the teachers that label them: ``PeriodicTeacher``s (all of one
-    period) label one step in their period, the steps ``t`` with ``t % period == 0``, as the SB3 path asks them.
+    The oracle whose labels every teacher flips, when they are all ``NoisyTeacher``s of one DQN's ``QValueOracle``
+    (its labels of a whole batch then come from one product), else ``None``.
     """
-    from sb3_policy_shaping.teachers import PeriodicTeacher
-
-    periodic = [type(teacher) is PeriodicTeacher for teacher in teachers]
-    if not any(periodic):
-        return 1, list(teachers)
-    periods = {teacher.period for teacher in teachers if type(teacher) is PeriodicTeacher}
-    if not all(periodic) or len(periods) > 1:
-        raise ValueError("teachers: in one batch, either every teacher is a PeriodicTeacher of one period or none is")
-    return periods.pop(), [teacher.teacher for teacher in teachers]
-
-
-def _noisy_flips(teachers: Sequence[Any]) -> tuple[Any, np.ndarray] | None:
-    """The oracle all the teachers flip and their correctness, when they are all ``NoisyTeacher``s of one oracle."""
-    from sb3_policy_shaping.teachers import NoisyTeacher, QValueOracle
-
-    if (
-        all(type(teacher) is NoisyTeacher for teacher in teachers)
-        and len({id(t.teacher) for t in teachers}) == 1
-        and isinstance(teachers[0].teacher, QValueOracle)
-        and hasattr(teachers[0].teacher.model.policy, "q_net")
-    ):
-        return teachers[0].teacher, np.array([teacher.correctness for teacher in teachers])
-    return None
+    oracle = teachers[0].teacher if type(teachers[0]) is NoisyTeacher else None
+    if not isinstance(oracle, QValueOracle) or not hasattr(oracle.model.policy, "q_net"):
+        return None
+    return oracle if all(type(teacher) is NoisyTeacher and teacher.teacher is oracle for teacher in teachers) else None
 
 
 def check_engine_device(device: str | th.device) -> th.device:
@@ -277,29 +198,32 @@ def train_in_lockstep(
         and feedback buffers written back)
     :param steps: training steps of every run
     :param teachers: one teacher per model (the feedback algorithms), labelling every step until ``feedback_stop``
-        (or one step in ``period`` where every teacher is a ``PeriodicTeacher`` of that period); a teacher must not
-        abstain on a step it is asked about
+        (or the steps of a ``PeriodicTeacher``, the same for every teacher, which it leaves at the count of steps it
+        had); a teacher must not abstain on a step it is asked about. ``ENGINE_SUPPORT["teachers"]`` says which
     :param seeds: one seed per run, of its environment and its random choices (default: each model's ``seed``)
     :param device: where the stacked networks and their training run ("cpu", the default, or "cuda"); the
         environments, buffers and teachers stay on the CPU
     :return: each run's cumulative reward at every step and the wall time of the whole batch
     """
+    kind = check_batchable(models, teachers, steps)
     device = check_engine_device(device)
     # Subnormal floats (the tails of small weights and gradients) slow the batch's products down by half on a CPU:
     # flushed to zero while the batch trains (the calling thread's setting, as it was before afterwards; torch's
     # other threads, if it uses several, keep theirs)
     with subnormals_flushed():
-        return _train_in_lockstep(models, steps, teachers, seeds, device)
+        return _train_in_lockstep(kind, models, steps, teachers, seeds, device)
 
 
 def _train_in_lockstep(
-    models: Sequence[Any], steps: int, teachers: Sequence[Any] | None, seeds: Sequence[int] | None, device: th.device
+    kind: str,
+    models: Sequence[Any],
+    steps: int,
+    teachers: Sequence[Any] | None,
+    seeds: Sequence[int] | None,
+    device: th.device,
 ) -> LockstepResult:
-    kind = check_lockstep_models(models)
     n_runs = len(models)
     seeds = [int(model.seed or 0) for model in models] if seeds is None else [int(seed) for seed in seeds]
-    if kind != "dqn" and (teachers is None or len(teachers) != n_runs):
-        raise ValueError(f"teachers: give one teacher per model ({n_runs})")
     first = models[0]
 
     def streams(stream: int, shape: tuple[int, ...] = ()) -> _BlockUniforms:
@@ -315,9 +239,10 @@ def _train_in_lockstep(
     def vector(name: str) -> th.Tensor:
         return th.tensor([float(getattr(model, name)) for model in models], dtype=th.float32, device=device)
 
+    q_sizes = [observation_size, *first.policy.net_arch, n_actions]
     q_net, q_net_target = (
-        StackedMLP(n_runs, [observation_size, 64, 64, n_actions]).to(device),
-        StackedMLP(n_runs, [observation_size, 64, 64, n_actions]).to(device),
+        StackedMLP(n_runs, q_sizes).to(device),
+        StackedMLP(n_runs, q_sizes).to(device),
     )
     for run, model in enumerate(models):
         q_net.load_run(run, model.q_net.q_net)
@@ -353,10 +278,14 @@ def _train_in_lockstep(
             th.tensor([m.policy.feedback_learning_rate for m in models], dtype=th.float32, device=device),
             th.tensor([2.0 * m.policy.feedback_l2 for m in models], dtype=th.float32, device=device),
         )
-        label_period, labelling_teachers = _label_period(teachers)
-        flips = _noisy_flips(labelling_teachers)
-        # (each teacher's flips from its own generator, drawn 1,024 steps at a time: on the labelled steps only)
-        flip_uniforms = _BlockUniforms([teacher.rng for teacher in labelling_teachers]) if flips is not None else None
+        asked = min(steps, first.feedback_stop)
+        label_steps = labelled_steps(teachers[0], asked)  # (every teacher's: checked)
+        is_labelled = np.zeros(asked, dtype=bool)
+        is_labelled[label_steps] = True
+        labelling_teachers = [labelling_teacher(teacher) for teacher in teachers]
+        oracle = _shared_oracle(labelling_teachers)
+        # (each teacher's flips of all its labels at once, from its own generator)
+        flips = None if oracle is None else np.stack([teacher.flips(len(label_steps)) for teacher in labelling_teachers])
         label_uniforms = streams(2, (first.feedback_batch_size,))
         # (one float32 row per label, its observation, action and label side by side: a minibatch is one gather)
         labelled_rows = np.zeros((n_runs, first.feedback_stop, observation_size + 2), dtype=np.float32)
@@ -429,16 +358,14 @@ def _train_in_lockstep(
         cumulative[:, t] = total
         # The teacher labels the step (then the feedback network trains, as the callbacks do after the step)
         if ensemble is not None:
-            if t < first.feedback_stop and t % label_period == 0:
+            if t < asked and is_labelled[t]:
                 if flips is not None:
-                    oracle, correctness = flips
                     # (the oracle's Q-values with torch: NumPy's BLAS spreads a product of a few rows over threads,
                     # which costs more than it gains on a busy machine)
                     with th.no_grad():
                         oracle_q = oracle.model.q_net(th.from_numpy(observations)).double().numpy()
                     right = oracle.label_given(oracle_q, actions)
-                    flip = flip_uniforms.next() >= correctness
-                    step_labels = np.where(flip, 1.0 - right, right)
+                    step_labels = np.where(flips[:, n_labels], 1.0 - right, right)
                 else:
                     step_labels = np.array(
                         [
@@ -501,10 +428,8 @@ def _train_in_lockstep(
                 model.policy.feedback_net.observation_normalizer.mean.copy_(ensemble.mean[run, 0])
                 model.policy.feedback_net.observation_normalizer.std.copy_(ensemble.std[run, 0])
             model.policy.feedback_updates.fill_(float(feedback_updates))
-            # (asked about every step of the feedback period, as learn() asks a teacher, periodic or not; labelled
-            # on its steps t % label_period == 0)
-            model.query_schedule.queries = min(steps, first.feedback_stop)
-            label_steps = np.arange(0, model.query_schedule.queries, label_period)
+            # (asked about every step of the feedback period, as learn() asks a teacher, periodic or not)
+            model.query_schedule.queries = asked
             model.feedback_buffer.add(
                 labelled_obs[run, :n_labels],
                 labelled_actions[run, :n_labels].astype(np.int64),

@@ -1,8 +1,8 @@
 """
 Running many runs: in local processes (the default) or as Ray tasks, recording each as it ends. With the batched
-engine, the runs it can train (DPS, DQN-TAMER and the Boltzmann DQN on DiscreteSparseReacher-v0, every step labelled)
-go in batches of up to ``batch_size`` runs trained in lockstep (``sb3_policy_shaping.engine``), each batch recorded
-as it ends; the others run one by one through the SB3 classes.
+engine, the runs it implements (DPS, DQN-TAMER and the Boltzmann DQN on DiscreteSparseReacher-v0, every step labelled:
+its table, ``sb3_policy_shaping.engine.ENGINE_SUPPORT``) go in batches of up to ``batch_size`` runs trained in
+lockstep, each batch recorded as it ends; the others run one by one through the SB3 classes.
 """
 
 import functools
@@ -18,6 +18,7 @@ from sb3_policy_shaping.checks import check_choice, check_positive_int
 from sb3_policy_shaping.experiments.runs import (
     RunSpec,
     algorithm_registry,
+    build_teacher,
     feedback_summary,
     load_oracle,
     make_model,
@@ -50,45 +51,61 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
 
 
 ENGINES = ("batched", "sb3")
-#: The algorithms of the batched engine
-BATCHED_ALGORITHMS = ("dqn", "dps", "tamer")
-#: Hyper-parameters that may differ between the runs of one batch (each run has its own value)
-PER_RUN_HYPERPARAMETERS = frozenset(
-    {
-        "learning_rate",
-        "gamma",
-        "max_grad_norm",
-        "attenuation",
-        "consistency",
-        "feedback_learning_rate",
-        "feedback_l2",
-        "temperature_initial",
-        "temperature_final",
-        "temperature_decay",
+
+
+def _no_label(observations: Any, actions: Any) -> Any:
+    raise AssertionError("a stand-in oracle is never asked")
+
+
+def batch_refusal(spec: RunSpec) -> str | None:
+    """
+    Why the batched engine does not implement the run, in the words of its table (``engine.ENGINE_SUPPORT``) on the
+    arguments ``make_model`` builds the run's model with; ``None`` where it implements it.
+    """
+    from sb3_policy_shaping.engine import check_batchable_arguments
+    from sb3_policy_shaping.teachers import CallableTeacher
+
+    registry = algorithm_registry()
+    if spec.algorithm not in registry:
+        return f"algorithm: no such algorithm, got {spec.algorithm!r}"
+    _, algorithm, uses_feedback = registry[spec.algorithm]
+    arguments = {
+        "policy": "MlpPolicy",
+        "env": spec.env_id,
+        "seed": spec.seed,
+        "tensorboard_log": spec.tensorboard_log,
+        **dict(spec.hyperparameters),
     }
-)
+    if uses_feedback:
+        if "credit_delay" in dict(spec.teacher):
+            return "teacher: credit_delay asks for a callback of learn(), which the batched engine implements none of"
+        try:
+            # (any oracle is a QValueOracle, which the table takes as it takes a plain function: a stand-in saves
+            # loading it)
+            arguments["teacher"] = build_teacher(spec, CallableTeacher(_no_label))
+        except (AttributeError, TypeError, ValueError) as error:
+            return f"teacher: {error}"
+        arguments["feedback_stop"] = spec.feedback_stop
+    try:
+        check_batchable_arguments(algorithm, arguments)
+    except ValueError as error:
+        return str(error)
+    return None
 
 
 def batchable(spec: RunSpec) -> bool:
-    """Whether the batched engine can train the run (else it goes through the SB3 classes)."""
-    hyperparameters = dict(spec.hyperparameters)
-    return (
-        spec.algorithm in BATCHED_ALGORITHMS
-        and spec.env_id == "DiscreteSparseReacher-v0"
-        and set(dict(spec.teacher)) <= {"label_every", "oracle"}
-        and spec.tensorboard_log is None
-        and hyperparameters.get("feedback_query", "every_step") == "every_step"
-        and "feedback_budget" not in hyperparameters
-        and hyperparameters.get("consistency") != "auto"
-    )
+    """Whether the batched engine implements the run (see ``batch_refusal``), else it goes through the SB3 classes."""
+    return batch_refusal(spec) is None
 
 
 def make_batches(specs: Sequence[RunSpec], batch_size: int) -> list[list[RunSpec]]:
-    """The runs in batches of at most ``batch_size`` runs that share everything but their seed, P and the
-    ``PER_RUN_HYPERPARAMETERS``."""
+    """The runs in batches of at most ``batch_size`` runs that share everything but their seed, P and the settings
+    the batched engine reads run by run (``engine.support.PER_RUN_SETTINGS``)."""
+    from sb3_policy_shaping.engine.support import PER_RUN_SETTINGS
+
     groups: dict[tuple, list[RunSpec]] = {}
     for spec in specs:
-        shared = tuple(sorted((k, repr(v)) for k, v in spec.hyperparameters if k not in PER_RUN_HYPERPARAMETERS))
+        shared = tuple(sorted((k, repr(v)) for k, v in spec.hyperparameters if k not in PER_RUN_SETTINGS))
         groups.setdefault((spec.algorithm, spec.steps, spec.feedback_stop, shared, repr(spec.teacher)), []).append(spec)
     return [group[i : i + batch_size] for group in groups.values() for i in range(0, len(group), batch_size)]
 
