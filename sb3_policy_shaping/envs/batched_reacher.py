@@ -162,7 +162,7 @@ class BatchedSparseReacher:
         if dones.any():
             done_indices = np.flatnonzero(dones)
             for index in done_indices:
-                self._reset_copy(index)
+                self._reset_copy(int(index))
             self.episode_steps[done_indices] = 0
             observations[done_indices] = self._observe(done_indices)[0]
         return observations, rewards, terminated, truncated, info
@@ -170,6 +170,7 @@ class BatchedSparseReacher:
     def _reset_copy(self, index: int) -> None:
         """``MujocoEnv.reset`` after seeding: ``mj_resetData``, then ``ReacherEnv.reset_model`` with the copy's generator."""
         model, data, generator = self.model, self._datas[index], self._generators[index]
+        assert generator is not None, "reset() seeds every copy first"
         mujoco.mj_resetData(model, data)
         qpos = generator.uniform(low=-0.1, high=0.1, size=model.nq) + self._init_qpos
         while True:

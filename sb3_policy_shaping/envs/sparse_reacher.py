@@ -55,7 +55,9 @@ class DiscreteSparseReacherEnv(ReacherEnv):
     def _fingertip_distance(self) -> float:
         return float(np.linalg.norm(self.get_body_com("fingertip")[:2] - self.get_body_com("target")[:2]))
 
-    def step(self, action: int | np.integer | np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(  # type: ignore[override]  # (Gymnasium's MujocoEnv annotates float64 arrays; the reward here is a float)
+        self, action: int | np.integer | np.ndarray
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         action = int(action)
         if not 0 <= action < len(self._controls):
             raise ValueError(f"action must be in [0, {len(self._controls) - 1}], got {action}")

@@ -85,7 +85,7 @@ class Protocol:
         """Every run of one experiment, the baseline's included."""
         n_runs = self.best_runs if experiment == "best" else 1
         n_settings = self.best_settings if experiment == "best" else self.average_settings
-        common = dict(steps=self.steps, feedback_stop=self.feedback_stop)
+        common: dict[str, Any] = dict(steps=self.steps, feedback_stop=self.feedback_stop)
         dqn = (("learning_rate", self.dqn_learning_rate), ("target_update_interval", self.target_update_interval))
         specs = []
         for algorithm in self.algorithms:

@@ -71,7 +71,9 @@ def table_1(groups: Groups, experiment: str, algorithms: list[str], correctness:
             row[names.get(a, a)] = float(aucs[a].mean()) if len(aucs[a]) else float("nan")
             row[f"n {names.get(a, a)}"] = len(aucs[a])
         testable = {a: v for a, v in aucs.items() if len(v) >= 2}
-        statistics = anova_and_tukey(testable) if len(testable) >= 2 else {"anova_p": float("nan"), "tukey": {}}
+        statistics: dict[str, Any] = (
+            anova_and_tukey(testable) if len(testable) >= 2 else {"anova_p": float("nan"), "tukey": {}}
+        )
         for first, second in [(a, groups.baseline) for a in algorithms] + list(zip(algorithms, algorithms[1:])):
             pair = statistics["tukey"].get((first, second), statistics["tukey"].get((second, first), float("nan")))
             row[f"{TUKEY} {names.get(first, first)} vs {names.get(second, second)}"] = pair

@@ -201,7 +201,13 @@ class FeedbackLog:
                     )
             if not 0 <= record["action"] < action_space.n:
                 raise ValueError(f"action_space: the log has action {record['action']}, outside {action_space}")
-            buffer.add(obs, [record["action"]], [record["label"]], [record["timestep"]], trainer=record["trainer"])
+            buffer.add(
+                obs,
+                np.asarray([record["action"]]),
+                np.asarray([record["label"]]),
+                np.asarray([record["timestep"]]),
+                trainer=record["trainer"],
+            )
         return buffer
 
     def summary(self) -> dict[str, Any]:

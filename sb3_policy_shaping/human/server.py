@@ -347,7 +347,7 @@ class FeedbackServer:
             return
         if loop is not None and stop is not None and not loop.is_closed():
             with contextlib.suppress(RuntimeError):  # the loop closed in the meantime
-                loop.call_soon_threadsafe(lambda: stop.done() or stop.set_result(None))
+                loop.call_soon_threadsafe(_resolve, stop)
         thread.join(timeout)
         if thread.is_alive():
             raise RuntimeError(f"the feedback server thread did not stop within {timeout} s")
@@ -542,6 +542,7 @@ class FeedbackServer:
         return response
 
     async def _handle(self, websocket: ServerConnection) -> None:
+        assert websocket.request is not None  # (set once the opening handshake, which precedes the handler, is done)
         query = urllib.parse.parse_qs(urllib.parse.urlsplit(websocket.request.path).query)
         trainer = check_trainer_name(query.get("trainer", [self.trainer])[0])
         connection = _Connection(next(self._ids), websocket, trainer, self.max_presses_per_second)
@@ -629,3 +630,9 @@ def action_labels(names: Sequence[str] | None, n_actions: int) -> list[str]:
         if len(listed) == n_actions:
             return listed
     return [f"action {index}" for index in range(n_actions)]
+
+
+def _resolve(future: asyncio.Future) -> None:
+    """Resolve ``future`` with ``None`` unless it is done already."""
+    if not future.done():
+        future.set_result(None)

@@ -79,7 +79,8 @@ def evaluate_greedy(model: BaseAlgorithm, n_episodes: int = 100, first_seed: int
     returns, reached, final_distances = [], [], []
     for episode in range(n_episodes):
         obs, _ = env.reset(seed=first_seed + episode)
-        episode_return, at_goal, done, info = 0.0, False, False, {}
+        episode_return, at_goal, done = 0.0, False, False
+        info: dict[str, Any] = {}
         while not done:
             action, _ = model.predict(obs, deterministic=True)
             obs, reward, terminated, truncated, info = env.step(action)

@@ -29,8 +29,8 @@ def sample_boltzmann_params(trial: Any, n_actions: int, n_envs: int, additional_
     }
 
 
-def _identity(params: dict[str, Any]) -> dict[str, Any]:
-    return dict(params)
+def _identity(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    return dict(sampled_params)
 
 
 def register_algorithms() -> None:
