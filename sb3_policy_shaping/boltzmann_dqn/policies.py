@@ -2,7 +2,8 @@ import torch as th
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.dqn.policies import DQNPolicy
 
-from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, CombinedExtractorDefault, NatureCnnDefault
+from sb3_policy_shaping.common.boltzmann import BoltzmannPolicyMixin
+from sb3_policy_shaping.common.policies import CombinedExtractorDefault, NatureCnnDefault
 from sb3_policy_shaping.numpy_twin import TwinnableNetwork
 
 

@@ -1,4 +1,5 @@
-"""Boltzmann exploration for SB3's value-based off-policy algorithms (eq. 4 of the paper)."""
+"""Boltzmann exploration for SB3's value-based off-policy algorithms (eq. 4 of the paper): the policy side
+(``BoltzmannPolicyMixin``) and the algorithm side (``BoltzmannExplorationMixin``)."""
 
 import io
 import pathlib
@@ -11,12 +12,14 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
+from stable_baselines3.common.utils import is_vectorized_observation, obs_as_tensor
 
 from sb3_policy_shaping.checks import check_positive
 from sb3_policy_shaping.common.files import atomic_write
-from sb3_policy_shaping.common.policies import BoltzmannPolicyMixin, check_policy_partners
-from sb3_policy_shaping.common.shaping import boltzmann_temperature
+from sb3_policy_shaping.common.policies import ActingObs, MixedIntoQValuePolicy, check_policy_partners, set_training_flags
+from sb3_policy_shaping.common.shaping import _log_softmax, boltzmann_logits_np, boltzmann_temperature, sample_from_logits
+from sb3_policy_shaping.numpy_twin import BufferValues, NumpyTwin, TwinnableNetwork
 from sb3_policy_shaping.subnormals import subnormals_flushed
 
 if TYPE_CHECKING:  # the type checker sees what the mixin is mixed into; at run time it is a plain mixin
@@ -70,6 +73,108 @@ def fused_adam_supported(device: th.device) -> bool:
     except (RuntimeError, TypeError, ValueError):
         return False
     return True
+
+
+class BoltzmannPolicyMixin(MixedIntoQValuePolicy):
+    """
+    Makes a Q-value policy (SB3's ``DQNPolicy``, sb3-contrib's ``QRDQNPolicy``) act by Boltzmann exploration:
+    ``predict(deterministic=False)`` samples from ``softmax(Q / T)``, ``deterministic=True`` takes the mode.
+
+    The temperature is a buffer of the policy, so that ``policy.save()`` keeps it; the algorithm sets it at every
+    step from its schedule. Subclasses define ``q_values(obs)``.
+    """
+
+    temperature: th.Tensor
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        self.register_buffer("temperature", th.tensor(1.0, device=self.device))
+        self._q_twin = NumpyTwin(self._q_value_network)
+        #: The 0-d buffers' values (temperature, and those of subclasses), read and set cheaply at every step
+        self.buffer_values = BufferValues(self)
+
+    def set_training_mode(self, mode: bool) -> None:
+        """
+        Put the policy in training or evaluation mode (as SB3's, with a cheaper walk over the modules).
+
+        :param mode: True for training mode
+        """
+        set_training_flags(self, mode)
+
+    def q_values(self, obs: PyTorchObs) -> th.Tensor:
+        """Q-values of every action, shape (batch, n_actions)."""
+        raise NotImplementedError
+
+    def _q_value_network(self) -> TwinnableNetwork | None:
+        """
+        The network of the Q-values, for their NumPy twin: features extractor, observation space, layers after the
+        extractor (``None``: no twin, ``q_values`` is always used).
+        """
+        return None
+
+    def _q_values_from_twin(self, outputs: np.ndarray) -> np.ndarray:
+        """Q-values from the outputs of the NumPy twin of ``_q_value_network`` (the identity for a Q-network)."""
+        return outputs
+
+    def q_values_numpy(self, obs: ActingObs) -> np.ndarray:
+        """``q_values`` as a float64 NumPy array, computed with NumPy when the Q-network is a CPU MLP."""
+        outputs = self._q_twin(obs)
+        if outputs is not None:
+            return self._q_values_from_twin(outputs.astype(np.float64))
+        if isinstance(obs, np.ndarray):
+            obs = obs_as_tensor(obs, self.device)
+        with th.no_grad():
+            return self.q_values(obs).cpu().numpy().astype(np.float64)
+
+    def action_logits(self, obs: ActingObs) -> np.ndarray:
+        """
+        Unnormalised log-probabilities of the policy's action distribution, a float64 NumPy array (batch, n_actions).
+        (Action selection runs in NumPy: on a CPU, a few small NumPy operations cost less than their torch twins.)
+        """
+        return boltzmann_logits_np(self.q_values_numpy(obs), self.buffer_values.get("temperature"))
+
+    def action_log_probs(self, obs: ActingObs) -> np.ndarray:
+        """Log-probabilities of the policy's action distribution, a float64 NumPy array (batch, n_actions)."""
+        return _log_softmax(self.action_logits(obs))
+
+    def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        # A CPU tensor: BasePolicy.predict moves it to NumPy at once
+        return th.from_numpy(self._actions(obs, deterministic))
+
+    def _actions(self, obs: ActingObs, deterministic: bool) -> np.ndarray:
+        """The actions for a batch of observations: the mode of the policy's distribution, or a draw from it."""
+        logits = self.action_logits(obs)
+        return logits.argmax(axis=1) if deterministic else sample_from_logits(logits)
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        The policy's action, as SB3's ``BasePolicy.predict``. A NumPy observation goes straight to the networks'
+        NumPy twins when they have them (flat ``Box`` observations on the CPU), without the round trip through a
+        tensor (which costs more than these small networks); anything else takes SB3's path.
+
+        :param observation: the input observation
+        :param state: unused (no recurrent policies)
+        :param episode_start: unused
+        :param deterministic: whether to take the most probable action
+        :return: the action and the state (``None``)
+        """
+        if not isinstance(observation, np.ndarray) or not self._acts_in_numpy():
+            return super().predict(observation, state, episode_start, deterministic)
+        if self.training:
+            self.set_training_mode(False)
+        vectorized = is_vectorized_observation(observation, self.observation_space)
+        actions = self._actions(observation.reshape((-1, *(self.observation_space.shape or ()))), deterministic)
+        return (actions if vectorized else actions.squeeze(axis=0)), None
+
+    def _acts_in_numpy(self) -> bool:
+        """Whether the Q-network has a NumPy twin now (the feedback networks take NumPy observations either way)."""
+        return self._q_twin.available
 
 
 class BoltzmannExplorationMixin(_MixedInto):

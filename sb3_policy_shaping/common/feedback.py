@@ -1,6 +1,7 @@
 """
-What an algorithm needs to learn from a teacher's labels, shared by DQN-TAMER and Deep Policy Shaping: the
-teacher, the feedback buffer, the protocol's two callbacks and the training loop of the feedback network.
+What an algorithm needs to learn from a teacher's labels, shared by DQN-TAMER and Deep Policy Shaping: on the
+policy side a network trained on the labels (``FeedbackNetPolicyMixin``), on the algorithm side the teacher, the
+feedback buffer, the protocol's two callbacks and the training loop of that network (``FeedbackMixin``).
 """
 
 import io
@@ -13,10 +14,11 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file, save_to_pkl
-from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
+from stable_baselines3.common.utils import obs_as_tensor
 
 from sb3_policy_shaping.checks import check_positive_int
-from sb3_policy_shaping.common.boltzmann import BoltzmannExplorationMixin
+from sb3_policy_shaping.common.boltzmann import BoltzmannExplorationMixin, BoltzmannPolicyMixin
 from sb3_policy_shaping.common.callbacks import (
     FeedbackTrainingCallback,
     LabelingCallback,
@@ -24,13 +26,105 @@ from sb3_policy_shaping.common.callbacks import (
     find_callback,
 )
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
+from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
 from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, Settings, merge_policy_kwargs
 from sb3_policy_shaping.common.files import atomic_write
-from sb3_policy_shaping.common.policies import FeedbackNetPolicyMixin, set_training_flags
+from sb3_policy_shaping.common.policies import ActingObs, make_adam, set_training_flags
 from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.running_moments import RunningMoments
 from sb3_policy_shaping.subnormals import subnormals_flushed
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
+
+
+class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
+    """
+    Gives a Boltzmann policy a network trained on teacher feedback (``feedback_net``) and its optimizer
+    (``feedback_optimizer``, Adam with L2 regularisation ``feedback_l2``). The network's features extractor is
+    of the same class as the policy's (a CNN for images, a combined extractor for ``Dict`` observations), but
+    its own instance. ``feedback_updates`` counts the gradient steps it has had.
+
+    The algorithm fills these parameters in from its ``FeedbackSettings``:
+
+    :param feedback_learning_rate: learning rate of the feedback network
+    :param feedback_l2: L2 regularisation coefficient of its weights (the loss gets ``l2 * ||w||^2``)
+    :param feedback_normalize_observations: whether the feedback network standardises flat observations with the
+        statistics of the labelled ones (see ``FeedbackEnsemble``)
+    :param feedback_net_arch: layer sizes of the feedback network's base (default [64, 64])
+    """
+
+    feedback_net: FeedbackEnsemble
+    feedback_updates: th.Tensor
+
+    def __init__(
+        self,
+        *args: Any,
+        feedback_learning_rate: float = FeedbackSettings.feedback_learning_rate,
+        feedback_l2: float = FeedbackSettings.feedback_l2,
+        feedback_normalize_observations: bool = FeedbackSettings.feedback_normalize_observations,
+        feedback_net_arch: list[int] | None = FeedbackSettings.feedback_net_arch,
+        **kwargs: Any,
+    ) -> None:
+        self.feedback_learning_rate = feedback_learning_rate
+        self.feedback_l2 = feedback_l2
+        self.feedback_normalize_observations = feedback_normalize_observations
+        self.feedback_net_arch = [64, 64] if feedback_net_arch is None else list(feedback_net_arch)
+        super().__init__(*args, **kwargs)
+
+    def make_feedback_net(self) -> FeedbackEnsemble:
+        """The feedback network, on the policy's device."""
+        raise NotImplementedError
+
+    def _make_feedback_ensemble(self, n_heads: int, head_arch: list[int]) -> FeedbackEnsemble:
+        features_extractor = self.make_features_extractor()
+        assert isinstance(self.action_space, spaces.Discrete)  # (the algorithm has checked it)
+        return FeedbackEnsemble(
+            self.observation_space,
+            self.action_space,
+            features_extractor=features_extractor,
+            features_dim=features_extractor.features_dim,
+            n_heads=n_heads,
+            net_arch=self.feedback_net_arch,
+            head_arch=head_arch,
+            activation_fn=self.activation_fn,
+            normalize_images=self.normalize_images,
+            normalize_observations=self.feedback_normalize_observations,
+        ).to(self.device)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        self.feedback_net = self.make_feedback_net()
+        # Adam's (coupled) weight decay adds wd * w to the gradient: the gradient of (wd / 2) ||w||^2
+        self.feedback_optimizer = make_adam(
+            self.feedback_net.parameters(), self.feedback_learning_rate, weight_decay=2.0 * self.feedback_l2
+        )
+        # A float buffer, as every entry of an SB3 policy's state_dict (exact to 2^24 updates; MPS has no float64)
+        self.register_buffer("feedback_updates", th.tensor(0.0, dtype=th.float32, device=self.device))
+        self.feedback_net.set_training_mode(False)
+
+    def feedback_outputs_numpy(self, obs: ActingObs) -> np.ndarray:
+        """The feedback network's outputs, shape (batch, n_heads, n_actions), float64; with NumPy when it can."""
+        outputs = self.feedback_net.numpy_twin(obs)
+        if outputs is None:
+            if isinstance(obs, np.ndarray):  # (from predict's NumPy path)
+                obs = obs_as_tensor(obs, self.device)
+            with th.no_grad():
+                outputs = self.feedback_net(obs).cpu().numpy()
+        return outputs.astype(np.float64)
+
+    @property
+    def has_feedback(self) -> bool:
+        """Whether the feedback network has been trained at all (before that it carries no information)."""
+        return self.buffer_values.get("feedback_updates") > 0
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            feedback_learning_rate=self.feedback_learning_rate,
+            feedback_l2=self.feedback_l2,
+            feedback_normalize_observations=self.feedback_normalize_observations,
+            feedback_net_arch=self.feedback_net_arch,
+        )
+        return data
 
 
 class FeedbackMixin(BoltzmannExplorationMixin):

@@ -14,11 +14,11 @@ from stable_baselines3.common.type_aliases import Schedule
 
 from sb3_policy_shaping.common.bootstrap import UNCERTAINTY_BOOTSTRAP, bootstrap_weights
 from sb3_policy_shaping.common.consistency import ConsistencyEstimator
-from sb3_policy_shaping.common.feedback import FeedbackMixin
+from sb3_policy_shaping.common.feedback import FeedbackMixin, FeedbackNetPolicyMixin
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
 from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, ShapingSettings
-from sb3_policy_shaping.common.policies import ActingObs, FeedbackNetPolicyMixin
+from sb3_policy_shaping.common.policies import ActingObs
 from sb3_policy_shaping.common.queries import disagreement
 from sb3_policy_shaping.common.shaping import (
     consistency_loss,

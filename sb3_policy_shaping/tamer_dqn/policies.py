@@ -3,8 +3,9 @@ import torch as th
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_policy_shaping.boltzmann_dqn.policies import BoltzmannDQNPolicy
+from sb3_policy_shaping.common.feedback import FeedbackNetPolicyMixin
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
-from sb3_policy_shaping.common.policies import ActingObs, CombinedExtractorDefault, FeedbackNetPolicyMixin, NatureCnnDefault
+from sb3_policy_shaping.common.policies import ActingObs, CombinedExtractorDefault, NatureCnnDefault
 from sb3_policy_shaping.common.shaping import boltzmann_logits_np
 
 
