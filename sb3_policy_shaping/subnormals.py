@@ -3,8 +3,8 @@ Subnormal floats flushed to zero while the package's small networks compute.
 
 The weights of a ReLU network's dead units, and their Adam moments, decay towards zero through the subnormal range
 (below 1.2e-38 in float32). On a CPU every product with a subnormal operand takes a slow path: a few hundred of
-them in a 64 x 64 layer make the feedback ensemble's forward pass on 256 labels ten times slower (1.05 ms against
-0.09 ms measured here). ``subnormals_flushed`` flushes them to zero (``torch.set_flush_denormal``: the calling
+them in a 64 x 64 layer make the feedback ensemble's forward pass several times slower (the performance note of the
+docs has the figures). ``subnormals_flushed`` flushes them to zero (``torch.set_flush_denormal``: the calling
 thread's flush-to-zero and denormals-are-zero flags, which NumPy on that thread obeys as well) for the span of a
 computation, and puts the thread's previous setting back afterwards, so that nothing outside it (the user's code,
 the environment) sees a change. The values it changes are below 1.2e-38.

@@ -16,9 +16,8 @@ agree; the pairs between several trainers tell them apart. The posterior depends
 two labels, so the pairs are kept as counts of those (a table of ``trainers x 2 x trainers x 2``): an EM step costs
 the same whatever the number of labels.
 
-Why not judge each label by the feedback ensemble's prediction (the first design): on the Reacher that prediction
-is weak and over-confident, so the labels that disagreed with it were blamed on the teacher and the estimates fell
-to 0.63-0.64 at P = 0.75 (two runs of 10,000 labels, whose labels, paired, give 0.74 and 0.71). The pairs assume
+Labels are not judged by the feedback ensemble's prediction: it is weak and over-confident early on, and would
+blame its own mistakes on the teacher. The pairs assume
 that nearly the same observation has nearly the same optimal actions, and that a trainer's mistakes on two labels
 are independent. Pairs whose actions differ in truth (near the oracle's threshold) make the labels look less
 consistent than they are, so a larger ``radius`` biases the estimates down and a smaller one leaves fewer pairs.
