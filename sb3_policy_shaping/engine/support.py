@@ -74,7 +74,7 @@ def _is_number(value: Any) -> bool:
 
 
 def _is_int(value: Any, low: int) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)) and value >= low
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)) and bool(value >= low)
 
 
 def _train_freq_in_steps(value: Any) -> bool:
@@ -380,7 +380,7 @@ def check_batchable(models: Sequence[Any], teachers: Sequence[Any] | None = None
     if not models:
         raise ValueError("models: give at least one model")
     for model in models:
-        if not ENGINE_SUPPORT["algorithm"].accepts(type(model)):  # type: ignore[misc]
+        if not _accepted("algorithm", type(model)):
             raise _refusal("algorithm", type(model))
     kinds = {ALGORITHMS[type(model)] for model in models}
     if len(kinds) > 1:
@@ -417,7 +417,7 @@ def check_batchable_arguments(algorithm: type, arguments: Mapping[str, Any]) -> 
         feedback algorithms' teacher, checked as ``train_in_lockstep``'s)
     :return: the kind of algorithm
     """
-    if not ENGINE_SUPPORT["algorithm"].accepts(algorithm):  # type: ignore[misc]
+    if not _accepted("algorithm", algorithm):
         raise _refusal("algorithm", algorithm)
     kind = ALGORITHMS[algorithm]
     apart = ("policy_kwargs", "teacher") if kind in FEEDBACK else ("policy_kwargs",)
@@ -483,3 +483,9 @@ def labelled_steps(teacher: Any, asked: int) -> np.ndarray:
     if type(teacher) is PeriodicTeacher:
         return teacher.labelled_steps(asked)
     return np.arange(asked)
+
+
+def _accepted(name: str, value: Any) -> bool:
+    """Whether the engine implements ``value`` of setting ``name`` (every value where the table gives no test)."""
+    accepts = ENGINE_SUPPORT[name].accepts
+    return accepts is None or accepts(value)

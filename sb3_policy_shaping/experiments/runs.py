@@ -8,6 +8,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_policy_shaping import paper
 
@@ -89,7 +90,7 @@ class RunResult:
         return float(self.cumulative_rewards[-1]) if len(self.cumulative_rewards) else 0.0
 
 
-def algorithm_registry() -> dict[str, tuple[str, Callable[..., Any], bool]]:
+def algorithm_registry() -> dict[str, tuple[str, type[BaseAlgorithm], bool]]:
     """``key -> (display name, class, uses feedback)`` for the algorithms runs can use."""
     from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
     from sb3_policy_shaping.boltzmann_qrdqn import BoltzmannQRDQN
@@ -97,7 +98,7 @@ def algorithm_registry() -> dict[str, tuple[str, Callable[..., Any], bool]]:
     from sb3_policy_shaping.ps_qrdqn import PolicyShapingQRDQN
     from sb3_policy_shaping.tamer_dqn import TamerDQN
 
-    registry: dict[str, tuple[str, Callable[..., Any], bool]] = {
+    registry: dict[str, tuple[str, type[BaseAlgorithm], bool]] = {
         "dqn": ("DQN (Boltzmann)", BoltzmannDQN, False),
         "dps": ("DPS", PolicyShapingDQN, True),
         "tamer": ("DQN-TAMER", TamerDQN, True),

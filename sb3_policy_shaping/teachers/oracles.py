@@ -29,7 +29,8 @@ def model_q_values(model: BaseAlgorithm, observations: np.ndarray | dict[str, np
     :param observations: a batch of observations
     :return: Q-values, shape (batch, n_actions)
     """
-    policy = model.policy
+    # (SB3's policies have no common interface for their Q-values: the known ones are looked up by name)
+    policy: Any = model.policy
     obs_tensor, _ = policy.obs_to_tensor(observations)
     with th.no_grad():
         if hasattr(policy, "q_values"):
@@ -61,13 +62,14 @@ class QValueOracle:
         self._q_twin = NumpyTwin(self._q_network) if isinstance(getattr(q_net, "q_net", None), nn.Sequential) else None
 
     def _q_network(self) -> TwinnableNetwork:
-        q_net = self.model.policy.q_net
+        policy: Any = self.model.policy  # (a DQN policy: checked in __init__)
+        q_net = policy.q_net
         return q_net.features_extractor, self.observation_space, list(q_net.q_net)
 
     def q_values(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
         """Q-values of the oracle's model, shape (batch, n_actions)."""
         if self._q_twin is not None and isinstance(observations, np.ndarray):
-            q_values = self._q_twin(observations.reshape(-1, *self.observation_space.shape))
+            q_values = self._q_twin(observations.reshape(-1, *(self.observation_space.shape or ())))
             if q_values is not None:
                 return q_values.astype(np.float64)
         return model_q_values(self.model, observations).cpu().numpy()
