@@ -361,7 +361,12 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument(
         "--device", default="cpu", help="where the batched engine's networks run: cpu (default) or cuda (a GPU torch finds)"
     )
-    sweep.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray instance)")
+    sweep.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address; auto: the cluster `ray start` started on this machine (default: a local Ray "
+        "instance of the sweep's own, even where a cluster runs)",
+    )
     sweep.add_argument("--workers", type=int, default=None, help="local processes (default: one per core)")
     sweep.add_argument("--tensorboard-log", default=None, help="TensorBoard folder for every run (default: none)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -5,6 +5,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -249,8 +250,8 @@ def test_ray_backend_gives_the_same_aucs_as_local(tmp_path):
     ]
     local = ResultStore(tmp_path / "local")
     run_sweep(specs, local, backend="local", workers=2, progress=False)
-    try:
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:  # ("local": not a cluster that `ray start` left on the machine, which takes no num_cpus)
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     except (RuntimeError, ConnectionError, OSError) as error:  # a machine where Ray cannot start at all
         pytest.skip(f"a local Ray instance cannot start here: {error}")
     try:
@@ -262,6 +263,22 @@ def test_ray_backend_gives_the_same_aucs_as_local(tmp_path):
     for spec in specs:
         assert remote.read(spec)["auc"] == local.read(spec)["auc"]
         assert remote.read(spec)["curve"] == local.read(spec)["curve"]
+
+
+@pytest.mark.timeout(120)  # (joining the cluster would wait for it, not fail)
+def test_ray_backend_without_an_address_starts_its_own_instance_beside_a_cluster(tmp_path, monkeypatch, capsys):
+    import ray
+
+    # The address of a cluster that `ray start` left, as Ray finds it (RAY_ADDRESS is looked up first): here one
+    # where nothing answers, so that joining it cannot pass
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{probe.getsockname()[1]}")
+    assert not ray.is_initialized()
+    counts = run_sweep([RunSpec("dqn", seed=0, steps=100, experiment="best")], ResultStore(tmp_path), backend="ray")
+    assert counts["ok"] == 1
+    assert "sweep: Ray tasks on a local Ray instance of its own" in capsys.readouterr().out
+    assert not ray.is_initialized()  # shut down: it was the sweep's
 
 
 def test_execute_run_record(tmp_path):

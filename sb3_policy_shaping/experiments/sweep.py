@@ -222,7 +222,8 @@ def run_sweep(
     :param store: where the records go (and where finished runs are looked up, to resume)
     :param backend: "local" (a process pool, one torch thread per process) or "ray" (Ray tasks)
     :param workers: parallel processes of the local backend (default: the number of cores)
-    :param address: the Ray cluster to connect to (default: start a local Ray instance)
+    :param address: the Ray cluster to connect to (``"auto"``: the one ``ray start`` started on this machine;
+        default: a Ray instance of the sweep's own, even where a cluster runs)
     :param progress: show a progress bar over runs, with an ETA
     :param run_function: what runs one spec through the SB3 classes (tests replace it)
     :param engine: ``"batched"`` (the runs it can train in lockstep batches, see ``batchable``; the others through
@@ -306,7 +307,13 @@ def _run_ray(jobs: list[tuple[Callable[..., list[dict]], Any]], address: str | N
         raise ImportError("the Ray backend needs ray: pip install 'sb3-policy-shaping[ray]'") from error
     started_here = not ray.is_initialized()
     if started_here:
-        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+        # Without an address, a Ray instance of the sweep's own: "local" ignores a cluster that `ray start` left
+        # (RAY_ADDRESS, /tmp/ray/ray_current_cluster), which address=None would join unasked
+        ray.init(address=address or "local", ignore_reinit_error=True, log_to_driver=False)
+        where = "a local Ray instance of its own" if address is None else f"the Ray cluster at {address!r}"
+    else:
+        where = "the Ray instance this process had already initialised"
+    print(f"sweep: Ray tasks on {where}", flush=True)
     remote = ray.remote(num_cpus=1)(_call)
     pending = [remote.remote(function, argument) for function, argument in jobs]
     try:
