@@ -1,10 +1,9 @@
 """A person teaches the agent from a web browser: ``HumanFeedbackCallback``."""
 
+import inspect
 import math
 import os
 import queue
-import sys
-import threading
 import time
 import types
 import warnings
@@ -183,7 +182,6 @@ class HumanFeedbackCallback(LabelingCallback):
         self._announced_finish = False
         self._logged_rejected = 0
         self._learn_frame: types.FrameType | None = None
-        self._training_thread: int | None = None
 
     @property
     def url(self) -> str | None:
@@ -274,28 +272,29 @@ class HumanFeedbackCallback(LabelingCallback):
         print(f"Open {server.url} in a browser to teach the agent", flush=True)
 
     def _find_learn_frame(self) -> None:
-        """Note the frame of the ``learn()`` that runs this callback: when it is gone, the server stops."""
-        frame: types.FrameType | None = sys._getframe()
+        """Note the frame of the ``learn()`` that runs this callback (on this, the training thread's, stack): when
+        it has finished, the server stops."""
+        frame = inspect.currentframe()
         found = None
         while frame is not None:
             if frame.f_code.co_name == "learn" and frame.f_locals.get("self") is self.model:
                 found = frame  # the outermost learn() of the model
             frame = frame.f_back
         self._learn_frame = found
-        self._training_thread = threading.get_ident()
 
     def _training_goes_on(self) -> bool:
         """(In the server thread) whether the ``learn()`` of the training is still running."""
-        learn_frame, thread = self._learn_frame, self._training_thread
-        if learn_frame is None or thread is None:
+        learn_frame = self._learn_frame
+        if learn_frame is None:
             return True
-        frame = sys._current_frames().get(thread)
-        while frame is not None:
-            if frame is learn_frame:
-                return True
-            frame = frame.f_back
+        # SB3 calls no callback when learn() fails; frame.clear() tells, as it refuses a frame that still runs (on
+        # a finished one it drops the locals, which the failure's traceback holds)
+        try:
+            learn_frame.clear()
+        except RuntimeError:
+            return True
         # learn() has gone (it failed): the server stops, and nothing keeps its frame or address
-        self._learn_frame = self._training_thread = None
+        self._learn_frame = None
         self.server = None
         writer = self.log_writer
         if writer is not None:
@@ -308,7 +307,7 @@ class HumanFeedbackCallback(LabelingCallback):
     def _shutdown(self) -> None:
         """Stop the server and close the log; never raises (a problem is a warning: training has ended anyway)."""
         server, self.server = self.server, None
-        self._learn_frame = self._training_thread = None
+        self._learn_frame = None
         if server is not None:
             try:
                 server.broadcast({"type": "end", **self._state()})  # sent before the server closes
