@@ -6,7 +6,8 @@ QR-DQN repeats DQN's parameters); ``tests/test_algorithm_contract.py`` checks th
 """
 
 import dataclasses
-from typing import Any, ClassVar
+from collections.abc import Mapping
+from typing import Any, ClassVar, TypeVar
 
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import (
@@ -23,6 +24,8 @@ from sb3_policy_shaping.checks import (
 )
 from sb3_policy_shaping.common.queries import check_query_settings
 
+SettingsT = TypeVar("SettingsT", bound="Settings")
+
 
 class Settings:
     """A group of keyword arguments of an algorithm: a frozen dataclass whose docstring documents every field."""
@@ -34,6 +37,16 @@ class Settings:
     def names(cls) -> tuple[str, ...]:
         """The names of the settings (the dataclass's fields)."""
         return tuple(field.name for field in dataclasses.fields(cls))  # type: ignore[arg-type]
+
+    @classmethod
+    def from_arguments(cls: type[SettingsT], arguments: Mapping[str, Any]) -> SettingsT:
+        """
+        The settings among an algorithm's constructor arguments, checked (``from_arguments(locals())``: the
+        constructor writes each setting out once, in its signature).
+
+        :param arguments: the constructor's arguments by name; every setting must be among them
+        """
+        return cls(**{name: arguments[name] for name in cls.names()})
 
     def algorithm_values(self) -> dict[str, Any]:
         """The values the algorithm keeps as attributes of the same names."""

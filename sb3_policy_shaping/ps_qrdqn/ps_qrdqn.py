@@ -140,31 +140,12 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannQRDQN):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        arguments = locals()  # (the settings classes take their fields from the signature by name)
         policy_kwargs = self._init_shaping(
             teacher,
             policy_kwargs,
-            FeedbackSettings(
-                attenuation=attenuation,
-                feedback_stop=feedback_stop,
-                feedback_learning_rate=feedback_learning_rate,
-                feedback_l2=feedback_l2,
-                feedback_normalize_observations=feedback_normalize_observations,
-                feedback_net_arch=feedback_net_arch,
-                feedback_batch_size=feedback_batch_size,
-                feedback_gradient_steps=feedback_gradient_steps,
-                feedback_gradient_steps_after_stop=feedback_gradient_steps_after_stop,
-                feedback_train_freq=feedback_train_freq,
-                feedback_train_freq_after_stop=feedback_train_freq_after_stop,
-                feedback_query=feedback_query,
-                feedback_budget=feedback_budget,
-            ),
-            ShapingSettings(
-                consistency=consistency,
-                consistency_prior=consistency_prior,
-                n_feedback_heads=n_feedback_heads,
-                feedback_head_arch=feedback_head_arch,
-                feedback_bootstrap=feedback_bootstrap,
-            ),
+            FeedbackSettings.from_arguments(arguments),
+            ShapingSettings.from_arguments(arguments),
         )
         super().__init__(
             policy,
