@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import pathlib
+import sys
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -29,6 +30,9 @@ from scipy import stats
 
 from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
 from sb3_policy_shaping.common.monitoring import RewardCurveCallback, area_under_curve
+
+# The tests' headless Chromium (tests/browser.py), from the repository's root
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 #: What the page's script is asked at each poll: the step shown, the action taken and the observation it was taken in
 READ_PAGE = """() => {
@@ -81,8 +85,8 @@ def taught_through_the_page(seed: int, args: argparse.Namespace) -> dict:
     from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_policy_shaping.human import HumanFeedbackCallback
-    from sb3_policy_shaping.human.browser import launch_chromium
     from sb3_policy_shaping.teachers import load_reacher_oracle
+    from tests.browser import launch_chromium
 
     env = make_vec_env(SPARSE_REACHER_ID, n_envs=1, seed=seed, env_kwargs={"render_mode": "rgb_array"})
     model = PolicyShapingDQN("MlpPolicy", env, consistency=args.correctness, feedback_stop=args.feedback_steps, seed=seed)

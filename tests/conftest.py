@@ -26,7 +26,7 @@ def browser():
     """Debian's Chromium driven by Playwright (the browser tests of the teaching page)."""
     from playwright.sync_api import sync_playwright
 
-    from sb3_policy_shaping.human.browser import launch_chromium
+    from .browser import launch_chromium
 
     with sync_playwright() as playwright:
         browser = launch_chromium(playwright, os.environ.get("SB3PS_CHROMIUM", "/usr/bin/chromium"))

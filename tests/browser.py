@@ -1,4 +1,5 @@
-"""A headless Chromium for scripted visits of the teaching page (tests, benchmarks), driven by Playwright."""
+"""A headless Chromium for scripted visits of the teaching page (the tests, benchmarks/human_loop.py), driven by
+Playwright."""
 
 from typing import Any
 
