@@ -1,7 +1,7 @@
 """
 ``DiscreteSparseReacher-v0`` K times in one process: one MuJoCo model, K ``MjData``, stepped in one loop.
 
-The first piece of the seed-batched experiment engine (issue 12). Copy ``i`` is the Gymnasium env seeded with
+The environment of the batched engine (``sb3_policy_shaping.engine``). Copy ``i`` is the Gymnasium env seeded with
 ``seeds[i]`` and wrapped in its 50-step ``TimeLimit``, auto-reset as SB3's ``DummyVecEnv`` does, without the
 per-step cost of the wrappers, the named-body look-ups and the info dicts.
 """
@@ -71,7 +71,7 @@ class BatchedSparseReacher:
         self.model = mujoco.MjModel.from_xml_path(expand_model_path(REACHER_XML))
         if not can_collide(self.model):
             # No two geoms of the Reacher can touch (every contype is 0): collision detection, which MuJoCo runs at
-            # every step anyway (a fifth of a step's time), finds nothing, so skipping it leaves every state the same
+            # every step anyway, finds nothing, so skipping it leaves every state the same
             self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         self._datas = [mujoco.MjData(self.model) for _ in range(self.n_envs)]
         # ReacherEnv's init_qpos and init_qvel: the state of a fresh MjData
