@@ -346,7 +346,7 @@ def test_a_failing_learn_stops_the_server_and_a_second_learn_starts_another():
     while server_threads() and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not server_threads() and port_is_closed(ports[0])
-    assert callback.url is None and callback._learn_frame is None  # no dead address, the finished learn() let go
+    assert callback.url is None  # no dead address
     model.learn(100, callback=[callback, NotePort()], reset_num_timesteps=False)
     assert len(ports) == 2 and callback.server is None and not server_threads()
     assert port_is_closed(ports[1])

@@ -1,6 +1,6 @@
 """The two callbacks of the feedback protocol (section 3.4): a teacher labels steps, the feedback network trains."""
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -77,6 +77,12 @@ class LabelingCallback(FeedbackCallback):
     def _init_callback(self) -> None:
         super()._init_callback()
         self.recent_steps = RecentSteps(self.learner.observation_space, self.history * self.training_env.num_envs)
+
+    def on_learn_exit(self) -> None:
+        """
+        Called by the algorithm when ``learn()`` returns or raises (SB3 calls ``on_training_end`` only when it
+        returns): a source that holds something for the run (a server, an open log) lets it go here.
+        """
 
     def record_current_step(self) -> np.ndarray:
         """Keep the step that just happened (to call in ``_on_step``); return its time steps, one per environment."""
@@ -365,15 +371,16 @@ def next_feedback_training(timestep: int, train_freq: int, train_freq_after_stop
     return (max(timestep, stop) // train_freq_after_stop + 1) * train_freq_after_stop
 
 
-def find_callback(callback: BaseCallback | None, callback_class: type) -> BaseCallback | None:
-    """The first callback of class ``callback_class`` in ``callback`` (looking into ``CallbackList``s)."""
+def callbacks_in(callback: BaseCallback | None) -> Iterator[BaseCallback]:
+    """Every callback in ``callback``, looking into ``CallbackList``s, in the order SB3 calls them."""
     if callback is None:
-        return None
-    if isinstance(callback, callback_class):
-        return callback
+        return
+    yield callback
     if isinstance(callback, CallbackList):
         for child in callback.callbacks:
-            found = find_callback(child, callback_class)
-            if found is not None:
-                return found
-    return None
+            yield from callbacks_in(child)
+
+
+def find_callback(callback: BaseCallback | None, callback_class: type) -> BaseCallback | None:
+    """The first callback of class ``callback_class`` in ``callback`` (looking into ``CallbackList``s)."""
+    return next((item for item in callbacks_in(callback) if isinstance(item, callback_class)), None)

@@ -7,7 +7,7 @@ feedback buffer, the protocol's two callbacks and the training loop of that netw
 import io
 import pathlib
 import warnings
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch as th
@@ -23,6 +23,7 @@ from sb3_policy_shaping.common.callbacks import (
     FeedbackTrainingCallback,
     LabelingCallback,
     TeacherFeedbackCallback,
+    callbacks_in,
     find_callback,
 )
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
@@ -34,6 +35,8 @@ from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.running_moments import RunningMoments
 from sb3_policy_shaping.subnormals import subnormals_flushed
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
+
+SelfFeedback = TypeVar("SelfFeedback", bound="FeedbackMixin")
 
 
 class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
@@ -182,6 +185,7 @@ class FeedbackMixin(BoltzmannExplorationMixin):
                 setattr(self, name, value)
             policy_values.update(group.policy_values())
         self._logged_no_teacher = False
+        self._label_sources: list[LabelingCallback] = []  # those of the learn() that runs
         self._statistics_size = -1  # labels behind the feedback network's observation statistics (-1: none yet)
         self._statistics_buffer: FeedbackBuffer | None = None  # the buffer they come from
         # The running moments of its observations (float64), where they are flat
@@ -239,7 +243,37 @@ class FeedbackMixin(BoltzmannExplorationMixin):
             )
         # (a plain function, which SB3 wraps itself when it comes alone, must be wrapped to join a list)
         wrapped = [item if isinstance(item, BaseCallback) else ConvertCallback(item) for item in callbacks]
-        return super()._init_callback([*wrapped, *extra], progress_bar)
+        initialised = super()._init_callback([*wrapped, *extra], progress_bar)
+        self._label_sources = [item for item in callbacks_in(initialised) if isinstance(item, LabelingCallback)]
+        return initialised
+
+    def learn(
+        self: SelfFeedback,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfFeedback:
+        """
+        Train the model, as SB3's ``learn``; the sources of labels hear when it ends, also when it fails
+        (``LabelingCallback.on_learn_exit``).
+
+        :param total_timesteps: the total number of samples (env steps) to train on
+        :param callback: callback(s) called at every step with state of the algorithm
+        :param log_interval: the number of episodes before logging
+        :param tb_log_name: the name of the run for TensorBoard logging (default: the algorithm's class name)
+        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
+        :param progress_bar: display a progress bar using tqdm and rich
+        :return: the trained model
+        """
+        try:
+            return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+        finally:
+            sources, self._label_sources = self._label_sources, []
+            for source in sources:
+                source.on_learn_exit()
 
     def current_observations(self) -> np.ndarray | dict[str, np.ndarray]:
         """

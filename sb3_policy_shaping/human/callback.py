@@ -1,11 +1,9 @@
 """A person teaches the agent from a web browser: ``HumanFeedbackCallback``."""
 
-import inspect
 import math
 import os
 import queue
 import time
-import types
 import warnings
 from typing import Any
 
@@ -181,7 +179,6 @@ class HumanFeedbackCallback(LabelingCallback):
         self._announced_wait = False
         self._announced_finish = False
         self._logged_rejected = 0
-        self._learn_frame: types.FrameType | None = None
 
     @property
     def url(self) -> str | None:
@@ -244,7 +241,6 @@ class HumanFeedbackCallback(LabelingCallback):
         if self.num_timesteps == 0:  # a new run (not learn(reset_num_timesteps=False)): the whole budget again
             self.query_schedule.reset()
         self._render()  # an env that cannot render fails now, not when a page connects mid-training
-        self._find_learn_frame()
         server = FeedbackServer(
             n_actions=len(self.action_names),
             host=self.host,
@@ -259,7 +255,6 @@ class HumanFeedbackCallback(LabelingCallback):
             },
             max_presses_per_second=self.max_presses_per_second,
             sent_history=2 * self.history,  # more than the ring: a step gone from it is refused by the ring
-            keep_alive=self._training_goes_on,
         )
         server.start()  # (an OSError naming the port if it cannot listen)
         self.server = server
@@ -271,43 +266,15 @@ class HumanFeedbackCallback(LabelingCallback):
             raise
         print(f"Open {server.url} in a browser to teach the agent", flush=True)
 
-    def _find_learn_frame(self) -> None:
-        """Note the frame of the ``learn()`` that runs this callback (on this, the training thread's, stack): when
-        it has finished, the server stops."""
-        frame = inspect.currentframe()
-        found = None
-        while frame is not None:
-            if frame.f_code.co_name == "learn" and frame.f_locals.get("self") is self.model:
-                found = frame  # the outermost learn() of the model
-            frame = frame.f_back
-        self._learn_frame = found
-
-    def _training_goes_on(self) -> bool:
-        """(In the server thread) whether the ``learn()`` of the training is still running."""
-        learn_frame = self._learn_frame
-        if learn_frame is None:
-            return True
-        # SB3 calls no callback when learn() fails; frame.clear() tells, as it refuses a frame that still runs (on
-        # a finished one it drops the locals, which the failure's traceback holds)
-        try:
-            learn_frame.clear()
-        except RuntimeError:
-            return True
-        # learn() has gone (it failed): the server stops, and nothing keeps its frame or address
-        self._learn_frame = None
-        self.server = None
-        writer = self.log_writer
-        if writer is not None:
-            writer.close()
-        return False
-
     def _on_training_end(self) -> None:
         self._shutdown()
+
+    def on_learn_exit(self) -> None:
+        self._shutdown()  # (a learn() that failed: SB3 calls no _on_training_end)
 
     def _shutdown(self) -> None:
         """Stop the server and close the log; never raises (a problem is a warning: training has ended anyway)."""
         server, self.server = self.server, None
-        self._learn_frame = None
         if server is not None:
             try:
                 server.broadcast({"type": "end", **self._state()})  # sent before the server closes
