@@ -200,6 +200,7 @@ def command_teach(args: argparse.Namespace) -> int:
     import numpy as np
     from stable_baselines3.common.monitor import Monitor
 
+    from sb3_policy_shaping.common.callbacks import FeedbackLearner
     from sb3_policy_shaping.common.monitoring import RewardCurveCallback
 
     human = _human_extra()
@@ -228,6 +229,7 @@ def command_teach(args: argparse.Namespace) -> int:
         model = algorithm("MlpPolicy", env, **kwargs)
     except (ValueError, TypeError) as error:
         raise SystemExit(f"teach: {error}") from error  # (a bad --trainer is named: "trainer must be ...")
+    assert isinstance(model, FeedbackLearner)  # (TEACHABLE holds the algorithms that learn from feedback)
     curve = RewardCurveCallback()
     print(
         f"{registry[args.algorithm][0]} on {args.env}: {args.steps} steps, "
