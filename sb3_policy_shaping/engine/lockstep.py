@@ -48,6 +48,16 @@ class LockstepResult:
     wall_time: float
 
 
+#: The uses of a run's random draws, one generator each (``run_generator``): its actions, its replay minibatches,
+#: its feedback minibatches
+ACTING_DRAWS, REPLAY_DRAWS, LABEL_DRAWS = 0, 1, 2
+
+
+def run_generator(seed: int, use: int) -> np.random.Generator:
+    """The generator of one use of a run's random draws (``ACTING_DRAWS``, ...), from the run's seed."""
+    return np.random.default_rng([seed, 2026, use])
+
+
 class _BlockUniforms:
     """
     Uniform draws in [0, 1) for K runs, each run's from its own generator, drawn ``block`` calls at a time (one call
@@ -72,13 +82,15 @@ class _BlockUniforms:
         return np.minimum((self.next() * high).astype(np.int64), high - 1)
 
 
-def take_rows(flat_rows: np.ndarray, offsets: np.ndarray, indices: np.ndarray, device: th.device) -> th.Tensor:
+def take_rows(
+    flat_rows: np.ndarray, offsets: np.ndarray, indices: np.ndarray, device: th.device, dtype: th.dtype = th.float32
+) -> th.Tensor:
     """
     Rows of K runs' buffers kept one after the other in ``flat_rows`` (run k's from row ``offsets[k]`` on), in one
-    gather: ``indices`` (K, batch) gives the rows of each run; the result has shape (K, batch, row size).
+    gather: ``indices`` (K, batch) gives the rows of each run; the result has shape (K, batch, row size), of ``dtype``.
     """
     rows = np.take(flat_rows, (indices + offsets).reshape(-1), axis=0)
-    return th.from_numpy(rows).to(device).view(*indices.shape, -1)
+    return th.from_numpy(rows).to(device=device, dtype=dtype).view(*indices.shape, -1)
 
 
 class _Replay:
@@ -106,12 +118,12 @@ class _Replay:
         self.position = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, uniforms: _BlockUniforms, device: th.device) -> tuple[th.Tensor, ...]:
+    def sample(self, uniforms: _BlockUniforms, device: th.device, dtype: th.dtype = th.float32) -> tuple[th.Tensor, ...]:
         """
         A minibatch of each run's buffer (of the size of ``uniforms``' draws), uniformly with replacement:
         observations, actions (int64), rewards, next observations, dones, each (K, batch, ...).
         """
-        rows = take_rows(self._flat_rows, self._offsets, uniforms.integers(self.size), device)
+        rows = take_rows(self._flat_rows, self._offsets, uniforms.integers(self.size), device, dtype)
         d = self.observation_size
         return (
             rows[..., :d],
@@ -225,31 +237,33 @@ def _train_in_lockstep(
     n_runs = len(models)
     seeds = [int(model.seed or 0) for model in models] if seeds is None else [int(seed) for seed in seeds]
     first = models[0]
+    # (the networks train in the models' floating-point type: float64 models, as a test compares, in float64)
+    dtype = next(first.q_net.parameters()).dtype
 
     def streams(stream: int, shape: tuple[int, ...] = ()) -> _BlockUniforms:
         # (one generator per run and per use: acting, the replay's minibatches, the labels' minibatches)
-        return _BlockUniforms([np.random.default_rng([seed, 2026, stream]) for seed in seeds], shape)
+        return _BlockUniforms([run_generator(seed, stream) for seed in seeds], shape)
 
-    acting_uniforms = streams(0)
-    replay_uniforms = streams(1, (first.batch_size,))
+    acting_uniforms = streams(ACTING_DRAWS)
+    replay_uniforms = streams(REPLAY_DRAWS, (first.batch_size,))
     env = BatchedSparseReacher(n_runs)
     observation_size = int(env.observation_space.shape[0])
     n_actions = int(env.action_space.n)
 
     def vector(name: str) -> th.Tensor:
-        return th.tensor([float(getattr(model, name)) for model in models], dtype=th.float32, device=device)
+        return th.tensor([float(getattr(model, name)) for model in models], dtype=dtype, device=device)
 
     q_sizes = [observation_size, *first.policy.net_arch, n_actions]
     q_net, q_net_target = (
-        StackedMLP(n_runs, q_sizes).to(device),
-        StackedMLP(n_runs, q_sizes).to(device),
+        StackedMLP(n_runs, q_sizes).to(device, dtype),
+        StackedMLP(n_runs, q_sizes).to(device, dtype),
     )
     for run, model in enumerate(models):
         q_net.load_run(run, model.q_net.q_net)
         q_net_target.load_run(run, model.q_net_target.q_net)
     q_optimizer = StackedAdam(
         list(q_net.parameters()),
-        th.tensor([model.lr_schedule(1.0) for model in models], dtype=th.float32, device=device),
+        th.tensor([model.lr_schedule(1.0) for model in models], dtype=dtype, device=device),
     )
     gamma, max_grad_norm = vector("gamma"), vector("max_grad_norm")
     temperatures = np.array([(m.temperature_initial, m.temperature_final, m.temperature_decay) for m in models])
@@ -267,7 +281,7 @@ def _train_in_lockstep(
             n_heads,
             n_actions,
             feedback_net.observation_normalizer is not None,
-        ).to(device)
+        ).to(device, dtype)
         for run, model in enumerate(models):
             ensemble.mlp.load_run(
                 run,
@@ -275,8 +289,8 @@ def _train_in_lockstep(
             )
         feedback_optimizer = StackedAdam(
             list(ensemble.parameters()),
-            th.tensor([m.policy.feedback_learning_rate for m in models], dtype=th.float32, device=device),
-            th.tensor([2.0 * m.policy.feedback_l2 for m in models], dtype=th.float32, device=device),
+            th.tensor([m.policy.feedback_learning_rate for m in models], dtype=dtype, device=device),
+            th.tensor([2.0 * m.policy.feedback_l2 for m in models], dtype=dtype, device=device),
         )
         asked = min(steps, first.feedback_stop)
         label_steps = labelled_steps(teachers[0], asked)  # (every teacher's: checked)
@@ -286,7 +300,7 @@ def _train_in_lockstep(
         oracle = _shared_oracle(labelling_teachers)
         # (each teacher's flips of all its labels at once, from its own generator)
         flips = None if oracle is None else np.stack([teacher.flips(len(label_steps)) for teacher in labelling_teachers])
-        label_uniforms = streams(2, (first.feedback_batch_size,))
+        label_uniforms = streams(LABEL_DRAWS, (first.feedback_batch_size,))
         # (one float32 row per label, its observation, action and label side by side: a minibatch is one gather)
         labelled_rows = np.zeros((n_runs, first.feedback_stop, observation_size + 2), dtype=np.float32)
         flat_labelled_rows = labelled_rows.reshape(n_runs * first.feedback_stop, -1)
@@ -296,8 +310,11 @@ def _train_in_lockstep(
         n_labels = 0
         label_sums = np.zeros((n_runs, observation_size))
         label_square_sums = np.zeros((n_runs, observation_size))
+        # (sums of the labelled observations less each run's first one, as RunningMoments keeps them: an offset far
+        # larger than the spread would cancel the variance out)
+        label_shift = np.zeros((n_runs, observation_size))
         if kind == "dps":
-            consistency = th.tensor([float(m.consistency) for m in models], dtype=th.float32, device=device).view(-1, 1, 1)
+            consistency = th.tensor([float(m.consistency) for m in models], dtype=dtype, device=device).view(-1, 1, 1)
             bootstrap = [(m.feedback_bootstrap, m.bootstrap_seed) for m in models]
             # (where every head sees every label, its weights are ones: made once)
             every_label = None
@@ -312,14 +329,15 @@ def _train_in_lockstep(
         assert ensemble is not None
         if ensemble.normalize_observations and statistics_size != n_labels:
             # (ObservationNormalizer.set_statistics's mean and standard deviation, from running sums)
-            mean = label_sums / n_labels
-            variance = np.maximum(label_square_sums / n_labels - mean**2, 0.0)
+            offset = label_sums / n_labels
+            mean = label_shift + offset
+            variance = np.maximum(label_square_sums / n_labels - offset**2, 0.0)
             ensemble.mean.copy_(th.from_numpy(mean[:, None, :]).to(device))
             ensemble.std.copy_(th.from_numpy(np.sqrt(variance + 1e-8)[:, None, :]).to(device))
             statistics_size = n_labels
         for _ in range(gradient_steps):
             indices = label_uniforms.integers(n_labels)
-            rows = take_rows(flat_labelled_rows, label_offsets, indices, device)
+            rows = take_rows(flat_labelled_rows, label_offsets, indices, device, dtype)
             obs = rows[..., :observation_size]
             acts, labs = rows[..., observation_size].long(), rows[..., observation_size + 1]
             if kind == "dps":
@@ -344,7 +362,7 @@ def _train_in_lockstep(
     for t in range(steps):
         # Act (the models' action_logits, run by run; the same equations)
         with th.no_grad():
-            acting_observations = th.from_numpy(observations)[:, None, :].to(device)
+            acting_observations = th.from_numpy(observations)[:, None, :].to(device, dtype)
             q_values = q_net(acting_observations)[:, 0, :].double().cpu().numpy()
             outputs = None
             if ensemble is not None and feedback_updates > 0:
@@ -383,8 +401,11 @@ def _train_in_lockstep(
                     actions,
                     step_labels,
                 )
-                label_sums += observations
-                label_square_sums += observations.astype(np.float64) ** 2
+                if n_labels == 0:
+                    label_shift[:] = observations
+                centred = observations - label_shift
+                label_sums += centred
+                label_square_sums += centred**2
                 n_labels += 1
             # (FeedbackTrainingCallback: from step 0, once the step is counted)
             if t + 1 >= next_training:
@@ -406,7 +427,7 @@ def _train_in_lockstep(
                     target.copy_(online)
         if (t + 1) % train_freq == 0 and t + 1 > first.learning_starts:
             for _ in range(first.gradient_steps):
-                losses = double_dqn_losses(q_net, q_net_target, *replay.sample(replay_uniforms, device), gamma)
+                losses = double_dqn_losses(q_net, q_net_target, *replay.sample(replay_uniforms, device, dtype), gamma)
                 q_optimizer.zero_grad()
                 losses.sum().backward()
                 clip_grad_norm_per_run(list(q_net.parameters()), max_grad_norm)
