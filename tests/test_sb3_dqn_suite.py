@@ -33,25 +33,13 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="session")
 def sb3_tests_root(request, tmp_path_factory) -> Path:
-    cache = getattr(request.config, "cache", None)  # None with -p no:cacheprovider
-    cache_dir = cache.mkdir("sb3_dqn_suite") if cache is not None else tmp_path_factory.mktemp("sb3_dqn_suite")
-    try:
-        return suite.fetch_sb3_tests(cache_dir)
-    except suite.SB3TestsUnavailable as error:
-        pytest.fail(
-            f"could not get the tests of stable-baselines3 {suite.installed_sb3_version()} from PyPI: {error}", pytrace=False
-        )
+    return suite.fetch_tests_or_fail(suite.SB3_DQN, request, tmp_path_factory)
 
 
 @pytest.mark.parametrize("class_name", suite.CLASS_NAMES)
 def test_sb3_dqn_tests_pass(sb3_tests_root, class_name):
-    result = suite.run_suite(class_name, sb3_tests_root, timeout=3600)
-    without_tests = [name for name in suite.TEST_MODULES if not any(t.startswith(f"tests/{name}::") for t in result.selected)]
-    if not result.ok or without_tests:
-        details = result.summary()
-        if without_tests:
-            details += f"\n  no DQN test selected in {', '.join(without_tests)}"
-        if not result.failures or result.collection_errors or result.returncode not in (0, 1):
-            details += "\n\npytest's output (end):\n" + "\n".join(result.output.strip().splitlines()[-60:])
-        pytest.fail(f"SB3's DQN tests with DQN = {class_name}:\n{details}", pytrace=False)
+    result = suite.run_suite(suite.SB3_DQN, class_name, sb3_tests_root, timeout=3600)
+    problems = result.problems(suite.TEST_MODULES)
+    if problems:
+        pytest.fail(f"SB3's DQN tests with DQN = {class_name}:\n{problems}", pytrace=False)
     print(result.summary())  # with -s or -rA: the time and the skips (SB3's own, e.g. its CUDA tests)
