@@ -29,7 +29,7 @@ import numpy as np
 from scipy import stats
 
 from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
-from sb3_policy_shaping.common.monitoring import RewardCurveCallback, area_under_curve
+from sb3_policy_shaping.experiments.monitoring import RewardCurveCallback, area_under_curve
 
 # The tests' headless Chromium (tests/browser.py), from the repository's root
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))

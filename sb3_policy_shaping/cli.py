@@ -201,7 +201,7 @@ def command_teach(args: argparse.Namespace) -> int:
     from stable_baselines3.common.monitor import Monitor
 
     from sb3_policy_shaping.common.callbacks import FeedbackLearner
-    from sb3_policy_shaping.common.monitoring import RewardCurveCallback
+    from sb3_policy_shaping.experiments.monitoring import RewardCurveCallback
 
     human = _human_extra()
     registry = algorithm_registry()

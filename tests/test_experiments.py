@@ -16,7 +16,7 @@ import torch as th
 from scipy import stats
 
 from sb3_policy_shaping.cli import main as cli_main
-from sb3_policy_shaping.common.monitoring import area_under_curve
+from sb3_policy_shaping.experiments.monitoring import area_under_curve
 from sb3_policy_shaping.experiments.protocol import SCALES, Protocol, sample_log_uniform
 from sb3_policy_shaping.experiments.report import Groups, table_1, to_csv, to_markdown, write_report
 from sb3_policy_shaping.experiments.runs import RunSpec

@@ -81,7 +81,7 @@ class RunResult:
 
     @property
     def auc(self) -> float:
-        from sb3_policy_shaping.common.monitoring import area_under_curve
+        from sb3_policy_shaping.experiments.monitoring import area_under_curve
 
         return area_under_curve(self.cumulative_rewards)
 
@@ -196,7 +196,7 @@ def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:
     """
     import torch as th
 
-    from sb3_policy_shaping.common.monitoring import RewardCurveCallback
+    from sb3_policy_shaping.experiments.monitoring import RewardCurveCallback
 
     th.set_num_threads(1)
     model, teacher, callbacks = make_model(spec)

@@ -134,7 +134,7 @@ def execute_batch(specs: Sequence[RunSpec], device: str = "cpu") -> list[dict[st
     """
     import torch as th
 
-    from sb3_policy_shaping.common.monitoring import area_under_curve
+    from sb3_policy_shaping.experiments.monitoring import area_under_curve
     from sb3_policy_shaping.engine import train_in_lockstep
 
     th.set_num_threads(1)
