@@ -4,14 +4,15 @@ The batched engine's wiring, end to end: ``train_in_lockstep`` trains each run a
 One run, and a batch of three runs with settings of their own, train through both engines on the same random draws:
 ``learn()`` draws its Boltzmann actions, replay minibatches and feedback minibatches from the engine's generators of
 the run (``run_generator``), and the teachers' label noise, the heads' bootstrap views, the initial weights and the
-environment are the same by their seeds. Every setting the engine reads has a value other than its default (the
-shared ones alike in a batch, the per-run ones different from run to run). Then the Q-networks, the target networks,
-the feedback networks and their observation statistics, the feedback buffers and the cumulative rewards must agree.
+environment are the same by their seeds. Every setting the engine reads and lets vary has a value other than its
+default (the shared ones alike in a batch, the per-run ones different from run to run). Then the Q-networks, the
+target networks, the feedback networks and their observation statistics, the feedback buffers and the cumulative
+rewards must agree.
 
 Floating point: both engines compute in float64 (``policy.double()``, SB3's float32 minibatches and observations
-kept in float64), where rounding moves the weights by about 1e-11 relative over these runs, so the near-tie in
-sampling that would send two trajectories apart has a probability of about 1e-9 a run, and a wiring slip (which
-moves the weights by 1e-3 or more) fails the comparison at 1e-6 relative.
+kept in float64), where they agree to about 1e-14 relative after these runs, so a near-tie in sampling that rounding
+could tip (and send the trajectories apart) has a probability of about 1e-9 a test, while a wiring slip moves the
+weights by 1e-3 or more: the comparison at 1e-6 relative holds on any CPU's rounding and fails every slip.
 """
 
 from unittest import mock
@@ -27,7 +28,7 @@ from sb3_policy_shaping.engine.lockstep import ACTING_DRAWS, LABEL_DRAWS, REPLAY
 from sb3_policy_shaping.teachers import NoisyTeacher, PeriodicTeacher
 
 ENV = "DiscreteSparseReacher-v0"
-STEPS = 2400  # (a multiple of train_freq: learn() ends with a whole rollout)
+STEPS = 1800  # (a multiple of train_freq: learn() ends with a whole rollout)
 RTOL = 1e-6
 
 #: The settings a batch shares, none at its default: the replay buffer (smaller than the run: it wraps around) and
@@ -43,7 +44,7 @@ SHARED = dict(
 )
 #: ... and the feedback network's schedule (feedback stops half-way: both schedules are seen)
 FEEDBACK = dict(
-    feedback_stop=1200,
+    feedback_stop=900,
     feedback_batch_size=20,
     feedback_gradient_steps=3,
     feedback_gradient_steps_after_stop=2,

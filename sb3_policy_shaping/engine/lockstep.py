@@ -9,9 +9,11 @@ weights and the feedback are written back into the models. What it implements of
 environment and teachers is in one table, ``engine.support.ENGINE_SUPPORT``; anything else is refused before
 anything trains.
 
-What differs from running each model's ``learn``: the random streams (each run has its own generators, seeded from
-its seed, so a run is reproducible but not the same draw as its SB3 twin) and the floating-point rounding of
-batched products. The equations are the same functions (``sb3_policy_shaping.common.shaping``).
+What differs from running each model's ``learn``: the random streams (each run has its own generators,
+``run_generator``, seeded from its seed, so a run is reproducible but not the same draw as its SB3 twin) and the
+floating-point rounding of batched products. The equations are the same functions
+(``sb3_policy_shaping.common.shaping``); on the same draws, in float64, a run trains as ``learn`` trains it
+(``tests/test_engine_wiring.py``).
 """
 
 import dataclasses
