@@ -120,7 +120,9 @@ class _Replay:
         self.position = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, uniforms: _BlockUniforms, device: th.device, dtype: th.dtype = th.float32) -> tuple[th.Tensor, ...]:
+    def sample(
+        self, uniforms: _BlockUniforms, device: th.device, dtype: th.dtype = th.float32
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """
         A minibatch of each run's buffer (of the size of ``uniforms``' draws), uniformly with replacement:
         observations, actions (int64), rewards, next observations, dones, each (K, batch, ...).
@@ -141,8 +143,8 @@ def action_logits(
     q_values: np.ndarray,
     feedback_outputs: np.ndarray | None,
     timestep: int,
-    temperatures: Sequence[tuple[float, float, float]],
-    attenuations: Sequence[float] | None = None,
+    temperatures: Sequence[tuple[float, float, float]] | np.ndarray,
+    attenuations: Sequence[float] | np.ndarray | None = None,
 ) -> np.ndarray:
     """
     Each run's unnormalised log-probabilities of its actions at ``timestep``, as its policy's ``action_logits``:
@@ -295,11 +297,13 @@ def _train_in_lockstep(
             th.tensor([2.0 * m.policy.feedback_l2 for m in models], dtype=dtype, device=device),
         )
         asked = min(steps, first.feedback_stop)
+        assert teachers is not None  # (check_batchable has checked there is one per run)
         label_steps = labelled_steps(teachers[0], asked)  # (every teacher's: checked)
         is_labelled = np.zeros(asked, dtype=bool)
         is_labelled[label_steps] = True
         labelling_teachers = [labelling_teacher(teacher) for teacher in teachers]
         oracle = _shared_oracle(labelling_teachers)
+        oracle_model: Any = None if oracle is None else oracle.model  # (a DQN: _shared_oracle has checked it)
         # (each teacher's flips of all its labels at once, from its own generator)
         flips = None if oracle is None else np.stack([teacher.flips(len(label_steps)) for teacher in labelling_teachers])
         label_uniforms = streams(LABEL_DRAWS, (first.feedback_batch_size,))
@@ -383,7 +387,8 @@ def _train_in_lockstep(
                     # (the oracle's Q-values with torch: NumPy's BLAS spreads a product of a few rows over threads,
                     # which costs more than it gains on a busy machine)
                     with th.no_grad():
-                        oracle_q = oracle.model.q_net(th.from_numpy(observations)).double().numpy()
+                        oracle_q = oracle_model.q_net(th.from_numpy(observations)).double().numpy()
+                    assert oracle is not None
                     right = oracle.label_given(oracle_q, actions)
                     step_labels = np.where(flips[:, n_labels], 1.0 - right, right)
                 else:

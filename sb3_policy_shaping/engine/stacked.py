@@ -5,6 +5,7 @@ batched matrix product per layer for all runs, and the optimiser and gradient cl
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -41,7 +42,7 @@ class StackedMLP(nn.Module):
         # (the layers as a plain list: indexing a ParameterList costs more than the product of a few rows)
         self._layers = list(zip(self.weights, self.biases))
 
-    def _apply(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+    def _apply(self, *args: Any, **kwargs: Any) -> Any:
         # (.to() and the like may put new Parameter objects in the lists: the plain list follows them)
         module = super()._apply(*args, **kwargs)
         self._layers = list(zip(self.weights, self.biases))
@@ -89,6 +90,9 @@ class StackedEnsemble(nn.Module):
     :param normalize_observations: whether the observations are standardised (clip 10, as ``ObservationNormalizer``)
     :param generator: the generator of the initial weights
     """
+
+    mean: th.Tensor
+    std: th.Tensor
 
     def __init__(
         self,
@@ -188,11 +192,11 @@ class StackedAdam:
         bias_correction1 = 1.0 - beta1**self.steps
         bias_correction2_sqrt = math.sqrt(1.0 - beta2**self.steps)
         parameters = [self.parameters[i] for i in held]
-        grads = [p.grad for p in parameters]
+        grads = [p.grad for p in parameters if p.grad is not None]  # (all of them: see held)
         exp_avgs = [self.exp_avg[i] for i in held]
         exp_avg_sqs = [self.exp_avg_sq[i] for i in held]
         if self._decays is not None:
-            grads = th._foreach_add(grads, th._foreach_mul(parameters, [self._decays[i] for i in held]))
+            grads = list(th._foreach_add(grads, th._foreach_mul(parameters, [self._decays[i] for i in held])))
         th._foreach_lerp_(exp_avgs, grads, 1.0 - beta1)
         th._foreach_mul_(exp_avg_sqs, beta2)
         th._foreach_addcmul_(exp_avg_sqs, grads, grads, value=1.0 - beta2)
