@@ -1,10 +1,11 @@
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, Schedule
+from stable_baselines3.dqn.policies import QNetwork
 from torch import nn
 
 from sb3_policy_shaping import paper
@@ -152,7 +153,8 @@ class BoltzmannDQN(BoltzmannExplorationMixin, DQN):
             return
         # DQN's training, with a target network that gives the Double-DQN value of the next state
         q_net_target = self.q_net_target
-        self.q_net_target = DoubleQTarget(self.q_net, q_net_target)  # type: ignore[assignment]
+        # (DQN.train only calls its target network: the stand-in answers with the Double-DQN value)
+        self.q_net_target = cast(QNetwork, DoubleQTarget(self.q_net, q_net_target))
         try:
             super().train(gradient_steps, batch_size)
         finally:

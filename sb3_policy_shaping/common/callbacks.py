@@ -121,10 +121,11 @@ class LabelingCallback(FeedbackCallback):
         if stored.any():
             observations, _, _ = self.recent_steps.get(timesteps[stored])
             buffer = self.learner.feedback_buffer
-            if trainers is None:
-                buffer.add(observations, actions[stored], labels[stored], timesteps[stored], trainer)  # type: ignore[arg-type]
+            if isinstance(trainer, str):
+                buffer.add(observations, actions[stored], labels[stored], timesteps[stored], trainer)
             else:
                 # One add per run of labels by the same trainer: the buffer keeps the labels' order
+                assert trainers is not None
                 names = trainers[stored]
                 starts = [0, *np.flatnonzero(names[1:] != names[:-1]) + 1, len(names)]
                 for start, end in zip(starts[:-1], starts[1:]):
@@ -215,7 +216,8 @@ class TeacherFeedbackCallback(LabelingCallback):
             self.query_schedule.reset()
 
     def _trainers(self) -> str | Sequence[str]:
-        return list(self.teacher.last_trainers) if self._names_trainers else self.trainer_name  # type: ignore[attr-defined]
+        last_trainers = getattr(self.teacher, "last_trainers", None) if self._names_trainers else None
+        return self.trainer_name if last_trainers is None else list(last_trainers)
 
     def _on_step(self) -> bool:
         n_envs = self.training_env.num_envs

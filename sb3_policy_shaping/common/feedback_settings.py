@@ -32,11 +32,12 @@ class Settings:
 
     #: The fields that the policy receives (through ``policy_kwargs``); the others stay with the algorithm
     policy_fields: ClassVar[tuple[str, ...]] = ()
+    __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]  # (each subclass is a dataclass)
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
         """The names of the settings (the dataclass's fields)."""
-        return tuple(field.name for field in dataclasses.fields(cls))  # type: ignore[arg-type]
+        return tuple(field.name for field in dataclasses.fields(cls))
 
     @classmethod
     def from_arguments(cls: type[SettingsT], arguments: Mapping[str, Any]) -> SettingsT:
