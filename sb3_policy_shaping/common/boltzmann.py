@@ -297,14 +297,21 @@ class BoltzmannExplorationMixin(_MixedInto):
         :param progress_bar: display a progress bar using tqdm and rich
         :return: the trained model
         """
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=type(self).__name__ if tb_log_name is None else tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+        try:
+            return super().learn(
+                total_timesteps=total_timesteps,
+                callback=callback,
+                log_interval=log_interval,
+                tb_log_name=type(self).__name__ if tb_log_name is None else tb_log_name,
+                reset_num_timesteps=reset_num_timesteps,
+                progress_bar=progress_bar,
+            )
+        finally:
+            self._on_learn_exit()
+
+    def _on_learn_exit(self) -> None:
+        """What to do when ``learn()`` returns or raises (SB3 calls its callbacks' ``on_training_end`` only when it
+        returns)."""
 
     def save(
         self,

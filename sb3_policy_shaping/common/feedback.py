@@ -7,7 +7,7 @@ feedback buffer, the protocol's two callbacks and the training loop of that netw
 import io
 import pathlib
 import warnings
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -35,8 +35,6 @@ from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.running_moments import RunningMoments
 from sb3_policy_shaping.subnormals import subnormals_flushed
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
-
-SelfFeedback = TypeVar("SelfFeedback", bound="FeedbackMixin")
 
 
 class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
@@ -247,33 +245,11 @@ class FeedbackMixin(BoltzmannExplorationMixin):
         self._label_sources = [item for item in callbacks_in(initialised) if isinstance(item, LabelingCallback)]
         return initialised
 
-    def learn(
-        self: SelfFeedback,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str | None = None,
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfFeedback:
-        """
-        Train the model, as SB3's ``learn``; the sources of labels hear when it ends, also when it fails
-        (``LabelingCallback.on_learn_exit``).
-
-        :param total_timesteps: the total number of samples (env steps) to train on
-        :param callback: callback(s) called at every step with state of the algorithm
-        :param log_interval: the number of episodes before logging
-        :param tb_log_name: the name of the run for TensorBoard logging (default: the algorithm's class name)
-        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
-        :param progress_bar: display a progress bar using tqdm and rich
-        :return: the trained model
-        """
-        try:
-            return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
-        finally:
-            sources, self._label_sources = self._label_sources, []
-            for source in sources:
-                source.on_learn_exit()
+    def _on_learn_exit(self) -> None:
+        # The sources of labels hear that learn() has ended, also when it failed
+        sources, self._label_sources = self._label_sources, []
+        for source in sources:
+            source.on_learn_exit()
 
     def current_observations(self) -> np.ndarray | dict[str, np.ndarray]:
         """
