@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint format benchmark-speed benchmark-learning clean
+.PHONY: setup demo test lint typecheck format benchmark-speed benchmark-learning clean
 
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# (the test suite runs it too: tests/test_typing.py)
+typecheck: setup
+	$(BIN)/mypy
+
 format: setup
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
@@ -37,4 +41,4 @@ benchmark-learning: setup
 	$(BIN)/python benchmarks/learning.py
 
 clean:
-	rm -rf $(VENV) runs/ demo_runs/ .pytest_cache
+	rm -rf $(VENV) runs/ demo_runs/ .pytest_cache .mypy_cache
