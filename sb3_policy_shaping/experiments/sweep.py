@@ -134,8 +134,8 @@ def execute_batch(specs: Sequence[RunSpec], device: str = "cpu") -> list[dict[st
     """
     import torch as th
 
-    from sb3_policy_shaping.experiments.monitoring import area_under_curve
     from sb3_policy_shaping.engine import train_in_lockstep
+    from sb3_policy_shaping.experiments.monitoring import area_under_curve
 
     th.set_num_threads(1)
     start = time.perf_counter()
