@@ -132,3 +132,31 @@ def test_buffer_trainers_and_old_pickles():
     assert old.trainer_of(5) == "teacher"
     old.add(np.zeros((1, 3)), [1], [1], [6], trainer="cy")
     assert old.trainer_of(6) == "cy"
+
+
+def test_every_source_of_labels_hears_that_learn_ended_and_a_failing_one_hides_no_error():
+    heard = []
+
+    class Source(LabelingCallback):
+        def __init__(self, name: str, fails: bool = False) -> None:
+            super().__init__()
+            self.name, self.fails = name, fails
+
+        def _on_step(self) -> bool:
+            if self.name == "crash" and self.num_timesteps == 30:
+                raise RuntimeError("the run's own error")
+            return True
+
+        def on_learn_exit(self) -> None:
+            heard.append(self.name)
+            if self.fails:
+                raise OSError("could not let go")
+
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", learning_starts=10, seed=0)
+    with pytest.warns(UserWarning, match="Source.on_learn_exit failed: OSError"):
+        model.learn(50, callback=[Source("first", fails=True), Source("second")])
+    assert heard == ["first", "second"]
+    heard.clear()
+    with pytest.warns(UserWarning, match="on_learn_exit failed"), pytest.raises(RuntimeError, match="the run's own error"):
+        model.learn(50, callback=[Source("first", fails=True), Source("crash")])
+    assert heard == ["first", "crash"]

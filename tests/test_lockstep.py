@@ -88,6 +88,17 @@ def test_runs_are_reproducible_and_seeds_differ(reacher_oracle):
     np.testing.assert_array_equal(run([1, 0])[0], first[1])
 
 
+def test_unseeded_models_or_a_wrong_number_of_seeds_are_refused():
+    models = [build(BoltzmannDQN, 0), build(BoltzmannDQN, 1)]
+    models[1].seed = None
+    with pytest.raises(ValueError, match="seed: every model of a batch needs its own seed"):
+        train_in_lockstep(models, 10)
+    with pytest.raises(ValueError, match="seeds: one per model, got 1 for 2 models"):
+        train_in_lockstep(models, 10, seeds=[3])
+    assert models[0].num_timesteps == 0  # (refused before anything trains)
+    train_in_lockstep(models, 10, seeds=[3, 4])
+
+
 def test_the_action_distributions_are_the_papers_equations():
     rng = np.random.default_rng(0)
     q_values = rng.normal(size=(4, 5)) * 3

@@ -274,3 +274,23 @@ def test_saved_files_get_the_usual_permissions(tmp_path):
         assert stat.S_IMODE((tmp_path / "model.zip").stat().st_mode) == 0o640
     finally:
         os.umask(umask)
+
+
+def test_a_save_during_learn_keeps_none_of_the_runs_callbacks(tmp_path):
+    """A checkpoint saved while learn() runs (with a SubprocVecEnv, whose connections cannot be pickled) holds the
+    model, not the run's callbacks or teacher."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.save_util import load_from_zip_file
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    env = make_vec_env("CartPole-v1", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
+    try:
+        model = PolicyShapingDQN("MlpPolicy", env, teacher=first_action_teacher, feedback_stop=60, seed=0, **SMALL)
+        model.learn(120, callback=CheckpointCallback(save_freq=20, save_path=str(tmp_path), name_prefix="dps"))
+    finally:
+        env.close()
+    saved = sorted(tmp_path.glob("dps_*_steps.zip"))
+    assert len(saved) == 3
+    data, _, _ = load_from_zip_file(saved[0])
+    assert not {"_label_sources", "teacher", "feedback_buffer"} & set(data)
+    assert PolicyShapingDQN.load(tmp_path / "dps_120_steps.zip").num_timesteps == 120

@@ -246,10 +246,15 @@ class FeedbackMixin(BoltzmannExplorationMixin):
         return initialised
 
     def _on_learn_exit(self) -> None:
-        # The sources of labels hear that learn() has ended, also when it failed
+        super()._on_learn_exit()
+        # The sources of labels hear that learn() has ended, also when it failed; one that fails to let go does not
+        # stop the others, nor replace the error learn() may be raising
         sources, self._label_sources = self._label_sources, []
         for source in sources:
-            source.on_learn_exit()
+            try:
+                source.on_learn_exit()
+            except Exception as error:
+                warnings.warn(f"{type(source).__name__}.on_learn_exit failed: {error!r}", stacklevel=2)
 
     def current_observations(self) -> np.ndarray | dict[str, np.ndarray]:
         """
@@ -435,6 +440,7 @@ class FeedbackMixin(BoltzmannExplorationMixin):
             *super()._excluded_save_params(),
             "teacher",
             "feedback_buffer",
+            "_label_sources",
             "_statistics_size",
             "_statistics_buffer",
             "_statistics_moments",

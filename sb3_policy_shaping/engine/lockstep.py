@@ -223,6 +223,11 @@ def train_in_lockstep(
     """
     kind = check_batchable(models, teachers, steps)
     device = check_engine_device(device)
+    if seeds is None and any(model.seed is None for model in models):
+        # (unseeded runs would all draw the same actions, minibatches and label noise)
+        raise ValueError("seed: every model of a batch needs its own seed (give each model a seed, or give seeds)")
+    if seeds is not None and len(seeds) != len(models):
+        raise ValueError(f"seeds: one per model, got {len(seeds)} for {len(models)} models")
     # Subnormal floats (the tails of small weights and gradients) slow the batch's products down by half on a CPU:
     # flushed to zero while the batch trains (the calling thread's setting, as it was before afterwards; torch's
     # other threads, if it uses several, keep theirs)
@@ -239,7 +244,7 @@ def _train_in_lockstep(
     device: th.device,
 ) -> LockstepResult:
     n_runs = len(models)
-    seeds = [int(model.seed or 0) for model in models] if seeds is None else [int(seed) for seed in seeds]
+    seeds = [int(model.seed) for model in models] if seeds is None else [int(seed) for seed in seeds]
     first = models[0]
     # (the networks train in the models' floating-point type: float64 models, as a test compares, in float64)
     dtype = next(first.q_net.parameters()).dtype

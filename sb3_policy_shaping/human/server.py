@@ -20,7 +20,7 @@ import secrets
 import threading
 import time
 import urllib.parse
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 from websockets.asyncio.server import Server, ServerConnection, serve
@@ -260,8 +260,6 @@ class FeedbackServer:
         malformed message counts as one); control messages have their own, smaller limit
         (``MAX_CONTROLS_PER_SECOND``), and a refused message beyond ``MAX_ERRORS_PER_SECOND`` is counted unanswered
     :param sent_history: how many of the most recent frames sent are remembered (labels for others are refused)
-    :param keep_alive: checked four times a second in the server thread; when it returns False the server stops
-        by itself (``HumanFeedbackCallback`` uses it to stop when ``learn()`` ended with an exception)
     """
 
     def __init__(
@@ -273,7 +271,6 @@ class FeedbackServer:
         hello: dict[str, Any] | None = None,
         max_presses_per_second: float = 20.0,
         sent_history: int = 1000,
-        keep_alive: Callable[[], bool] | None = None,
     ) -> None:
         self.n_actions = int(n_actions)
         self.host = host
@@ -289,7 +286,6 @@ class FeedbackServer:
         self.wake = threading.Event()
         self.rejected_messages = 0
         self._sent_history = int(sent_history)
-        self._keep_alive = keep_alive
         self._sent: collections.OrderedDict[int, int] = collections.OrderedDict()  # step -> action, frames sent
         self._lock = threading.Lock()
         self._connections: dict[int, _Connection] = {}
@@ -443,9 +439,7 @@ class FeedbackServer:
         ) as server:
             self.port = int(server.sockets[0].getsockname()[1])
             self._ready.set()
-            watchdog = asyncio.create_task(self._watch())
             await self._stop
-            watchdog.cancel()
             # What the pages have not received yet (the end of training) goes out first, for a short while
             deadline = time.monotonic() + FLUSH_TIMEOUT
             while any(c.outgoing for c in self._connections.values()) and time.monotonic() < deadline:
@@ -460,22 +454,6 @@ class FeedbackServer:
                 await asyncio.wait_for(asyncio.shield(server.wait_closed()), 2.0)
             except TimeoutError:
                 LOGGER.warning("the feedback server's connections did not all close")
-
-    async def _watch(self) -> None:
-        if self._keep_alive is None:
-            return
-        while True:
-            await asyncio.sleep(0.25)
-            try:
-                alive = self._keep_alive()
-            except Exception:
-                LOGGER.exception("keep_alive failed")
-                alive = True
-            if not alive:
-                assert self._stop is not None
-                if not self._stop.done():
-                    self._stop.set_result(None)
-                return
 
     def allowed_origins(self, host_header: str | None) -> set[str]:
         """The ``Origin``s the websocket accepts: the server's own address (under the names it is reached by)."""
