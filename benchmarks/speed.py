@@ -4,7 +4,7 @@ DiscreteSparseReacher-v0, and PolicyShapingDQN with ``feedback_gradient_steps_af
 steps per training once feedback has stopped as while it comes, 4: the default until the after-stop default became 1;
 see the README).
 
-    python benchmarks/speed.py [--steps 100000] [--rounds 3] [--human]
+    python benchmarks/speed.py [--steps 100000] [--rounds 3] [--algorithms NAME ...] [--human]
 
 The default budget is the paper's protocol: 100,000 steps, feedback during the first 10,000. Every algorithm gets
 the same settings (learning rate 1e-4, target update every 2,500 steps, SB3's defaults otherwise) and one torch
@@ -63,11 +63,19 @@ def main() -> None:
     parser.add_argument(
         "--human", action="store_true", help="measure the teaching page's callback with no page connected instead"
     )
+    parser.add_argument(
+        "--algorithms",
+        nargs="+",
+        choices=NAMES,
+        default=NAMES,
+        metavar="NAME",
+        help=f"the runs to time, among {NAMES} (default: all; DQN and BoltzmannDQN are always timed, as references)",
+    )
     args = parser.parse_args()
     if args.steps < 1 or args.rounds < 1:
         parser.error("--steps and --rounds must be >= 1")
     th.set_num_threads(1)
-    names = HUMAN_NAMES if args.human else NAMES
+    names = HUMAN_NAMES if args.human else [name for name in NAMES if name in {*args.algorithms, *NAMES[:2]}]
     reference = names[0]
     times: dict[str, list[float]] = {name: [] for name in names}
     for round_index in range(args.rounds):
