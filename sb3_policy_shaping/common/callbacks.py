@@ -198,9 +198,8 @@ class TeacherFeedbackCallback(LabelingCallback):
         self.query_schedule: QuerySchedule | None = None
         #: The name its labels are recorded under: the teacher's ``name`` if it has one, else its class name
         self.trainer_name = str(getattr(self.teacher, "name", None) or type(self.teacher).__name__)
-        # A late teacher's delays, and whether the teacher names the trainer of each label (a panel)
+        # A late teacher's delays
         self._delays = getattr(self.teacher, "delays", None)
-        self._names_trainers = hasattr(self.teacher, "last_trainers")
         #: Labels on their way: arrival time step -> [(label, trainer), ...]
         self.pending: dict[int, list[tuple[float, str]]] = {}
 
@@ -216,7 +215,8 @@ class TeacherFeedbackCallback(LabelingCallback):
             self.query_schedule.reset()
 
     def _trainers(self) -> str | Sequence[str]:
-        last_trainers = getattr(self.teacher, "last_trainers", None) if self._names_trainers else None
+        # (a teacher that names the trainer of each label of its last call: a panel)
+        last_trainers = getattr(self.teacher, "last_trainers", None)
         return self.trainer_name if last_trainers is None else list(last_trainers)
 
     def _on_step(self) -> bool:
