@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint typecheck format benchmark-speed benchmark-learning clean
+.PHONY: setup demo test docs figures lint typecheck format benchmark-speed benchmark-learning clean
 
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -21,6 +21,11 @@ demo: setup
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+# The documentation site, warnings as errors (the test suite builds it too: tests/test_docs.py)
+docs: setup
+	$(BIN)/python -m sphinx -W --keep-going -b html docs docs/_build/html
+	@echo "open docs/_build/html/index.html"
 
 lint: setup
 	$(BIN)/ruff check .
@@ -41,4 +46,4 @@ benchmark-learning: setup
 	$(BIN)/python benchmarks/learning.py
 
 clean:
-	rm -rf $(VENV) runs/ demo_runs/ .pytest_cache .mypy_cache
+	rm -rf $(VENV) runs/ demo_runs/ .pytest_cache .mypy_cache docs/_build

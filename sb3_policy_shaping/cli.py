@@ -14,6 +14,7 @@ sb3-policy-shaping: the paper's experiments from the command line.
 import argparse
 import dataclasses
 import json
+import os
 import pathlib
 import sys
 from typing import Any
@@ -424,6 +425,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if "OMP_NUM_THREADS" not in os.environ:
+        import torch as th
+
+        th.set_num_threads(1)  # the networks are small: more threads only wait for each other (docs: installation)
     if argv[:1] == ["train-oracle"]:  # every option (--help included) belongs to the oracle's own parser
         from sb3_policy_shaping.teachers.train_oracle import main as train_oracle_main
 
