@@ -27,6 +27,16 @@ docs: setup
 	$(BIN)/python -m sphinx -W --keep-going -b html docs docs/_build/html
 	@echo "open docs/_build/html/index.html"
 
+# The images of the README and the docs: the label-efficiency figure drawn again from its results file, the
+# teaching page's screenshots from the browser tests (Figure 3 is shown from benchmarks/results/paper_sweep_report/,
+# which `sb3-policy-shaping report` writes from a sweep's runs)
+figures: setup
+	cd benchmarks && ../$(BIN)/python feedback_efficiency.py --plot-from results/feedback_efficiency.jsonl \
+		--plot ../docs/images/feedback_efficiency.png
+	SB3PS_SCREENSHOT=docs/images/teach_page.png SB3PS_ASKS_SCREENSHOT=docs/images/teach_page_asks.png $(BIN)/python -m pytest -q \
+		tests/test_human_page.py::test_a_person_teaches_through_the_page \
+		tests/test_human_queries.py::test_random_queries_are_marked_on_the_page_within_the_budget
+
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .

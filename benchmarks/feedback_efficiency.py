@@ -111,28 +111,56 @@ def labels_needed(bench: Benchmark, budgets: list[int], plot: pathlib.Path | Non
             )
             curves[query].append((budget, values.mean() / reference, values.std(ddof=1) / reference / np.sqrt(len(values))))
     if plot is not None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        figure, axes = plt.subplots(figsize=(6, 4))
-        for query, points in curves.items():
-            x, y, error = zip(*points)
-            axes.errorbar(x, y, yerr=error, marker="o", capsize=3, label=f'feedback_query="{query}"')
-        error = full.std(ddof=1) / reference / np.sqrt(len(full))
-        axes.errorbar([10_000], [full.mean() / reference], yerr=[error], marker="s", color="black", label="every step (paper)")
-        axes.axhline(1.0, color="grey", linestyle=":", label="Boltzmann DQN (no feedback)")
-        axes.set_xscale("log")
-        axes.set_xlabel("labels asked for in the feedback period (10,000 steps)")
-        axes.set_ylabel("AUC / Boltzmann DQN's AUC")
-        axes.set_title(f"DPS at P = 0.75, {bench.steps:,} steps, {bench.seeds} seeds (mean +- s.e.)")
-        axes.legend()
-        figure.tight_layout()
-        plot.parent.mkdir(parents=True, exist_ok=True)
-        figure.savefig(plot, dpi=120)
-        print(f"plot: {plot}")
+        plot_labels_needed(curves, full / reference, bench.steps, bench.seeds, plot)
     return groups
+
+
+def plot_labels_needed(
+    curves: dict[str, list[tuple[int, float, float]]], every_step: np.ndarray, steps: int, seeds: int, plot: pathlib.Path
+) -> None:
+    """The figure of part 1: AUC / the Boltzmann DQN's against the labels asked for (``every_step``: the ratios of
+    the every-step runs; ``curves``: (budget, mean ratio, its standard error) per query strategy)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(6, 4))
+    for query, points in curves.items():
+        x, y, error = zip(*points)
+        axes.errorbar(x, y, yerr=error, marker="o", capsize=3, label=f'feedback_query="{query}"')
+    error = every_step.std(ddof=1) / np.sqrt(len(every_step))
+    axes.errorbar([10_000], [every_step.mean()], yerr=[error], marker="s", color="black", label="every step (paper)")
+    axes.axhline(1.0, color="grey", linestyle=":", label="Boltzmann DQN (no feedback)")
+    axes.set_xscale("log")
+    axes.set_xlabel("labels asked for in the feedback period (10,000 steps)")
+    axes.set_ylabel("AUC / Boltzmann DQN's AUC")
+    axes.set_title(f"DPS at P = 0.75, {steps:,} steps, {seeds} seeds (mean +- s.e.)")
+    axes.legend()
+    figure.tight_layout()
+    plot.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(plot, dpi=120)
+    print(f"plot: {plot}")
+
+
+def plot_from_results(results: pathlib.Path, plot: pathlib.Path) -> None:
+    """The figure of part 1 drawn again from a ``--results`` file, without running anything (``make figures``)."""
+    records = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
+    ok = [record for record in records if record.get("status") == "ok"]
+    reference = np.mean([record["auc"] for record in ok if record["algorithm"] == "dqn"])
+    at_p = [record for record in ok if record["algorithm"] == "dps" and record["correctness"] == 0.75]
+    # every step labelled by the noisy oracle itself (part 3's people-like teachers label fewer, with the same settings)
+    every_step = [r["auc"] for r in at_p if not r["hyperparameters"] and (r.get("feedback") or {}).get("labels") == 10_000]
+    every_step = np.array(every_step) / reference
+    curves: dict[str, list[tuple[int, float, float]]] = {"random": [], "uncertainty": []}
+    for query, points in curves.items():
+        chosen = [record for record in at_p if record["hyperparameters"].get("feedback_query") == query]
+        for budget in sorted({record["hyperparameters"]["feedback_budget"] for record in chosen}):
+            ratios = np.array([r["auc"] for r in chosen if r["hyperparameters"]["feedback_budget"] == budget]) / reference
+            points.append((budget, ratios.mean(), ratios.std(ddof=1) / np.sqrt(len(ratios))))
+    if not every_step.size or not all(curves.values()):
+        raise SystemExit(f"--plot-from: {results} holds no runs of part 1 (P = 0.75, every step and queries)")
+    plot_labels_needed(curves, every_step, ok[0]["steps"], len(every_step), plot)
 
 
 def unknown_consistency(bench: Benchmark) -> list[list[RunSpec]]:
@@ -256,7 +284,15 @@ def main() -> None:
     parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("benchmark_runs/learning"), help="run records")
     parser.add_argument("--results", type=pathlib.Path, default=None, help="also write one JSON line per run there")
     parser.add_argument("--plot", type=pathlib.Path, default=None, help="where to save the figure of part 1 (PNG)")
+    parser.add_argument(
+        "--plot-from", type=pathlib.Path, default=None, help="draw --plot from this --results file instead of running"
+    )
     args = parser.parse_args()
+    if args.plot_from is not None:
+        if args.plot is None:
+            parser.error("--plot-from needs --plot (where to save the figure)")
+        plot_from_results(args.plot_from, args.plot)
+        return
     if any(budget < 1 or budget > 10_000 for budget in args.budgets):
         parser.error("--budgets: each budget must be in [1, 10000] (the feedback period)")
     bench = Benchmark(args.steps, args.seeds, ResultStore(args.output), args.workers)

@@ -106,7 +106,7 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
     for press, labels in presses:
         press()
         wait_for_text(page, "labels", str(labels))
-    # (SB3PS_SCREENSHOT=docs/teach_page.png makes the screenshot of the README)
+    # (make figures sets SB3PS_SCREENSHOT: the screenshot of the README and the docs)
     page.screenshot(path=str(tmp_path / "teach_page.png"))
     if os.environ.get("SB3PS_SCREENSHOT"):
         shutil.copy(tmp_path / "teach_page.png", os.environ["SB3PS_SCREENSHOT"])

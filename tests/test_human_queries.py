@@ -123,7 +123,7 @@ def test_random_queries_are_marked_on_the_page_within_the_budget(page, monkeypat
         colors = page.evaluate("() => [getComputedStyle(document.getElementById('asks')).backgroundColor, "
                                "getComputedStyle(document.getElementById('asks')).color]")  # fmt: skip
         assert colors == ["rgb(255, 210, 63)", "rgb(26, 20, 0)"]
-        # (SB3PS_ASKS_SCREENSHOT=docs/teach_page_asks.png makes the README's screenshot)
+        # (make figures sets SB3PS_ASKS_SCREENSHOT: the screenshot of the docs)
         page.screenshot(path=str(tmp_path / "teach_page_asks.png"))
         if os.environ.get("SB3PS_ASKS_SCREENSHOT"):
             shutil.copy(tmp_path / "teach_page_asks.png", os.environ["SB3PS_ASKS_SCREENSHOT"])
