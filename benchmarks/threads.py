@@ -52,7 +52,7 @@ def main() -> None:
             results[name].append(row["steps_per_second"])
             print(f"round {round_}: {row['threads']} thread(s): {row['steps_per_second']:.0f} steps/s", flush=True)
     for name, values in results.items():
-        print(f"{name} threads: {sum(values) / len(values):.0f} steps/s (mean of {len(values)})")
+        print(f"{name} thread(s): {sum(values) / len(values):.0f} steps/s (mean of {len(values)})")
     print(f"one thread / default: {sum(results['one']) / sum(results['default']):.2f}x ({time.strftime('%Y-%m-%d')})")
 
 

@@ -24,6 +24,8 @@ from typing import Any
 
 #: Every ``learn()`` of a page's Python blocks stops after this many steps (pages show realistic budgets)
 MAX_LEARN_STEPS = 300
+#: The teaching page's frame rate in the runner (a person's 10 frames a second would make a page take minutes)
+TEACHING_FPS = 50
 #: Seconds one block may take
 BLOCK_TIMEOUT = 600
 
@@ -33,6 +35,7 @@ REDUCTIONS: tuple[tuple[str, str], ...] = (
     (r"--feedback-steps[ =]\d[\d_]*", "--feedback-steps 100"),
     (r"--scale[ =](demo|paper)\b", "--scale smoke"),
     (r"--n-trials[ =]\d+", "--n-trials 2"),
+    (r"--fps[ =]\d+", f"--fps {TEACHING_FPS}"),
     (r"\s--address[ =]auto\b", ""),  # no Ray cluster to join in a test: a local instance
 )
 #: rl-zoo3's ``train`` takes its step count from ``-n``
@@ -369,6 +372,15 @@ def worker(results_fd: int) -> None:
         return setup_learn(self, min(int(total_timesteps), MAX_LEARN_STEPS), *args, **kwargs)
 
     BaseAlgorithm._setup_learn = reduced_setup_learn  # type: ignore[method-assign]
+    from sb3_policy_shaping.human import HumanFeedbackCallback
+
+    human_init = HumanFeedbackCallback.__init__
+
+    def faster_page(self: Any, *args: Any, **kwargs: Any) -> None:
+        human_init(self, *args, **kwargs)
+        self.fps = self.current_fps = max(self.fps, TEACHING_FPS)
+
+    HumanFeedbackCallback.__init__ = faster_page  # type: ignore[method-assign]
     namespace: dict[str, Any] = {"__name__": "__main__"}
     results = os.fdopen(results_fd, "w")
     for line in sys.stdin:

@@ -98,7 +98,7 @@ class FeedbackEnsemble(BaseModel):
         """
         Set the statistics of the observation standardisation (if any) from a batch of observations.
 
-        :param observations: shape (n, *observation_shape), as the network receives them
+        :param observations: shape ``(n, *observation_shape)``, as the network receives them
         """
         if self.observation_normalizer is not None:
             self.observation_normalizer.set_statistics(observations)

@@ -456,7 +456,9 @@ class FeedbackServer:
                 LOGGER.warning("the feedback server's connections did not all close")
 
     def allowed_origins(self, host_header: str | None) -> set[str]:
-        """The ``Origin``s the websocket accepts: the server's own address (under the names it is reached by)."""
+        """
+        The ``Origin`` values the websocket accepts: the server's own address (under the names it is reached by).
+        """
         names = {self.host}
         if self.host in ("127.0.0.1", "localhost", "::1"):
             names |= {"127.0.0.1", "localhost", "::1"}

@@ -3,7 +3,7 @@
     python -m sb3_policy_shaping.zoo enjoy --algo ps_dqn --env DiscreteSparseReacher-v0 -f logs/ [enjoy options]
 
 Registers the package's algorithms (``ZOO_NAMES``: ps_dqn, ps_qrdqn, tamer_dqn, boltzmann_dqn, boltzmann_qrdqn) with
-own ``train`` or ``enjoy`` with the given options. For the package's algorithms ``train`` reads
+rl-zoo3, then runs rl-zoo3's own ``train`` or ``enjoy`` with the given options. For the package's algorithms ``train`` reads
 ``zoo_configs/<algo>.yml`` from the current folder (a user override) or else the configs shipped with the package
 (``sb3_policy_shaping.zoo.configs``, built from the top-level ``zoo_configs/`` folder), unless ``-conf`` is given.
 """
