@@ -3,14 +3,16 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
+# The CPU build on the project's machines; elsewhere e.g. TORCH="torch --index-url https://download.pytorch.org/whl/cpu"
+TORCH ?= torch==2.13.0
 
 .PHONY: setup demo test docs figures lint typecheck format benchmark-speed benchmark-learning clean
 
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	# The CPU build of torch first: a bare `torch` requirement would pull a CUDA build of several GB
-	$(BIN)/python -m pip install --quiet "torch==2.13.0"
+	# torch first: a bare `torch` requirement would pull a CUDA build of several GB (TORCH="torch --index-url ...")
+	$(BIN)/python -m pip install --quiet $(TORCH)
 	$(BIN)/python -m pip install --quiet -e ".[test]"
 	touch $@
 

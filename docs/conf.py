@@ -6,12 +6,14 @@ import sys
 sys.path.insert(0, os.path.abspath(".."))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import sb3_policy_shaping
+import tomllib
 
 project = "sb3-policy-shaping"
 author = "the sb3-policy-shaping developers"
 copyright = "2026, the sb3-policy-shaping developers"
-release = sb3_policy_shaping.__version__
+# The version of the source tree (an editable install's metadata may lag behind pyproject.toml)
+with open(os.path.join(os.path.dirname(__file__), "..", "pyproject.toml"), "rb") as pyproject:
+    release = tomllib.load(pyproject)["project"]["version"]
 version = ".".join(release.split(".")[:2])
 
 extensions = [

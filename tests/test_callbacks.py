@@ -119,6 +119,20 @@ def test_no_teacher_is_a_boltzmann_dqn():
     assert not model.policy.has_feedback
 
 
+def test_without_a_teacher_the_model_says_what_its_feedback_network_does(tmp_path, capsys):
+    model = small_model(verbose=1)
+    model.learn(100)
+    assert "the feedback factor stays uniform" in capsys.readouterr().out
+    taught = small_model(teacher=first_action_teacher, verbose=1)
+    taught.learn(100)
+    taught.save(tmp_path / "taught")
+    loaded = PolicyShapingDQN.load(tmp_path / "taught", env=taught.get_env(), verbose=1)  # the teacher is not saved
+    capsys.readouterr()
+    loaded.learn(100, reset_num_timesteps=False)
+    said = capsys.readouterr().out
+    assert "no new labels; the feedback network acts with what it has learnt" in said and "uniform" not in said
+
+
 def test_callbacks_need_a_feedback_algorithm():
     model = BoltzmannDQN("MlpPolicy", "CartPole-v1", learning_starts=10)
     with pytest.raises(TypeError, match="feedback"):

@@ -235,10 +235,11 @@ class FeedbackMixin(BoltzmannExplorationMixin):
             training_callback.teacher_feedback_stop = getattr(teacher_callback, "feedback_stop", None)
         if not has_teacher and not self._logged_no_teacher:
             self._logged_no_teacher = True
-            self.logger.log(
-                f"{type(self).__name__}: no teacher and no TeacherFeedbackCallback, so no feedback: "
-                "it learns as a Boltzmann-exploring agent (the feedback factor stays uniform)"
-            )
+            if self.policy.has_feedback or len(self.feedback_buffer) > 0:  # e.g. a loaded model
+                consequence = "no new labels; the feedback network acts with what it has learnt"
+            else:
+                consequence = "it learns as a Boltzmann-exploring agent (the feedback factor stays uniform)"
+            self.logger.log(f"{type(self).__name__}: no teacher and no TeacherFeedbackCallback, so {consequence}")
         # (a plain function, which SB3 wraps itself when it comes alone, must be wrapped to join a list)
         wrapped = [item if isinstance(item, BaseCallback) else ConvertCallback(item) for item in callbacks]
         initialised = super()._init_callback([*wrapped, *extra], progress_bar)

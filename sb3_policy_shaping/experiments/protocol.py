@@ -133,7 +133,7 @@ def _stable_hash(text: str) -> int:
 SCALES: dict[str, dict[str, Any]] = {
     # Seconds: for tests and to see that everything runs
     "smoke": dict(steps=300, feedback_stop=100, best_settings=2, best_runs=2, average_settings=2),
-    # Minutes on a laptop: the README's main job
+    # Minutes on a laptop: the main job of make demo
     "demo": dict(steps=6_000, feedback_stop=3_000, best_settings=2, best_runs=2, average_settings=3),
     # The paper: about 700 runs of 100k steps per experiment
     "paper": dict(

@@ -57,7 +57,7 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannQRDQN):
         trains on its own view (an online bootstrap), so that the heads' spread measures what the agent has not
         been told. 1: every head trains on every label (the paper, whose heads differ only by their initialisation).
         Default (``None``): 0.5 with ``feedback_query="uncertainty"``, which uses the spread, else 1 (the views cost
-        learning speed when every step is labelled: see the README)
+        learning speed when every step is labelled: see the docs' queries page)
     :param attenuation: alpha in (0, 1): the feedback's influence decays as ``alpha^t`` (DPS clamps pi_F to
         ``0.5 +- 0.5 alpha^t``, DQN-TAMER weighs its human reward by ``alpha^t``)
     :param feedback_stop: number of steps during which the teacher gives feedback (>= 0)
@@ -69,7 +69,7 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannQRDQN):
     :param feedback_batch_size: minibatch size of the feedback network's training (>= 1)
     :param feedback_gradient_steps: gradient steps each time the feedback network is trained (>= 1)
     :param feedback_gradient_steps_after_stop: gradient steps per training after ``feedback_stop`` (>= 1; default 1:
-        the labels no longer change, and more buy nothing measurable, see the README's ablation; ``None``: as many as
+        the labels no longer change, and more buy nothing measurable, see the ablation in the docs; ``None``: as many as
         ``feedback_gradient_steps``)
     :param feedback_train_freq: train the feedback network every this many steps while feedback comes (>= 1)
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop`` (>= 1)

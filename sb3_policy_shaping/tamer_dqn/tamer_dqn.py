@@ -66,7 +66,7 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
     :param feedback_batch_size: minibatch size of the feedback network's training (>= 1)
     :param feedback_gradient_steps: gradient steps each time the feedback network is trained (>= 1)
     :param feedback_gradient_steps_after_stop: gradient steps per training after ``feedback_stop`` (>= 1; default 1:
-        the labels no longer change, and more buy nothing measurable, see the README's ablation; ``None``: as many as
+        the labels no longer change, and more buy nothing measurable, see the ablation in the docs; ``None``: as many as
         ``feedback_gradient_steps``)
     :param feedback_train_freq: train the feedback network every this many steps while feedback comes (>= 1)
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop`` (>= 1)
