@@ -13,16 +13,72 @@ sb3-policy-shaping: the paper's experiments from the command line.
 
 import argparse
 import dataclasses
+import difflib
 import json
 import os
 import pathlib
 import sys
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NoReturn
 
 from sb3_policy_shaping.common.queries import QUERY_STRATEGIES
 from sb3_policy_shaping.experiments.protocol import EXPERIMENTS, SCALES, Protocol
 from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry, parse_hyperparameters
 from sb3_policy_shaping.paper import FEEDBACK_STOP, SEARCH_RANGES, STEPS
+
+
+class CommandLineParser(argparse.ArgumentParser):
+    """argparse's parser, whose errors are one line (the option and what it accepts) and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def integer_in(low: int, high: int | None = None) -> Callable[[str], int]:
+    """An option's type: an integer in [low, high] (no upper bound without ``high``)."""
+    accepted = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text.replace("_", ""))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"expected {accepted}, got {value}")
+        return value
+
+    return parse
+
+
+def number_above(low: float, inclusive: bool = False) -> Callable[[str], float]:
+    """An option's type: a finite number > low (>= low with ``inclusive``)."""
+    accepted = f"a number {'>=' if inclusive else '>'} {low:g}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
+        if not (value >= low if inclusive else value > low) or value == float("inf"):
+            raise argparse.ArgumentTypeError(f"expected {accepted}, got {text}")
+        return value
+
+    return parse
+
+
+def check_hyperparameter_names(parser: argparse.ArgumentParser, names: list[str], algorithm: str) -> None:
+    """``--hp``: every name must be a parameter of the algorithm's constructor (the nearest one is suggested)."""
+    import inspect
+
+    _, algorithm_class, _ = algorithm_registry()[algorithm]
+    set_by_the_command = {"policy", "env", "teacher", "seed", "feedback_stop", "tensorboard_log"}
+    parameters = set(inspect.signature(algorithm_class.__init__).parameters) - set_by_the_command
+    known = sorted(name for name in parameters if not name.startswith("_") and name not in ("self", "kwargs"))
+    for name in names:
+        if name not in known:
+            nearest = difflib.get_close_matches(name, known, n=1)
+            hint = f"; did you mean {nearest[0]}?" if nearest else f"; known: {', '.join(known)}"
+            parser.error(f"--hp: {algorithm_class.__name__} has no parameter {name!r}{hint}")
 
 
 def consistency_argument(text: str) -> float | str:
@@ -52,7 +108,9 @@ def add_query_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="which steps are asked about: every_step (default), random or uncertainty (DPS), within --budget",
     )
-    parser.add_argument("--budget", type=int, default=None, help="labels asked for in the feedback period (default: no limit)")
+    parser.add_argument(
+        "--budget", type=integer_in(1), default=None, help="labels asked for in the feedback period (default: no limit)"
+    )
 
 
 def command_train(args: argparse.Namespace) -> int:
@@ -61,7 +119,8 @@ def command_train(args: argparse.Namespace) -> int:
     try:
         hyperparameters = parse_hyperparameters(args.hp)
     except ValueError as error:
-        raise SystemExit(str(error)) from error
+        args.parser.error(str(error))
+    check_hyperparameter_names(args.parser, list(hyperparameters), args.algorithm)
     if args.consistency is not None:
         hyperparameters["consistency"] = args.consistency
     hyperparameters.update(query_kwargs(args))
@@ -77,7 +136,7 @@ def command_train(args: argparse.Namespace) -> int:
     try:
         result = train_run(spec, keep_model=args.save is not None)
     except ValueError as error:  # a bad setting, named, before training starts
-        raise SystemExit(f"train: {error}") from error
+        args.parser.error(str(error))
     print(
         f"{algorithm_registry()[args.algorithm][0]}, P = {args.correctness}, seed {args.seed}: "
         f"cumulative reward {result.final_reward:.0f}, AUC {result.auc:.6g}, {result.wall_time:.0f} s "
@@ -207,10 +266,19 @@ def command_teach(args: argparse.Namespace) -> int:
     human = _human_extra()
     registry = algorithm_registry()
     algorithm = registry[args.algorithm][1]
+    if args.feedback_steps > args.steps:
+        args.parser.error(f"--feedback-steps: expected at most --steps ({args.steps}), got {args.feedback_steps}")
     try:
         env = Monitor(gym.make(args.env, render_mode="rgb_array"))
-    except gym.error.Error as error:
-        raise SystemExit(f"--env: cannot make {args.env!r} with render_mode='rgb_array': {error}") from error
+    except (gym.error.Error, TypeError, ValueError) as error:
+        args.parser.error(f"--env: cannot make {args.env!r} with render_mode='rgb_array': {error}")
+    try:  # the page shows frames: an env that cannot draw one stops here, before a server or a model exists
+        env.reset(seed=args.seed)
+        frame = env.render()
+    except Exception as error:
+        args.parser.error(f"--env: {args.env!r} cannot render an rgb_array frame ({type(error).__name__}: {error})")
+    if not isinstance(frame, np.ndarray) or frame.ndim != 3:
+        args.parser.error(f"--env: {args.env!r} renders no rgb_array frame (render() gave {type(frame).__name__})")
     try:
         callback = human.HumanFeedbackCallback(
             host=args.host,
@@ -229,8 +297,16 @@ def command_teach(args: argparse.Namespace) -> int:
         kwargs.update(query_kwargs(args))
         model = algorithm("MlpPolicy", env, **kwargs)
     except (ValueError, TypeError) as error:
-        raise SystemExit(f"teach: {error}") from error  # (a bad --trainer is named: "trainer must be ...")
+        args.parser.error(str(error))  # (a bad --trainer is named: "trainer must be ...")
     assert isinstance(model, FeedbackLearner)  # (TEACHABLE holds the algorithms that learn from feedback)
+    if args.port:  # a busy port is said before anything is printed (the server itself listens when training starts)
+        import socket
+
+        try:
+            with socket.create_server((args.host, args.port)):
+                pass
+        except OSError as error:
+            args.parser.error(f"--port: cannot listen on {args.host}:{args.port} ({error.strerror or error})")
     curve = RewardCurveCallback()
     print(
         f"{registry[args.algorithm][0]} on {args.env}: {args.steps} steps, "
@@ -248,6 +324,10 @@ def command_teach(args: argparse.Namespace) -> int:
         if args.save is not None and model.num_timesteps > 0:
             model.save(args.save)
             print(f"Model saved to {args.save}")
+    if failure is not None and model.num_timesteps == 0:  # training never ran: no summary of it
+        if isinstance(failure, OSError):  # the server could not listen: a busy --port
+            args.parser.error(f"--port: {failure}")
+        raise failure
     labels = len(model.feedback_buffer)
     where = f", recorded in {args.feedback_log}" if args.feedback_log else ""
     print(f"{labels} labels given{where}")
@@ -256,8 +336,6 @@ def command_teach(args: argparse.Namespace) -> int:
     if len(returns):
         quarters = np.array_split(returns, min(4, len(returns)))
         print("mean episode return by quarter of training: " + ", ".join(f"{part.mean():.2f}" for part in quarters))
-    if isinstance(failure, OSError) and model.num_timesteps == 0:  # (the server could not listen: a busy --port)
-        raise SystemExit(f"teach: {failure} (--port)") from failure
     if failure is not None:
         raise failure
     return 0
@@ -267,10 +345,14 @@ def command_replay_feedback(args: argparse.Namespace) -> int:
     human = _human_extra()
     try:
         log = human.FeedbackLog(args.log)
-        summary = log.summary()
-    except (FileNotFoundError, ValueError) as error:
-        raise SystemExit(f"replay-feedback: {error}") from error
+        summary = log.summary(skip_bad=True)
+    except (FileNotFoundError, UnicodeDecodeError) as error:
+        args.parser.error(f"log: {error}")
     print(f"{args.log}: {summary['labels']} labels ({summary['advice']} of them advice)")
+    if summary["skipped"]:
+        print(f"  {summary['skipped']} bad lines skipped; the first: {summary['first_bad']}")
+        if not summary["labels"]:
+            return 1
     if summary["labels"]:
         first, last = summary["timesteps"]
         print(f"  time steps {first} to {last}, positive rate {summary['positive_rate']:.2f}")
@@ -302,7 +384,7 @@ def command_replay_feedback(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = CommandLineParser(
         prog="sb3-policy-shaping",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -315,20 +397,22 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--algorithm", choices=algorithms, default="dps", help="dqn = Boltzmann DQN, dps, tamer, qrdqn, ps_qrdqn"
     )
-    train.add_argument("--steps", type=int, default=STEPS, help=f"training steps (default: {STEPS})")
+    train.add_argument("--steps", type=integer_in(1), default=STEPS, help=f"training steps (default: {STEPS})")
     train.add_argument("--seed", type=int, default=0, help="seed of the agent and of the label noise (default: 0)")
-    train.add_argument("--correctness", type=float, default=1.0, help="P, the oracle's label correctness (default: 1.0)")
+    train.add_argument(
+        "--correctness", type=number_above(0.0, inclusive=True), default=1.0, help="P, the oracle's label correctness (1.0)"
+    )
     train.add_argument(
         "--consistency", type=consistency_argument, default=None, help="C for DPS, or auto: estimated (default: C = P)"
     )
     add_query_arguments(train)
     train.add_argument(
-        "--feedback-stop", type=int, default=FEEDBACK_STOP, help=f"steps with feedback (default: {FEEDBACK_STOP})"
+        "--feedback-stop", type=integer_in(0), default=FEEDBACK_STOP, help=f"steps with feedback (default: {FEEDBACK_STOP})"
     )
     train.add_argument("--hp", nargs="*", default=[], metavar="NAME=VALUE", help="more algorithm arguments (JSON values)")
     train.add_argument("--tensorboard-log", default=None, help="TensorBoard folder (default: none)")
     train.add_argument("--save", default=None, help="save the trained model there")
-    train.set_defaults(handler=command_train)
+    train.set_defaults(handler=command_train, parser=train)
 
     sweep = commands.add_parser(
         "sweep",
@@ -374,7 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--tensorboard-log", default=None, help="TensorBoard folder for every run (default: none)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.add_argument("--no-report", action="store_true", help="do not write the report at the end")
-    sweep.set_defaults(handler=command_sweep)
+    sweep.set_defaults(handler=command_sweep, parser=sweep)
     ranges = ", ".join(f"{name} [{low:g}, {high:g}]" for name, (low, high) in SEARCH_RANGES.items())
     sweep.epilog = f"Hyper-parameters are drawn log-uniformly: {ranges}. Scales: " + "; ".join(
         f"{name}: {values}" for name, values in SCALES.items()
@@ -383,7 +467,7 @@ def build_parser() -> argparse.ArgumentParser:
     report = commands.add_parser("report", help="Table 1, the best settings and Figure 3 from a sweep's results")
     report.add_argument("--output", type=pathlib.Path, default=pathlib.Path("runs/sweep"), help="the sweep's folder")
     report.add_argument("--report-dir", type=pathlib.Path, default=None, help="where to write (default: <output>/report)")
-    report.set_defaults(handler=command_report)
+    report.set_defaults(handler=command_report, parser=report)
 
     teach = commands.add_parser(
         "teach",
@@ -395,10 +479,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--env", default="DiscreteSparseReacher-v0", help="a Gymnasium env id with discrete actions that renders rgb_array"
     )
     teach.add_argument("--algorithm", choices=list(TEACHABLE), default="dps", help="dps, tamer (DQN-TAMER) or ps_qrdqn")
-    teach.add_argument("--steps", type=int, default=20_000, help="training steps (default: 20000)")
-    teach.add_argument("--feedback-steps", type=int, default=3000, help="steps during which you give feedback (default: 3000)")
-    teach.add_argument("--fps", type=float, default=10.0, help="steps shown per second while you teach (default: 10)")
-    teach.add_argument("--reaction-time", type=float, default=0.2, help="seconds from what you saw to your key press (0.2)")
+    teach.add_argument("--steps", type=integer_in(1), default=20_000, help="training steps (default: 20000)")
+    teach.add_argument(
+        "--feedback-steps", type=integer_in(1), default=3000, help="steps during which you give feedback (default: 3000)"
+    )
+    teach.add_argument(
+        "--fps", type=number_above(0.0), default=10.0, help="steps shown per second while you teach (default: 10)"
+    )
+    teach.add_argument(
+        "--reaction-time",
+        type=number_above(0.0, inclusive=True),
+        default=0.2,
+        help="seconds from what you saw to your key press (0.2)",
+    )
     teach.add_argument(
         "--consistency",
         type=consistency_argument,
@@ -411,14 +504,14 @@ def build_parser() -> argparse.ArgumentParser:
     teach.add_argument("--save", default=None, help="save the trained model there")
     teach.add_argument("--feedback-log", default=None, help="record every label there (JSON lines)")
     teach.add_argument("--host", default="127.0.0.1", help="the page's address (default: 127.0.0.1, this machine only)")
-    teach.add_argument("--port", type=int, default=0, help="the page's port (default: a free one)")
+    teach.add_argument("--port", type=integer_in(0, 65535), default=0, help="the page's port (default: a free one)")
     teach.add_argument("--no-wait", action="store_true", help="start training without waiting for the page")
-    teach.set_defaults(handler=command_teach)
+    teach.set_defaults(handler=command_teach, parser=teach)
 
     replay = commands.add_parser("replay-feedback", help="the summary of a recorded teaching (a feedback log)")
     replay.add_argument("log", type=pathlib.Path, help="the feedback log (JSON lines)")
     replay.add_argument("--histogram", type=pathlib.Path, default=None, help="where to write the reaction-time histogram PNG")
-    replay.set_defaults(handler=command_replay_feedback)
+    replay.set_defaults(handler=command_replay_feedback, parser=replay)
 
     return parser
 

@@ -44,3 +44,16 @@ def page(browser):
     yield page
     context.close()
     assert not errors, errors
+
+
+def cli_error(capsys, argv: list[str]) -> str:
+    """The one line a command prints on bad input (exit status 2, nothing else printed), as SB3's own CLI tools do."""
+    from sb3_policy_shaping.cli import main
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    printed = capsys.readouterr()
+    assert exit_info.value.code == 2, (exit_info.value.code, printed)
+    assert printed.out == "" and len(printed.err.strip().splitlines()) == 1, printed
+    return printed.err

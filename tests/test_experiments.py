@@ -25,6 +25,8 @@ from sb3_policy_shaping.experiments.store import ResultStore, versions
 from sb3_policy_shaping.experiments.sweep import execute_run, run_sweep
 from sb3_policy_shaping.paper import SEARCH_RANGES as PAPER_RANGES
 
+from .conftest import cli_error
+
 
 def test_sampling_ranges_and_log_uniformity():
     rng = np.random.default_rng(0)
@@ -311,8 +313,13 @@ def test_cli_help_and_train(tmp_path, capsys):
     assert cli_main([*queried, "--correctness", "0.8", "--consistency", "auto"]) == 0
     out = capsys.readouterr().out
     assert "feedback: 30 labels, 30 queries, estimated consistency NoisyTeacher 0." in out
-    with pytest.raises(SystemExit, match=r"train: feedback_budget must be at most the feedback period \(feedback_stop = 100"):
-        cli_main([*queried[:-1], "300"])
+    assert "feedback_budget must be at most the feedback period (feedback_stop = 100" in cli_error(
+        capsys, [*queried[:-1], "300"]
+    )
+    assert "argument --steps: expected an integer >= 1, got -5" in cli_error(capsys, ["train", "--steps", "-5"])
+    assert "--hp: PolicyShapingDQN has no parameter 'learnin_rate'; did you mean learning_rate?" in cli_error(
+        capsys, ["train", "--steps", "10", "--hp", "learnin_rate=0.1"]
+    )
     with pytest.raises(SystemExit):
         cli_main(["train", "--consistency", "sometimes"])
     assert "expected a number in [0, 1] or 'auto'" in capsys.readouterr().err

@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -10,6 +11,8 @@ import pytest
 from gymnasium import spaces
 
 from sb3_policy_shaping.human.feedback_log import FeedbackLog, FeedbackLogWriter, make_record
+
+from .conftest import cli_error
 
 BOX = spaces.Box(-10, 10, shape=(3,), dtype=np.float32)
 
@@ -67,6 +70,18 @@ def test_a_line_cut_short_by_a_crash_is_skipped_other_bad_lines_are_errors(tmp_p
     path.write_text(json.dumps({"timestep": 1}) + "\n")
     with pytest.raises(ValueError, match="lacks"):
         list(FeedbackLog(path).records())
+    record = json.loads(lines[0])
+    for field, value, problem in [
+        ("label", True, "label must be 0 or 1, got true"),
+        ("action", -1, "action must be an integer >= 0, got -1"),
+        ("timestep", 1.5, "timestep must be an integer >= 0, got 1.5"),
+        ("trainer", 7, "trainer must be a string, got 7"),
+        ("pressed_at", "soon", "pressed_at must be a number of seconds or null"),
+        ("observation", 3, "observation must be a list or an object, got 3"),
+    ]:
+        path.write_text(json.dumps({**record, field: value}) + "\n")
+        with pytest.raises(ValueError, match=f":1: {re.escape(problem)}"):
+            list(FeedbackLog(path).records())
 
 
 def test_a_log_becomes_a_feedback_buffer(tmp_path):
@@ -134,8 +149,26 @@ def test_replay_feedback_command(tmp_path, capsys):
 
     image = matplotlib.image.imread(histogram)
     assert image.shape[0] > 100 and image.std() > 0.01  # a drawn figure, not a blank one
-    with pytest.raises(SystemExit, match="no feedback log"):
-        main(["replay-feedback", str(tmp_path / "missing.jsonl")])
+    assert "log: path: no feedback log" in cli_error(capsys, ["replay-feedback", str(tmp_path / "missing.jsonl")])
+
+
+def test_replay_feedback_names_the_first_bad_line_and_counts_those_skipped(tmp_path, capsys):
+    from sb3_policy_shaping.cli import main
+
+    path = write_log(tmp_path / "log.jsonl", n=3)
+    good = path.read_text().splitlines()
+    wrong = ["5", "null", json.dumps({**json.loads(good[0]), "label": "x"}), "not json at all"]
+    path.write_text("\n".join([good[0], *wrong, good[1]]) + "\n")
+    assert main(["replay-feedback", str(path), "--histogram", str(tmp_path / "h.png")]) == 0
+    out = capsys.readouterr().out
+    assert "2 labels" in out and f"4 bad lines skipped; the first: {path}:2: a record must be a JSON object, got 5" in out
+    with pytest.raises(ValueError, match=r":2: a record must be a JSON object, got 5"):
+        FeedbackLog(path).to_buffer(spaces.Box(-1, 1, (3,)), spaces.Discrete(2))  # training reads strictly
+    nothing = tmp_path / "nothing.jsonl"
+    nothing.write_text("not json\nnor this\n")
+    assert main(["replay-feedback", str(nothing)]) == 1
+    out = capsys.readouterr().out
+    assert "0 labels" in out and f"2 bad lines skipped; the first: {nothing}:1: not a JSON line" in out
 
 
 def test_a_log_cut_off_by_a_crash_is_continued_on_a_line_of_its_own(tmp_path):

@@ -162,6 +162,25 @@ def test_websocket_needs_the_token_and_its_own_origin(server):
         connect(ws_url(server) + "&trainer=%3Cscript%3E", origin=origin(server)).close()
 
 
+def test_two_origin_headers_are_refused_with_403_and_counted(server):
+    """A handshake with two Origin headers (one of them the server's own) is refused, not answered with a 500."""
+    import socket
+
+    before = server.rejected_messages
+    for origins in ([origin(server), "http://evil.example"], [origin(server), origin(server)]):
+        request = (
+            f"GET /ws?token={server.token} HTTP/1.1\r\nHost: 127.0.0.1:{server.port}\r\nUpgrade: websocket\r\n"
+            "Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+            + "".join(f"Origin: {value}\r\n" for value in origins)
+            + "\r\n"
+        )
+        with socket.create_connection(("127.0.0.1", server.port), timeout=5) as raw:
+            raw.sendall(request.encode())
+            status_line = raw.recv(4096).split(b"\r\n", 1)[0]
+        assert status_line.startswith(b"HTTP/1.1 403"), status_line
+    assert server.rejected_messages == before + 2
+
+
 GOOD = {"type": "label", "step": 5, "label": 1, "action": 2, "shown_at": 1.5, "pressed_at": 2.0}
 
 

@@ -5,7 +5,10 @@ import socket
 import threading
 import urllib.parse
 import urllib.request
+from typing import ClassVar
 
+import gymnasium as gym
+import numpy as np
 import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
@@ -13,6 +16,8 @@ from websockets.sync.client import connect
 from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.cli import main
 from sb3_policy_shaping.human import FeedbackLog
+
+from .conftest import cli_error
 
 
 def test_teach_without_a_page_trains_saves_and_summarises(tmp_path, capsys):
@@ -74,24 +79,54 @@ def test_teach_serves_the_page_with_its_token(tmp_path, capsys):
     assert TamerDQN.load(tmp_path / "tamer.zip").num_timesteps == 200
 
 
-def test_teach_bad_input():
-    with pytest.raises(SystemExit, match="--env"):
-        main(["teach", "--env", "NoSuchEnv-v0", "--steps", "10"])
-    with pytest.raises(SystemExit, match="env: the action space must be Discrete"):
-        main(["teach", "--env", "Pendulum-v1", "--steps", "10", "--no-wait"])
-    with pytest.raises(SystemExit, match="fps"):
-        main(["teach", "--env", "CartPole-v1", "--steps", "10", "--fps", "0"])
+class CannotRender(gym.Env):
+    """An env that says it renders rgb_array, and cannot."""
+
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"]}
+    observation_space = gym.spaces.Box(-1, 1, (2,))
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, render_mode=None):
+        self.render_mode = render_mode
+
+    def reset(self, seed=None, options=None):
+        return np.zeros(2, dtype=np.float32), {}
+
+    def step(self, action):
+        return np.zeros(2, dtype=np.float32), 0.0, False, False, {}
+
+    def render(self):
+        raise RuntimeError("no display and no offscreen context")
 
 
-def test_teach_refuses_a_trainer_name_the_page_cannot_use_and_a_busy_port(tmp_path):
-    with pytest.raises(SystemExit, match=r"trainer must be .*-_\.@.*Dr\. O'Neil"):
-        main(["teach", "--env", "CartPole-v1", "--steps", "10", "--no-wait", "--trainer", "Dr. O'Neil"])
+gym.register("CannotRender-v0", entry_point=CannotRender)
+
+
+def test_teach_bad_input_is_one_line_naming_the_option(capsys):
+    assert "--env: cannot make 'NoSuchEnv-v0'" in cli_error(capsys, ["teach", "--env", "NoSuchEnv-v0", "--steps", "10",
+                                                                   "--feedback-steps", "5"])  # fmt: skip
+    assert "env: the action space must be Discrete" in cli_error(
+        capsys, ["teach", "--env", "Pendulum-v1", "--steps", "10", "--feedback-steps", "5", "--no-wait"]
+    )
+    assert "argument --fps: expected a number > 0, got 0" in cli_error(capsys, ["teach", "--fps", "0"])
+    assert "argument --port: expected an integer in [0, 65535], got 70000" in cli_error(capsys, ["teach", "--port", "70000"])
+    assert "argument --steps: expected an integer >= 1, got -5" in cli_error(capsys, ["teach", "--steps", "-5"])
+    assert "--feedback-steps: expected at most --steps (100), got 3000" in cli_error(capsys, ["teach", "--steps", "100"])
+    assert "--env: 'CannotRender-v0' cannot render an rgb_array frame (RuntimeError: no display" in cli_error(
+        capsys, ["teach", "--env", "CannotRender-v0", "--steps", "10", "--feedback-steps", "5", "--no-wait"]
+    )
+
+
+def test_teach_refuses_a_trainer_name_the_page_cannot_use_and_a_busy_port(tmp_path, capsys):
+    error = cli_error(capsys, ["teach", "--env", "CartPole-v1", "--steps", "10", "--feedback-steps", "5", "--no-wait",
+                               "--trainer", "Dr. O'Neil"])  # fmt: skip
+    assert re.search(r"trainer must be .*-_\.@.*Dr\. O'Neil", error)
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
         log = tmp_path / "feedback.jsonl"
-        with pytest.raises(SystemExit, match=f"port={port} is in use"):
-            main(["teach", "--env", "CartPole-v1", "--steps", "10", "--no-wait", "--port", str(port),
-                  "--feedback-log", str(log)])  # fmt: skip
+        error = cli_error(capsys, ["teach", "--env", "CartPole-v1", "--steps", "10", "--feedback-steps", "5", "--no-wait",
+                                   "--port", str(port), "--feedback-log", str(log)])  # fmt: skip
+        assert f"--port: cannot listen on 127.0.0.1:{port}" in error  # and no summary of a training that never ran
     assert not log.exists()

@@ -79,6 +79,38 @@ def make_record(
     }
 
 
+def _is_integer(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_time(value: Any) -> bool:
+    return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value))
+
+
+def record_problem(record: Any) -> str | None:
+    """What is wrong with a record read from a log (``None``: nothing), as a short phrase naming the field."""
+    if not isinstance(record, dict):
+        return f"a record must be a JSON object, got {json.dumps(record)}"
+    missing = [field for field in FIELDS if field not in record]
+    if missing:
+        return f"a record lacks {missing}"
+    for field in ("timestep", "env_index", "action"):
+        if not _is_integer(record[field]) or record[field] < 0:
+            return f"{field} must be an integer >= 0, got {json.dumps(record[field])}"
+    if not _is_integer(record["label"]) or record["label"] not in (0, 1):
+        return f"label must be 0 or 1, got {json.dumps(record['label'])}"
+    if record["kind"] not in KINDS:
+        return f"kind must be one of {KINDS}, got {json.dumps(record['kind'])}"
+    if not isinstance(record["trainer"], str):
+        return f"trainer must be a string, got {json.dumps(record['trainer'])}"
+    for field in ("shown_at", "pressed_at"):
+        if not _is_time(record[field]):
+            return f"{field} must be a number of seconds or null, got {json.dumps(record[field])}"
+    if not isinstance(record["observation"], (list, dict)):
+        return f"observation must be a list or an object, got {json.dumps(record['observation'])}"
+    return None
+
+
 class FeedbackLogWriter:
     """
     Appends records to a JSON-lines file, one line per label, each flushed and synced to disk as it is written
@@ -158,22 +190,37 @@ class FeedbackLog:
         if not self.path.is_file():
             raise FileNotFoundError(f"path: no feedback log at {self.path}")
 
-    def records(self) -> Iterator[dict[str, Any]]:
-        """Every record, in order. A last line cut short by a crash is skipped; any other bad line is an error."""
-        lines = self.path.read_text(encoding="utf-8").splitlines()
+    def records(self, skip_bad: bool = False) -> Iterator[dict[str, Any]]:
+        """
+        Every record, in order. A last line cut short by a crash (it lacks its newline) is skipped; any other bad
+        line (not JSON, not a record, a field of the wrong type) is an error naming the line, or, with
+        ``skip_bad``, skipped and counted (``skipped``, and ``first_bad`` names the first).
+
+        :param skip_bad: skip the bad lines instead of raising
+        """
+        self.skipped = 0
+        self.first_bad: str | None = None
+        text = self.path.read_text(encoding="utf-8")
+        lines = text.split("\n")
         for number, line in enumerate(lines, 1):
             if not line.strip():
                 continue
             try:
                 record = json.loads(line)
             except json.JSONDecodeError as error:
-                if number == len(lines):  # written when the process died
+                if number == len(lines):  # no newline after it: written when the process died
                     return
-                raise ValueError(f"{self.path}:{number}: not a JSON line ({error})") from error
-            missing = [field for field in FIELDS if field not in record]
-            if missing:
-                raise ValueError(f"{self.path}:{number}: a record lacks {missing}")
-            yield record
+                problem: str | None = f"not a JSON line ({error})"
+            else:
+                problem = record_problem(record)
+            if problem is None:
+                yield record
+                continue
+            where = f"{self.path}:{number}: {problem}"
+            if not skip_bad:
+                raise ValueError(where)
+            self.skipped += 1
+            self.first_bad = self.first_bad or where
 
     def to_buffer(
         self, observation_space: spaces.Space, action_space: spaces.Discrete, device: str = "auto"
@@ -210,9 +257,14 @@ class FeedbackLog:
             )
         return buffer
 
-    def summary(self) -> dict[str, Any]:
-        """Labels, positive rate, labels per minute, reaction times (pressed_at - shown_at, seconds), per trainer."""
-        records = list(self.records())
+    def summary(self, skip_bad: bool = False) -> dict[str, Any]:
+        """
+        Labels, positive rate, labels per minute, reaction times (pressed_at - shown_at, seconds), per trainer; with
+        ``skip_bad``, also the bad lines skipped (``skipped``, ``first_bad``).
+
+        :param skip_bad: skip the bad lines (see ``records``) instead of raising
+        """
+        records = list(self.records(skip_bad))
         pressed = [r["pressed_at"] for r in records if r["pressed_at"] is not None]
         reaction = [
             r["pressed_at"] - r["shown_at"] for r in records if r["pressed_at"] is not None and r["shown_at"] is not None
@@ -229,4 +281,6 @@ class FeedbackLog:
             "reaction_times": reaction,
             "trainers": trainers,
             "timesteps": (min(r["timestep"] for r in records), max(r["timestep"] for r in records)) if records else None,
+            "skipped": self.skipped,
+            "first_bad": self.first_bad,
         }

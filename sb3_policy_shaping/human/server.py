@@ -484,8 +484,10 @@ class FeedbackServer:
                 return self._response(
                     connection, http.HTTPStatus.SERVICE_UNAVAILABLE, f"503: at most {MAX_CONNECTIONS} pages\n".encode()
                 )
-            origin = request.headers.get("Origin")
-            if origin not in self.allowed_origins(request.headers.get("Host")):
+            origins = request.headers.get_all("Origin")  # (two Origin headers: a forged request, refused)
+            hosts = request.headers.get_all("Host")
+            host = hosts[0] if len(hosts) == 1 else None
+            if len(origins) != 1 or origins[0] not in self.allowed_origins(host):
                 self.count_rejected()
                 return self._response(connection, http.HTTPStatus.FORBIDDEN, b"403 Forbidden: wrong Origin\n")
             try:
