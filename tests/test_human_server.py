@@ -218,9 +218,10 @@ def test_good_messages_parse():
 
 
 def test_bad_messages_over_the_socket_are_answered_and_counted(server):
-    server.remember_sent(5, 2)
     with connect(ws_url(server), origin=origin(server)) as websocket:
         receive(websocket, "hello")
+        server.publish_frame({"type": "frame", "step": 5, "action": 2}, sent=(5, 2))  # labels for step 5 are accepted
+        receive(websocket, "frame")
         bad = ["garbage", json.dumps({**GOOD, "label": 7}), json.dumps({**GOOD, "step": 6}), json.dumps({**GOOD, "action": 3})]
         for message in bad:
             websocket.send(message)
@@ -253,10 +254,12 @@ def test_key_presses_are_rate_limited():
     server = FeedbackServer(n_actions=5, max_presses_per_second=1.0)  # a burst of 2, then one a second
     server.start()
     try:
-        server.remember_sent(0, 1)
         started = time.monotonic()
         # (close_timeout: the client, which reads no more, does not see the server's closing frame behind the errors)
         with connect(ws_url(server), origin=origin(server), close_timeout=1) as websocket:
+            receive(websocket, "hello")
+            server.publish_frame({"type": "frame", "step": 0, "action": 1}, sent=(0, 1))
+            receive(websocket, "frame")
             for _ in range(40):
                 websocket.send(json.dumps({"type": "label", "step": 0, "label": 1, "action": 1}))
             assert "too many key presses" in receive(websocket, "error")["message"]
@@ -432,6 +435,37 @@ def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
     np.testing.assert_allclose(labelled["observation"], buffer.observations[0], rtol=1e-6)  # the step shown
     assert callback.refused_labels + server.rejected_messages == 3  # the old step, the step never sent, "{bad"
     assert not server_threads() and port_is_closed(server.port)
+
+
+def test_a_page_labels_only_frames_it_was_sent_and_only_during_the_feedback_period():
+    model = small_model()
+    callback = HumanFeedbackCallback(fps=100, feedback_stop=300, reaction_time=0, trainer="ann")
+    training = Training(model, callback, steps=5000)
+    server = training.server
+    with connect(ws_url(server), origin=origin(server)) as first:
+        receive(first, "hello")
+        seen = receive(first, "frame")
+        for _ in range(20):
+            latest = receive(first, "frame")
+        with connect(ws_url(server), origin=origin(server)) as second:  # a page that opens later
+            receive(second, "hello")
+            second.send(json.dumps({"type": "label", "step": seen["step"], "label": 1, "action": seen["action"]}))
+            assert "was not shown on this page" in receive(second, "error")["message"]
+        first.send(json.dumps({"type": "label", "step": seen["step"], "label": 1, "action": seen["action"]}))
+        assert receive(first, "ack")["step"] == seen["step"]  # the page that was shown it may
+        while receive(first, "state", timeout=30)["feedback"]:  # until the feedback period ends
+            pass
+        first.send(json.dumps({"type": "pause"}))
+        while not receive(first, "state")["paused"]:
+            pass
+        assert latest["step"] < callback.feedback_stop
+        first.send(json.dumps({"type": "label", "step": latest["step"], "label": 0, "action": latest["action"]}))
+        assert "feedback finished at step 300, label refused" in receive(first, "error")["message"]
+        first.send(json.dumps({"type": "resume"}))
+        for _ in first:  # until the server closes the socket at the end of learn()
+            pass
+    training.join()
+    assert len(model.feedback_buffer) == 1 and callback.refused_labels == 1
 
 
 # --- review findings: shutdown, floods, names, origins, frames, ports, a dead server ---------------------------------

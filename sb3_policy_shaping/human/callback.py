@@ -416,7 +416,7 @@ class HumanFeedbackCallback(LabelingCallback):
     def _handle_label(self, event: LabelEvent) -> None:
         assert self.server is not None
         step = event.timestep
-        if step >= self.feedback_stop:
+        if step >= self.feedback_stop or not self.feedback_on:  # (a label that comes after the period, too)
             self._refuse(event, f"step {step}: feedback finished at step {self.feedback_stop}, label refused")
             return
         if not self.recent_steps.contains(np.array([step]))[0]:

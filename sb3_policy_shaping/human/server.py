@@ -229,6 +229,8 @@ class _Connection:
         #: (kind, JSON text, the (step, action) of a feedback frame, else None)
         self.outgoing: collections.deque[tuple[str, str, tuple[int, int] | None]] = collections.deque()
         self.wake = asyncio.Event()
+        #: The feedback frames this page was sent (step -> action taken): it may label those only
+        self.sent: collections.OrderedDict[int, int] = collections.OrderedDict()
 
     def push(self, text: str, kind: str = MESSAGE, sent: tuple[int, int] | None = None) -> None:
         if kind != MESSAGE:
@@ -259,7 +261,8 @@ class FeedbackServer:
     :param max_presses_per_second: the rate of label messages a connection may send (twice as many at once; a
         malformed message counts as one); control messages have their own, smaller limit
         (``MAX_CONTROLS_PER_SECOND``), and a refused message beyond ``MAX_ERRORS_PER_SECOND`` is counted unanswered
-    :param sent_history: how many of the most recent frames sent are remembered (labels for others are refused)
+    :param sent_history: how many of the most recent frames sent to a page are remembered (its labels for others are
+        refused)
     """
 
     def __init__(
@@ -286,7 +289,6 @@ class FeedbackServer:
         self.wake = threading.Event()
         self.rejected_messages = 0
         self._sent_history = int(sent_history)
-        self._sent: collections.OrderedDict[int, int] = collections.OrderedDict()  # step -> action, frames sent
         self._lock = threading.Lock()
         self._connections: dict[int, _Connection] = {}
         self._ids = itertools.count(1)
@@ -349,16 +351,15 @@ class FeedbackServer:
             raise RuntimeError(f"the feedback server thread did not stop within {timeout} s")
         self._thread = None
 
-    def remember_sent(self, step: int, action: int) -> None:
+    def remember_sent(self, connection: _Connection, step: int, action: int) -> None:
         """
-        Note that the frame of ``step`` (where ``action`` was taken) is being sent: labels for it are accepted.
-        (The server calls it as it hands a feedback frame to a page's socket: a frame replaced before it went out
-        is never remembered.)
+        Note that the frame of ``step`` (where ``action`` was taken) is being sent to ``connection``: labels for it
+        from that page are accepted. (The server calls it as it hands a feedback frame to a page's socket: a frame
+        replaced before it went out is never remembered, and a page cannot label a frame it was never sent.)
         """
-        with self._lock:
-            self._sent[int(step)] = int(action)
-            while len(self._sent) > self._sent_history:
-                self._sent.popitem(last=False)
+        connection.sent[int(step)] = int(action)
+        while len(connection.sent) > self._sent_history:
+            connection.sent.popitem(last=False)
 
     def publish_frame(self, message: dict[str, Any], sent: tuple[int, int] | None = None) -> None:
         """
@@ -552,7 +553,7 @@ class FeedbackServer:
                 while connection.outgoing:
                     _, text, sent = connection.outgoing.popleft()
                     if sent is not None:  # a feedback frame handed to the socket: labels for its step are accepted
-                        self.remember_sent(*sent)
+                        self.remember_sent(connection, *sent)
                     await connection.websocket.send(text)
         except (ConnectionClosed, asyncio.CancelledError):
             pass
@@ -572,10 +573,9 @@ class FeedbackServer:
             else:
                 if not connection.limiter.allow():
                     raise MessageError(f"too many key presses (at most {self.max_presses_per_second:g} a second)")
-                with self._lock:
-                    taken = self._sent.get(message["step"])
+                taken = connection.sent.get(message["step"])  # (this loop's own thread: no lock)
                 if taken is None:
-                    raise MessageError(f"step {message['step']} was not shown (or is too old): label refused")
+                    raise MessageError(f"step {message['step']} was not shown on this page (or is too old): label refused")
                 if message["type"] == "label" and message["action"] != taken:
                     raise MessageError(f"step {message['step']} took action {taken}, not {message['action']}: label refused")
                 self.events.put(
