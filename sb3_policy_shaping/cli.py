@@ -17,6 +17,7 @@ import difflib
 import json
 import os
 import pathlib
+import signal
 import sys
 from collections.abc import Callable
 from typing import Any, NoReturn
@@ -255,7 +256,26 @@ def _human_extra() -> Any:
     return human
 
 
+def _interrupt(signal_number: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signal_number}")
+
+
 def command_teach(args: argparse.Namespace) -> int:
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():  # (signals reach the main thread only)
+        return _teach(args)
+    # SIGTERM ends teaching as Ctrl-C does (the model saved, the log flushed): SDL, which pygame's renders start,
+    # would otherwise take the signal for itself and the process would go on
+    os.environ.setdefault("SDL_NO_SIGNAL_HANDLERS", "1")
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        return _teach(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _teach(args: argparse.Namespace) -> int:
     import gymnasium as gym
     import numpy as np
     from stable_baselines3.common.monitor import Monitor

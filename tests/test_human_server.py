@@ -536,6 +536,28 @@ def test_a_flood_of_control_messages_is_refused_and_training_keeps_its_pace():
     assert 99 / 50 - 0.05 <= last.at - last.first <= 100 / 50 + 4  # paced at 50 frames a second, not stalled
 
 
+def test_the_queue_for_the_training_thread_is_bounded_whatever_the_pages_send():
+    from sb3_policy_shaping.human.server import MAX_QUEUED_EVENTS
+
+    server = FeedbackServer(n_actions=5, max_presses_per_second=1e6)  # no rate limit to speak of: the queue's bound
+    server.start()
+    try:
+        with connect(ws_url(server), origin=origin(server), close_timeout=1) as websocket:
+            receive(websocket, "hello")
+            server.publish_frame({"type": "frame", "step": 0, "action": 1}, sent=(0, 1))
+            receive(websocket, "frame")
+            for _ in range(1000):  # nobody drains the queue: a training thread that has fallen behind
+                websocket.send(json.dumps({"type": "label", "step": 0, "label": 1, "action": 1}))
+            deadline = time.monotonic() + 10
+            while server.rejected_messages + server.events.qsize() < 1001 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert "the training is busy" in receive(websocket, "error")["message"]
+        assert server.events.qsize() == MAX_QUEUED_EVENTS  # ("connected", then the first labels)
+        assert server.rejected_messages == 1001 - MAX_QUEUED_EVENTS
+    finally:
+        server.stop()
+
+
 def test_a_trainer_name_the_page_would_refuse_is_refused_at_once():
     for make in (lambda name: HumanFeedbackCallback(trainer=name), lambda name: FeedbackServer(5, trainer=name)):
         for name in ("Dr. O'Neil", "", "a/b", "x" * 65):

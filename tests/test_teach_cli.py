@@ -130,3 +130,30 @@ def test_teach_refuses_a_trainer_name_the_page_cannot_use_and_a_busy_port(tmp_pa
                                    "--port", str(port), "--feedback-log", str(log)])  # fmt: skip
         assert f"--port: cannot listen on 127.0.0.1:{port}" in error  # and no summary of a training that never ran
     assert not log.exists()
+
+
+def test_sigterm_ends_teaching_on_a_pygame_env_as_ctrl_c_does(tmp_path):
+    """SDL (pygame's renders of CartPole) takes SIGTERM for itself unless told not to: teach must still stop, save
+    the model and keep the labels."""
+    import signal
+    import subprocess
+    import sys
+
+    model_path = tmp_path / "agent.zip"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "sb3_policy_shaping", "teach", "--env", "CartPole-v1", "--steps", "1000000",
+         "--feedback-steps", "100", "--no-wait", "--fps", "1000", "--save", str(model_path),
+         "--feedback-log", str(tmp_path / "log.jsonl")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        for line in process.stdout:
+            if "feedback stopped at 100 steps" in line:  # training runs, and the env has rendered (SDL is up)
+                break
+        process.send_signal(signal.SIGTERM)
+        output, _ = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 0, output
+    assert "Interrupted: the model is saved" in output and model_path.exists()
+    assert 100 < PolicyShapingDQN.load(model_path).num_timesteps < 1_000_000

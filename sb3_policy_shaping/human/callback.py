@@ -393,19 +393,22 @@ class HumanFeedbackCallback(LabelingCallback):
         """Handle the events the pages sent (at most ``MAX_EVENTS_PER_STEP``: a flood cannot stall a step)."""
         server = self.server
         assert server is not None
+        labelled = False
         for _ in range(MAX_EVENTS_PER_STEP):
             try:
                 event = server.events.get_nowait()
             except queue.Empty:
-                return
+                break
             try:
                 if isinstance(event, LabelEvent):
-                    self._handle_label(event)
+                    labelled = self._handle_label(event) or labelled
                 else:
                     self._handle_control(event)
             except Exception as error:  # (a page's event never stops training)
                 server.count_rejected()
                 server.send(event.connection, {"type": "error", "message": f"refused: {type(error).__name__}: {error}"})
+        if labelled:  # one state for the step's labels, not one per label: the work per step stays bounded
+            server.publish_state({"type": "state", **self._state()})
 
     def _refuse(self, event: LabelEvent, message: str) -> None:
         assert self.server is not None
@@ -413,15 +416,16 @@ class HumanFeedbackCallback(LabelingCallback):
         self.logger.record("feedback/refused_labels", self.refused_labels)
         self.server.send(event.connection, {"type": "error", "message": message, "step": event.timestep})
 
-    def _handle_label(self, event: LabelEvent) -> None:
+    def _handle_label(self, event: LabelEvent) -> bool:
+        """Store a page's label (and say so to the page), or refuse it; whether it was stored."""
         assert self.server is not None
         step = event.timestep
         if step >= self.feedback_stop or not self.feedback_on:  # (a label that comes after the period, too)
             self._refuse(event, f"step {step}: feedback finished at step {self.feedback_stop}, label refused")
-            return
+            return False
         if not self.recent_steps.contains(np.array([step]))[0]:
             self._refuse(event, f"step {step} is no longer kept (only the last {self.history} steps are): label refused")
-            return
+            return False
         observation, taken, env_index = self.recent_steps.get_step(step)
         if event.kind == "critique":
             actions, labels = [event.action], [event.label]
@@ -446,7 +450,7 @@ class HumanFeedbackCallback(LabelingCallback):
         stored = self.deliver_labels(np.full(len(actions), step), np.array(actions), np.array(labels), event.trainer)
         if not stored.all():  # (not expected: the step is in the ring and the server checked the action)
             self._refuse(event, f"step {step}: label refused")
-            return
+            return False
         self.labels_given += len(actions)
         self.logger.record("feedback/human_labels", self.labels_given)
         self.logger.record("feedback/labels", len(self.learner.feedback_buffer))
@@ -454,7 +458,7 @@ class HumanFeedbackCallback(LabelingCallback):
             event.connection,
             {"type": "ack", "step": step, "actions": actions, "labels_given": labels, "kind": event.kind},
         )
-        self.server.publish_state({"type": "state", **self._state()})
+        return True
 
     def _handle_control(self, event: ControlEvent) -> None:
         assert self.server is not None

@@ -58,6 +58,9 @@ MAX_ERRORS_PER_SECOND = 10.0
 MAX_OUTGOING = 256
 #: The most pages connected at once (another one gets HTTP 503)
 MAX_CONNECTIONS = 16
+#: The most labels and controls waiting for the training thread, whatever the number of pages (more are refused:
+#: the thread handles at most 64 a step, so a label is acknowledged within a few steps)
+MAX_QUEUED_EVENTS = 256
 #: Seconds a page has for its opening handshake, and for the closing one
 OPEN_TIMEOUT = 3.0
 CLOSE_TIMEOUT = 1.0
@@ -558,6 +561,12 @@ class FeedbackServer:
         except (ConnectionClosed, asyncio.CancelledError):
             pass
 
+    def _queue(self, event: "LabelEvent | ControlEvent") -> None:
+        """A page's label or control for the training thread, unless ``MAX_QUEUED_EVENTS`` are waiting already."""
+        if self.events.qsize() >= MAX_QUEUED_EVENTS:
+            raise MessageError(f"the training is busy ({MAX_QUEUED_EVENTS} messages wait): message refused, send it again")
+        self.events.put(event)
+
     def _receive(self, connection: _Connection, raw: str | bytes) -> None:
         try:
             try:
@@ -569,7 +578,7 @@ class FeedbackServer:
             if message["type"] in CONTROL_TYPES:
                 if not connection.control_limiter.allow():
                     raise MessageError(f"too many pause/resume/faster/slower (at most {MAX_CONTROLS_PER_SECOND:g} a second)")
-                self.events.put(ControlEvent(connection.id, message["type"]))
+                self._queue(ControlEvent(connection.id, message["type"]))
             else:
                 if not connection.limiter.allow():
                     raise MessageError(f"too many key presses (at most {self.max_presses_per_second:g} a second)")
@@ -578,7 +587,7 @@ class FeedbackServer:
                     raise MessageError(f"step {message['step']} was not shown on this page (or is too old): label refused")
                 if message["type"] == "label" and message["action"] != taken:
                     raise MessageError(f"step {message['step']} took action {taken}, not {message['action']}: label refused")
-                self.events.put(
+                self._queue(
                     LabelEvent(
                         connection=connection.id,
                         trainer=connection.trainer,
