@@ -368,7 +368,8 @@ def command_replay_feedback(args: argparse.Namespace) -> int:
         summary = log.summary(skip_bad=True)
     except (FileNotFoundError, UnicodeDecodeError) as error:
         args.parser.error(f"log: {error}")
-    print(f"{args.log}: {summary['labels']} labels ({summary['advice']} of them advice)")
+    replaced = f", {summary['replaced']} more given again (the last counts)" if summary["replaced"] else ""
+    print(f"{args.log}: {summary['labels']} labels ({summary['advice']} of them advice){replaced}")
     if summary["skipped"]:
         print(f"  {summary['skipped']} bad lines skipped; the first: {summary['first_bad']}")
         if not summary["labels"]:

@@ -543,6 +543,28 @@ def test_a_buffer_put_in_place_is_paired_anew():
     assert len(estimator) == 600 and estimator.n_pairs < 50
 
 
+def test_a_label_given_again_is_estimated_afresh():
+    model = labelled_cartpole_model("auto")
+    model.train_feedback(1)
+    estimator = model.consistency_estimator
+    pairs_before = estimator.n_pairs
+    resets = []
+    reset = estimator.reset
+    estimator.reset = lambda: (resets.append(1), reset())[1]
+    model.train_feedback(1)  # nothing new: the estimates stand
+    assert resets == []
+    buffer = model.feedback_buffer
+    positives = buffer.positive_rate * len(buffer)
+    buffer.relabel(0, 1 - buffer.labels[0])  # the same step and action, labelled again
+    assert buffer.positive_rate * len(buffer) == positives + (1 if buffer.labels[0] == 1 else -1)
+    model.train_feedback(1)
+    assert resets == [1] and len(estimator) == 600 and estimator.n_pairs == pairs_before  # paired anew, same pairs
+    with pytest.raises(IndexError):
+        buffer.relabel(600, 1)
+    with pytest.raises(ValueError, match="label must be 0 or 1"):
+        buffer.relabel(0, 0.5)
+
+
 def test_a_buffer_with_fewer_trainers_after_another():
     observations, actions, trainers, labels = synthetic_labels([0.9, 0.7, 0.6], 3000, seed=5)
     estimator = ConsistencyEstimator()

@@ -94,31 +94,35 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
 
     # Keys and buttons label the step on screen (reaction_time=0)
     other = (taken + 1) % 5
+    # The same step and action labelled again counts once, the last label winning (the page says so)
+    again = " (it replaces your earlier label of this step)"
     presses = [
-        (lambda: page.keyboard.press("ArrowRight"), 1),
-        (lambda: page.keyboard.press("b"), 2),
-        (lambda: page.keyboard.press(str(other)), 4),  # advice: two labels
-        (lambda: page.click("#button-wrong"), 5),
-        (lambda: page.click(f"#button-advice-{taken}"), 6),  # advice for the action taken: one label
-        (lambda: page.keyboard.press("ArrowLeft"), 7),
-        (lambda: page.keyboard.press("g"), 8),
+        (lambda: page.keyboard.press("ArrowRight"), "right recorded", 1),
+        (lambda: page.keyboard.press("b"), "wrong recorded" + again, 1),
+        (lambda: page.keyboard.press(str(other)), "advice recorded" + again, 2),  # `other` right, `taken` wrong again
+        (lambda: page.click("#button-wrong"), "wrong recorded" + again, 2),
+        (lambda: page.click(f"#button-advice-{taken}"), "advice recorded" + again, 2),  # advice for the action taken
+        (lambda: page.keyboard.press("ArrowLeft"), "wrong recorded" + again, 2),
+        (lambda: page.keyboard.press("g"), "right recorded" + again, 2),
     ]
-    for press, labels in presses:
+    for press, said, labels in presses:
         press()
+        wait_for_text(page, "message", f"step {step}: {said}")
         wait_for_text(page, "labels", str(labels))
     # (make figures sets SB3PS_SCREENSHOT: the screenshot of the README and the docs)
     page.screenshot(path=str(tmp_path / "teach_page.png"))
     if os.environ.get("SB3PS_SCREENSHOT"):
         shutil.copy(tmp_path / "teach_page.png", os.environ["SB3PS_SCREENSHOT"])
     buffer = model.feedback_buffer
-    assert len(buffer) == 8
-    assert buffer.timesteps[:8].tolist() == [step] * 8
-    assert buffer.actions[:8].tolist() == [taken, taken, other, taken, taken, taken, taken, taken]
-    assert buffer.labels[:8].ravel().tolist() == [1, 0, 1, 0, 0, 1, 0, 1]
-    assert {buffer.trainer_of(index) for index in range(8)} == {"carol"}
-    np.testing.assert_allclose(buffer.observations[:8], np.tile(observation, (8, 1)), rtol=1e-6)  # the step shown
-    records = list(FeedbackLog(log).records())
+    assert len(buffer) == 2 and buffer.relabelled == 6
+    assert buffer.timesteps[:2].tolist() == [step] * 2
+    assert buffer.actions[:2].tolist() == [taken, other]
+    assert buffer.labels[:2].ravel().tolist() == [1, 1]  # the last presses: "g" about `taken`, the advice for `other`
+    assert {buffer.trainer_of(index) for index in range(2)} == {"carol"}
+    np.testing.assert_allclose(buffer.observations[:2], np.tile(observation, (2, 1)), rtol=1e-6)  # the step shown
+    records = list(FeedbackLog(log).records())  # every press is recorded, and whether it replaced an earlier label
     assert [r["kind"] for r in records] == ["critique"] * 2 + ["advice"] * 2 + ["critique", "advice", "critique", "critique"]
+    assert [r.get("repeat", False) for r in records] == [False, True, False, True, True, True, True, True]
     assert all(r["timestep"] == step and r["trainer"] == "carol" and r["env_index"] == 0 for r in records)
     assert all(r["pressed_at"] >= r["shown_at"] > 1e9 for r in records)
 
@@ -132,7 +136,7 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
     )
     assert "step must be an integer" in reply
     assert training.server.rejected_messages == 1
-    assert len(model.feedback_buffer) == 8
+    assert len(model.feedback_buffer) == 2
 
     # The pause button resumes; "+" makes it faster
     page.click("#button-pause")

@@ -468,6 +468,41 @@ def test_a_page_labels_only_frames_it_was_sent_and_only_during_the_feedback_peri
     assert len(model.feedback_buffer) == 1 and callback.refused_labels == 1
 
 
+def test_the_same_step_and_action_labelled_again_counts_once_and_the_last_label_wins(tmp_path):
+    model = small_model(consistency="auto")
+    log = tmp_path / "log.jsonl"
+    callback = HumanFeedbackCallback(fps=100, feedback_stop=300, reaction_time=0, trainer="ann", feedback_log=log)
+    training = Training(model, callback, steps=400)
+    server = training.server
+    with connect(ws_url(server), origin=origin(server)) as websocket:
+        receive(websocket, "hello")
+        frame = receive(websocket, "frame")
+        websocket.send(json.dumps({"type": "pause"}))
+        while not receive(websocket, "state")["paused"]:
+            pass
+        step, action = frame["step"], frame["action"]
+        for label, replaced in ((1, 0), (0, 1), (0, 1)):
+            websocket.send(json.dumps({"type": "label", "step": step, "label": label, "action": action}))
+            assert receive(websocket, "ack")["replaced"] == replaced
+        websocket.send(json.dumps({"type": "advice", "step": step, "action": (action + 1) % 5}))
+        ack = receive(websocket, "ack")  # advice: the other action is new, "the taken one was wrong" is given again
+        assert ack["actions"] == [(action + 1) % 5, action] and ack["replaced"] == 1
+        websocket.send(json.dumps({"type": "resume"}))
+        for _ in websocket:  # until the end of learn()
+            pass
+    training.join()
+    buffer = model.feedback_buffer
+    assert len(buffer) == 2 and callback.labels_given == 2 and buffer.relabelled == 3
+    assert buffer.actions[:2].tolist() == [action, (action + 1) % 5] and buffer.labels[:2].tolist() == [0.0, 1.0]
+    assert len(model.consistency_estimator) == 2  # estimated afresh from the labels as they now are
+    records = list(FeedbackLog(log).records())
+    assert [r.get("repeat", False) for r in records] == [False, True, True, False, True]  # every press, and what it was
+    rebuilt = FeedbackLog(log).to_buffer(model.observation_space, model.action_space)
+    assert len(rebuilt) == 2 and rebuilt.labels[:2].tolist() == [0.0, 1.0]
+    summary = FeedbackLog(log).summary()
+    assert summary["labels"] == 2 and summary["replaced"] == 3
+
+
 # --- review findings: shutdown, floods, names, origins, frames, ports, a dead server ---------------------------------
 
 

@@ -74,12 +74,15 @@ class FeedbackBuffer:
         #: Who gave each label: an index into ``trainer_names``
         self.trainers = np.zeros(capacity, dtype=np.int32)
         self.trainer_names: list[str] = []
+        #: How many labels were replaced (``relabel``): what was learnt from the old ones is to be computed afresh
+        self.relabelled = 0
 
     def __setstate__(self, state: dict) -> None:
         # Buffers saved before labels recorded their trainer: every label is an unnamed teacher's
         if "trainers" not in state:
             state["trainers"] = np.zeros(len(state["actions"]), dtype=np.int32)
             state["trainer_names"] = ["teacher"]
+        state.setdefault("relabelled", 0)
         self.__dict__.update(state)
 
     def trainer_of(self, index: int) -> str:
@@ -174,6 +177,21 @@ class FeedbackBuffer:
         self.trainers[self.size : end] = self.trainer_names.index(trainer)
         self.size = end
         self._n_positive += int(labels.sum())
+
+    def relabel(self, index: int, label: float) -> None:
+        """
+        Replace label ``index``: the same step and action labelled again by the same trainer (the last label counts).
+
+        :param index: the label to replace
+        :param label: its new value, 0 or 1
+        """
+        if not 0 <= index < self.size:
+            raise IndexError(f"index must be in [0, {self.size - 1}], got {index}")
+        if label not in (0, 1):
+            raise ValueError(f"label must be 0 or 1, got {label!r}")
+        self._n_positive += int(label) - int(self.labels[index])
+        self.labels[index] = label
+        self.relabelled += 1
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> FeedbackSamples:
         """

@@ -144,6 +144,7 @@ class PolicyShapingMixin(FeedbackMixin):
         # The buffer the estimator's pairs come from (set at its first training: a loaded model's estimator pairs
         # whatever buffer it trains on anew, and another one put in place is paired anew too)
         self._consistency_buffer: FeedbackBuffer | None = None
+        self._consistency_relabelled = 0  # (the buffer's relabelled count the estimates were made at)
 
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
@@ -217,9 +218,11 @@ class PolicyShapingMixin(FeedbackMixin):
         if estimator is None:
             return
         buffer = self.feedback_buffer
-        if buffer is not self._consistency_buffer or len(estimator) > len(buffer):  # another buffer was put in place
+        replaced = buffer.relabelled != getattr(self, "_consistency_relabelled", 0)  # a label was given again
+        if buffer is not self._consistency_buffer or len(estimator) > len(buffer) or replaced:  # (or another buffer)
             estimator.reset()
             self._consistency_buffer = buffer
+            self._consistency_relabelled = buffer.relabelled
         size = len(buffer)
         if len(estimator) == size:
             return

@@ -168,6 +168,8 @@ class HumanFeedbackCallback(LabelingCallback):
         #: Labels stored from the pages (this ``learn``), refused ones, and the current pace
         self.labels_given = 0
         self.refused_labels = 0
+        #: The buffer index of each (step, env, action, trainer) labelled: a press about it again replaces that label
+        self._labelled: dict[tuple[int, int, int, str], int] = {}
         self.current_fps = self.fps
         self.paused = False
         self.episode_returns: list[float] = []
@@ -431,9 +433,11 @@ class HumanFeedbackCallback(LabelingCallback):
             actions, labels = [event.action], [event.label]
         else:
             actions, labels = ([event.action, taken], [1, 0]) if event.action != taken else ([event.action], [1])
+        keys = [(step, env_index, action, event.trainer) for action in actions]
+        earlier = [self._labelled.get(key) for key in keys]  # the trainer labelled it before: the last label counts
         # The log first: a label whose record could not be written is not stored either (the page hears of it)
         if self.log_writer is not None:
-            for action, label in zip(actions, labels):
+            for action, label, index in zip(actions, labels, earlier):
                 record = make_record(
                     step,
                     action,
@@ -446,17 +450,36 @@ class HumanFeedbackCallback(LabelingCallback):
                     pressed_at=event.pressed_at,
                 )
                 record["connection"] = event.connection
+                if index is not None:
+                    record["repeat"] = True  # (it replaces the trainer's earlier label of this step and action)
                 self.log_writer.write(record)
-        stored = self.deliver_labels(np.full(len(actions), step), np.array(actions), np.array(labels), event.trainer)
-        if not stored.all():  # (not expected: the step is in the ring and the server checked the action)
-            self._refuse(event, f"step {step}: label refused")
-            return False
-        self.labels_given += len(actions)
+        new = [position for position, index in enumerate(earlier) if index is None]
+        if new:
+            start = len(self.learner.feedback_buffer)
+            stored = self.deliver_labels(
+                np.full(len(new), step), np.array([actions[k] for k in new]), np.array([labels[k] for k in new]), event.trainer
+            )
+            if not stored.all():  # (not expected: the step is in the ring and the server checked the action)
+                self._refuse(event, f"step {step}: label refused")
+                return False
+            for offset, position in enumerate(new):
+                self._labelled[keys[position]] = start + offset
+        for index, label in zip(earlier, labels):
+            if index is not None:
+                self.learner.feedback_buffer.relabel(index, label)
+        self.labels_given += len(new)
         self.logger.record("feedback/human_labels", self.labels_given)
         self.logger.record("feedback/labels", len(self.learner.feedback_buffer))
         self.server.send(
             event.connection,
-            {"type": "ack", "step": step, "actions": actions, "labels_given": labels, "kind": event.kind},
+            {
+                "type": "ack",
+                "step": step,
+                "actions": actions,
+                "labels_given": labels,
+                "kind": event.kind,
+                "replaced": len(actions) - len(new),
+            },
         )
         return True
 

@@ -87,6 +87,11 @@ def _is_time(value: Any) -> bool:
     return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value))
 
 
+def label_key(record: dict[str, Any]) -> tuple[int, int, int, str]:
+    """What a label is about: its step, environment, action and trainer (a second label of one key replaces the first)."""
+    return (record["timestep"], record["env_index"], record["action"], record["trainer"])
+
+
 def record_problem(record: Any) -> str | None:
     """What is wrong with a record read from a log (``None``: nothing), as a short phrase naming the field."""
     if not isinstance(record, dict):
@@ -226,7 +231,8 @@ class FeedbackLog:
         self, observation_space: spaces.Space, action_space: spaces.Discrete, device: str = "auto"
     ) -> FeedbackBuffer:
         """
-        The labels as a ``FeedbackBuffer`` (each with its time step and trainer), e.g. for
+        The labels as a ``FeedbackBuffer`` (each with its time step and trainer; where a trainer labelled the same step
+        and action again, the last label counts), e.g. for
         ``model.feedback_buffer = log.to_buffer(model.observation_space, model.action_space)`` then
         ``model.train_feedback()``.
 
@@ -235,7 +241,13 @@ class FeedbackLog:
         :param device: where the buffer's samples go
         """
         buffer = FeedbackBuffer(observation_space, action_space, device)
+        stored: dict[tuple[int, int, int, str], int] = {}  # a label given again replaces the earlier one
         for record in self.records():
+            key = label_key(record)
+            if key in stored:
+                buffer.relabel(stored[key], record["label"])
+                continue
+            stored[key] = len(buffer)
             observation = record["observation"]
             if isinstance(observation_space, spaces.Dict):
                 obs: Any = {key: np.asarray([value]) for key, value in observation.items()}
@@ -259,12 +271,15 @@ class FeedbackLog:
 
     def summary(self, skip_bad: bool = False) -> dict[str, Any]:
         """
-        Labels, positive rate, labels per minute, reaction times (pressed_at - shown_at, seconds), per trainer; with
-        ``skip_bad``, also the bad lines skipped (``skipped``, ``first_bad``).
+        Labels (a label given again counts once, its last value: ``replaced`` counts those given again), positive
+        rate, labels per minute, reaction times (pressed_at - shown_at, seconds), per trainer; with ``skip_bad``,
+        also the bad lines skipped (``skipped``, ``first_bad``).
 
         :param skip_bad: skip the bad lines (see ``records``) instead of raising
         """
-        records = list(self.records(skip_bad))
+        given = list(self.records(skip_bad))
+        last = {label_key(record): record for record in given}  # the last label of each step, action and trainer
+        records = list(last.values())
         pressed = [r["pressed_at"] for r in records if r["pressed_at"] is not None]
         reaction = [
             r["pressed_at"] - r["shown_at"] for r in records if r["pressed_at"] is not None and r["shown_at"] is not None
@@ -283,4 +298,5 @@ class FeedbackLog:
             "timesteps": (min(r["timestep"] for r in records), max(r["timestep"] for r in records)) if records else None,
             "skipped": self.skipped,
             "first_bad": self.first_bad,
+            "replaced": len(given) - len(records),
         }

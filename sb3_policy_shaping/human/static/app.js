@@ -181,7 +181,8 @@
       applyState(message);
     } else if (message.type === "ack") {
       const what = message.kind === "advice" ? "advice" : (message.labels_given[0] ? "right" : "wrong");
-      showMessage("step " + message.step + ": " + what + " recorded", false);
+      const again = message.replaced ? " (it replaces your earlier label of this step)" : "";
+      showMessage("step " + message.step + ": " + what + " recorded" + again, false);
     } else if (message.type === "error") {
       showMessage(message.message, true);
     } else if (message.type === "end") {
