@@ -419,16 +419,16 @@ def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
     assert [message["type"] for message in messages][-1] == "end"
     training.join()
     buffer = model.feedback_buffer
-    assert len(buffer) == 3
-    assert buffer.timesteps[:3].tolist() == [step] * 3
-    assert buffer.actions[:3].tolist() == [action, advice, action]
-    assert buffer.labels[:3].ravel().tolist() == [0.0, 1.0, 0.0]
-    assert {buffer.trainer_of(index) for index in range(3)} == {"bob"}
+    assert len(buffer) == 2  # (the advice's "the action taken was wrong" was given already: it counts once)
+    assert buffer.timesteps[:2].tolist() == [step] * 2
+    assert buffer.actions[:2].tolist() == [action, advice]
+    assert buffer.labels[:2].ravel().tolist() == [0.0, 1.0]
+    assert {buffer.trainer_of(index) for index in range(2)} == {"bob"}
     records = list(FeedbackLog(tmp_path / "log.jsonl").records())
-    assert [(r["timestep"], r["action"], r["label"], r["kind"], r["trainer"]) for r in records] == [
-        (step, action, 0, "critique", "bob"),
-        (step, advice, 1, "advice", "bob"),
-        (step, action, 0, "advice", "bob"),
+    assert [(r["timestep"], r["action"], r["label"], r["kind"], r["trainer"], r.get("repeat", False)) for r in records] == [
+        (step, action, 0, "critique", "bob", False),
+        (step, advice, 1, "advice", "bob", False),
+        (step, action, 0, "advice", "bob", True),
     ]
     assert records[0]["pressed_at"] == 3.0 and records[0]["connection"] == 1
     np.testing.assert_allclose(records[0]["observation"], buffer.observations[0], rtol=1e-6)
@@ -587,8 +587,8 @@ def test_the_queue_for_the_training_thread_is_bounded_whatever_the_pages_send():
             while server.rejected_messages + server.events.qsize() < 1001 and time.monotonic() < deadline:
                 time.sleep(0.01)
             assert "the training is busy" in receive(websocket, "error")["message"]
-        assert server.events.qsize() == MAX_QUEUED_EVENTS  # ("connected", then the first labels)
-        assert server.rejected_messages == 1001 - MAX_QUEUED_EVENTS
+            assert server.events.qsize() == MAX_QUEUED_EVENTS  # ("connected", then the first labels)
+            assert server.rejected_messages == 1001 - MAX_QUEUED_EVENTS  # (before "disconnected" is queued)
     finally:
         server.stop()
 
