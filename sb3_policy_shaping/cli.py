@@ -24,7 +24,7 @@ from typing import Any, NoReturn
 
 from sb3_policy_shaping.common.queries import QUERY_STRATEGIES
 from sb3_policy_shaping.experiments.protocol import EXPERIMENTS, SCALES, Protocol
-from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_registry, parse_hyperparameters
+from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_parameters, algorithm_registry, parse_hyperparameters
 from sb3_policy_shaping.paper import FEEDBACK_STOP, SEARCH_RANGES, STEPS
 
 
@@ -69,12 +69,10 @@ def number_above(low: float, inclusive: bool = False) -> Callable[[str], float]:
 
 def check_hyperparameter_names(parser: argparse.ArgumentParser, names: list[str], algorithm: str) -> None:
     """``--hp``: every name must be a parameter of the algorithm's constructor (the nearest one is suggested)."""
-    import inspect
-
     _, algorithm_class, _ = algorithm_registry()[algorithm]
     set_by_the_command = {"policy", "env", "teacher", "seed", "feedback_stop", "tensorboard_log"}
-    parameters = set(inspect.signature(algorithm_class.__init__).parameters) - set_by_the_command
-    known = sorted(name for name in parameters if not name.startswith("_") and name not in ("self", "kwargs"))
+    parameters = algorithm_parameters(algorithm_class) - set_by_the_command
+    known = sorted(name for name in parameters if not name.startswith("_") and name != "kwargs")
     for name in names:
         if name not in known:
             nearest = difflib.get_close_matches(name, known, n=1)

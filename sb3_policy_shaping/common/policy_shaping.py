@@ -218,7 +218,7 @@ class PolicyShapingMixin(FeedbackMixin):
         if estimator is None:
             return
         buffer = self.feedback_buffer
-        replaced = buffer.relabelled != getattr(self, "_consistency_relabelled", 0)  # a label was given again
+        replaced = buffer.relabelled != self._consistency_relabelled  # a label was given again
         if buffer is not self._consistency_buffer or len(estimator) > len(buffer) or replaced:  # (or another buffer)
             estimator.reset()
             self._consistency_buffer = buffer
@@ -233,7 +233,13 @@ class PolicyShapingMixin(FeedbackMixin):
         self._warn_of_unreliable_trainers(estimator)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_step_feedback_outputs", "_step_actions", "_consistency_buffer"]
+        return [
+            *super()._excluded_save_params(),
+            "_step_feedback_outputs",
+            "_step_actions",
+            "_consistency_buffer",
+            "_consistency_relabelled",
+        ]
 
     def _warn_of_unreliable_trainers(self, estimator: ConsistencyEstimator) -> None:
         """Say (a warning, and the log) when a trainer's estimated consistency falls below 0.5, once per trainer."""

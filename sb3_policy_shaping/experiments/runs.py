@@ -232,7 +232,7 @@ def make_model(spec: RunSpec, **overrides: Any) -> tuple[Any, Any, list[Any]]:
         else:
             callbacks.append(TeacherFeedbackCallback(teacher, spec.feedback_stop, credit_delay=credit_delay))
         kwargs["feedback_stop"] = spec.feedback_stop
-        if "consistency" in _parameters(algorithm):
+        if "consistency" in algorithm_parameters(algorithm):
             kwargs.setdefault("consistency", spec.correctness)  # the paper: C = P
     model = algorithm("MlpPolicy", spec.env_id, seed=spec.seed, tensorboard_log=spec.tensorboard_log, **kwargs)
     return model, teacher, callbacks
@@ -253,7 +253,8 @@ def feedback_summary(model: Any, teacher: Any = None) -> dict[str, Any]:
     return summary
 
 
-def _parameters(algorithm: Callable[..., Any]) -> set[str]:
+def algorithm_parameters(algorithm: Callable[..., Any]) -> set[str]:
+    """The names an algorithm's constructor takes (``kwargs`` included where it has one)."""
     import inspect
 
     return set(inspect.signature(algorithm).parameters)

@@ -18,7 +18,7 @@ from sb3_policy_shaping.checks import (
 )
 from sb3_policy_shaping.common.callbacks import LabelingCallback
 from sb3_policy_shaping.common.queries import QuerySchedule, check_callback_queries, choose_schedule
-from sb3_policy_shaping.human.feedback_log import FeedbackLogWriter, make_record
+from sb3_policy_shaping.human.feedback_log import FeedbackLogWriter, label_key, make_record
 from sb3_policy_shaping.human.rendering import check_frame, jpeg_data_url
 from sb3_policy_shaping.human.server import FRAME, ControlEvent, FeedbackServer, LabelEvent, action_labels, check_trainer
 
@@ -433,7 +433,7 @@ class HumanFeedbackCallback(LabelingCallback):
             actions, labels = [event.action], [event.label]
         else:
             actions, labels = ([event.action, taken], [1, 0]) if event.action != taken else ([event.action], [1])
-        keys = [(step, env_index, action, event.trainer) for action in actions]
+        keys = [label_key(step, env_index, action, event.trainer) for action in actions]
         earlier = [self._labelled.get(key) for key in keys]  # the trainer labelled it before: the last label counts
         # The log first: a label whose record could not be written is not stored either (the page hears of it)
         if self.log_writer is not None:

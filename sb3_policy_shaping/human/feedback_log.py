@@ -87,9 +87,13 @@ def _is_time(value: Any) -> bool:
     return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value))
 
 
-def label_key(record: dict[str, Any]) -> tuple[int, int, int, str]:
+def label_key(timestep: int, env_index: int, action: int, trainer: str) -> tuple[int, int, int, str]:
     """What a label is about: its step, environment, action and trainer (a second label of one key replaces the first)."""
-    return (record["timestep"], record["env_index"], record["action"], record["trainer"])
+    return (int(timestep), int(env_index), int(action), str(trainer))
+
+
+def _record_key(record: dict[str, Any]) -> tuple[int, int, int, str]:
+    return label_key(record["timestep"], record["env_index"], record["action"], record["trainer"])
 
 
 def record_problem(record: Any) -> str | None:
@@ -243,7 +247,7 @@ class FeedbackLog:
         buffer = FeedbackBuffer(observation_space, action_space, device)
         stored: dict[tuple[int, int, int, str], int] = {}  # a label given again replaces the earlier one
         for record in self.records():
-            key = label_key(record)
+            key = _record_key(record)
             if key in stored:
                 buffer.relabel(stored[key], record["label"])
                 continue
@@ -278,7 +282,7 @@ class FeedbackLog:
         :param skip_bad: skip the bad lines (see ``records``) instead of raising
         """
         given = list(self.records(skip_bad))
-        last = {label_key(record): record for record in given}  # the last label of each step, action and trainer
+        last = {_record_key(record): record for record in given}  # the last label of each step, action and trainer
         records = list(last.values())
         pressed = [r["pressed_at"] for r in records if r["pressed_at"] is not None]
         reaction = [
