@@ -22,6 +22,8 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
+from browser import launch_chromium  # (tests/: this file's folder)
+
 #: Every ``learn()`` of a page's Python blocks stops after this many steps (pages show realistic budgets)
 MAX_LEARN_STEPS = 300
 #: The teaching page's frame rate in the runner (a person's 10 frames a second would make a page take minutes)
@@ -150,9 +152,6 @@ class TeachingPageVisitor:
 
     def _visit(self, address: str) -> None:
         from playwright.sync_api import sync_playwright
-
-        sys.path.insert(0, str(pathlib.Path(__file__).parent))
-        from browser import launch_chromium
 
         with sync_playwright() as playwright:
             browser = launch_chromium(playwright)
