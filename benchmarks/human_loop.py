@@ -45,19 +45,43 @@ READ_PAGE = """() => {
 
 class ScriptedPerson:
     """
-    Watches the page and labels what it sees: for every new frame, the oracle's verdict on the action shown (flipped
-    with probability 1 - correctness), pressed after a reaction time.
+    Watches the page and labels what it sees. ``"every_frame"``: every new frame, the oracle's verdict on the action
+    shown (flipped with probability 1 - correctness), pressed after a normal reaction time (``reaction_time`` +-
+    ``reaction_sd``). ``"person_like"``: judges a frame at most every ``judge_interval`` seconds, the frames a person
+    would pick (when the action shown changes, else at random), presses after a log-normal reaction time (median
+    ``reaction_time``, sd ``reaction_sd``), misses ``miss_rate`` of the frames it meant to judge, and gives advice
+    (the digit of an action the oracle calls optimal) instead of a critique on ``advice_rate`` of them.
+
+    ``meant`` records, for each press, the step judged, the action shown there, the verdict on it and whether it was
+    a mistake (what an in-process teacher with no credit error gives on the same steps).
     """
 
-    def __init__(self, page, oracle, correctness: float, reaction_time: float, reaction_sd: float, seed: int) -> None:
-        self.page, self.oracle, self.correctness = page, oracle, correctness
-        self.reaction_time, self.reaction_sd = reaction_time, reaction_sd
+    def __init__(self, page, oracle, args: argparse.Namespace, trainer: str, seed: int) -> None:
+        self.page, self.oracle, self.trainer = page, oracle, trainer
+        self.correctness = args.correctness
+        self.reaction_time, self.reaction_sd = reaction_time_of(args, trainer)
+        self.judge_interval, self.miss_rate, self.advice_rate = args.judge_interval, args.miss_rate, args.advice_rate
         self.rng = np.random.default_rng(seed)
         self.presses = 0
+        self.meant: list[tuple[int, int, int, bool]] = []
+
+    def delay(self) -> float:
+        if self.trainer == "every_frame":
+            return max(0.05, self.rng.normal(self.reaction_time, self.reaction_sd))
+        sigma = np.sqrt(np.log(1.0 + (self.reaction_sd / self.reaction_time) ** 2))  # (median reaction_time, sd reaction_sd)
+        return float(self.reaction_time * np.exp(self.rng.normal(0.0, sigma)))
+
+    def judges(self, now: float, action: int, last_action: int | None, last_judged: float) -> bool:
+        if self.trainer == "every_frame":
+            return True
+        if now - last_judged < self.judge_interval:
+            return False
+        wants = action != last_action or self.rng.random() < 0.1  # (a change of action draws the eye; else now and then)
+        return wants and self.rng.random() >= self.miss_rate
 
     def run(self, feedback_stop: int, timeout: float) -> None:
         pending: list[tuple[float, str]] = []  # (when to press, key)
-        last_step = -1
+        last_step, last_action, last_judged = -1, None, -np.inf
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             now = time.monotonic()
@@ -70,17 +94,47 @@ class ScriptedPerson:
             step = int(seen["step"]) if seen["step"].strip().isdigit() else -1
             if step > last_step and step < feedback_stop and seen["action"] and seen["observation"]:
                 last_step = step
-                observation = np.asarray(json.loads(seen["observation"]), dtype=np.float32)
-                right = bool(self.oracle.label(observation[None], np.array([int(seen["action"])]))[0])
-                if self.rng.random() >= self.correctness:
-                    right = not right
-                delay = max(0.05, self.rng.normal(self.reaction_time, self.reaction_sd))
-                pending.append((now + delay, "ArrowRight" if right else "ArrowLeft"))
-                pending.sort()
+                action = int(seen["action"])
+                judged = self.judges(now, action, last_action, last_judged)
+                last_action = action
+                if judged:
+                    last_judged = now
+                    observation = np.asarray(json.loads(seen["observation"]), dtype=np.float32)
+                    q_values = self.oracle.q_values(observation[None])
+                    right = bool(self.oracle.label_given(q_values, np.array([action]))[0])
+                    mistake = self.rng.random() >= self.correctness
+                    right = right != mistake
+                    key = "g" if right else "b"
+                    if self.trainer == "person_like" and self.rng.random() < self.advice_rate:
+                        optimal = np.flatnonzero(self.oracle.optimal_given(q_values)[0])
+                        advised = int(self.rng.choice(optimal))
+                        if mistake:  # (wrong advice: another action)
+                            advised = int(self.rng.choice([a for a in range(q_values.shape[1]) if a != advised]))
+                        key = str(advised)
+                    self.meant.append((step, action, int(right), bool(mistake)))
+                    pending.append((now + self.delay(), key))
+                    pending.sort()
             time.sleep(0.005)
 
 
-def taught_through_the_page(seed: int, args: argparse.Namespace) -> dict:
+def reaction_time_of(args: argparse.Namespace, trainer: str) -> tuple[float, float]:
+    """The scripted person's reaction time (mean or median) and its sd, in seconds."""
+    if trainer == "every_frame":
+        return args.reaction_time, args.reaction_sd
+    return args.person_reaction_time, args.person_reaction_sd
+
+
+#: The credits measured (``--credit``): the callback's settings for each
+CREDITS = {
+    "point": {"credit": "point", "fit_reaction_time": False},
+    "point_fit": {"credit": "point", "fit_reaction_time": True},
+    "gamma": {"credit": "gamma", "fit_reaction_time": False},
+    "gamma_fit": {"credit": "gamma", "fit_reaction_time": True},
+    "uniform": {"credit": "uniform", "fit_reaction_time": False},
+}
+
+
+def taught_through_the_page(seed: int, args: argparse.Namespace, trainer: str, fps: float, credit: str) -> dict:
     from playwright.sync_api import sync_playwright
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -91,11 +145,12 @@ def taught_through_the_page(seed: int, args: argparse.Namespace) -> dict:
     env = make_vec_env(SPARSE_REACHER_ID, n_envs=1, seed=seed, env_kwargs={"render_mode": "rgb_array"})
     model = PolicyShapingDQN("MlpPolicy", env, consistency=args.correctness, feedback_stop=args.feedback_steps, seed=seed)
     callback = HumanFeedbackCallback(
-        fps=args.fps,
+        fps=fps,
         feedback_stop=args.feedback_steps,
-        reaction_time=args.reaction_time,
-        max_presses_per_second=max(20.0, 2 * args.fps),
+        reaction_time=reaction_time_of(args, trainer)[0],  # ("point": the script's own mean or median)
+        max_presses_per_second=max(20.0, 2 * fps),
         trainer="script",
+        **CREDITS[credit],
     )
     curve = RewardCurveCallback()
     errors: list[BaseException] = []
@@ -116,10 +171,8 @@ def taught_through_the_page(seed: int, args: argparse.Namespace) -> dict:
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(callback.url)
         page.keyboard.press("o")  # the observation panel
-        person = ScriptedPerson(
-            page, load_reacher_oracle(), args.correctness, args.reaction_time, args.reaction_sd, seed=1000 + seed
-        )
-        person.run(args.feedback_steps, timeout=10 * args.feedback_steps / args.fps + 120)
+        person = ScriptedPerson(page, load_reacher_oracle(), args, trainer, seed=1000 + seed)
+        person.run(args.feedback_steps, timeout=10 * args.feedback_steps / fps + 120)
         browser.close()
     thread.join()
     if errors:
@@ -128,25 +181,37 @@ def taught_through_the_page(seed: int, args: argparse.Namespace) -> dict:
         "seed": seed,
         "auc": area_under_curve(curve.cumulative_rewards),
         "labels": len(model.feedback_buffer),
-        "presses": person.presses,
+        "presses": callback.presses,
+        "keys_pressed": person.presses,
         "refused": callback.refused_labels,
+        "meant": person.meant,
+        "reaction_time": callback.density_of("script").median,
         "wall_time": time.perf_counter() - start,
     }
 
 
-class AbstainingTeacher:
-    """The oracle, right with probability ``correctness``, labelling each step with probability ``rate`` (else NaN)."""
+class MeantStepsTeacher:
+    """
+    The scripted person's verdicts, in-process and with no credit error: at the ``k``-th step it is asked about
+    (one environment: step ``k``), the oracle's label of the action taken on the steps the person judged,
+    flipped where the person's verdict was (``flips``), and no label (NaN) on the others.
+    """
 
-    def __init__(self, rate: float, correctness: float, seed: int) -> None:
-        from sb3_policy_shaping.teachers import NoisyTeacher, load_reacher_oracle
+    def __init__(self, meant: list[tuple[int, int, int, bool]], flip_steps: set[int]) -> None:
+        from sb3_policy_shaping.teachers import load_reacher_oracle
 
-        self.teacher = NoisyTeacher(load_reacher_oracle(), correctness=correctness, seed=seed)
-        self.observation_space = self.teacher.observation_space
-        self.rate, self.rng = rate, np.random.default_rng(seed + 1)
+        self.oracle = load_reacher_oracle()
+        self.observation_space = self.oracle.observation_space
+        self.steps = {step for step, *_ in meant}
+        self.flip_steps = flip_steps
+        self.calls = 0
 
     def label(self, observations, actions):
-        labels = self.teacher.label(observations, actions)
-        return np.where(self.rng.random(len(labels)) < self.rate, labels, np.nan)
+        step, self.calls = self.calls, self.calls + 1
+        if step not in self.steps:
+            return np.full(len(actions), np.nan, dtype=np.float32)
+        labels = self.oracle.label(observations, actions)
+        return (1.0 - labels if step in self.flip_steps else labels).astype(np.float32)
 
 
 def baseline_run(seed: int, steps: int) -> float:
@@ -155,9 +220,11 @@ def baseline_run(seed: int, steps: int) -> float:
     return area_under_curve(curve.cumulative_rewards)
 
 
-def in_process_run(seed: int, steps: int, feedback_steps: int, rate: float, correctness: float) -> tuple[float, int]:
+def in_process_run(seed: int, steps: int, feedback_steps: int, meant: list, correctness: float) -> tuple[float, int]:
+    """DPS taught in-process on the steps the person judged, with their verdicts (their mistakes kept)."""
+    flips = {step for step, _, _, mistake in meant if mistake}
     curve = RewardCurveCallback()
-    teacher = AbstainingTeacher(rate, correctness, seed)
+    teacher = MeantStepsTeacher(meant, flips)
     model = PolicyShapingDQN(
         "MlpPolicy", SPARSE_REACHER_ID, teacher=teacher, consistency=correctness, feedback_stop=feedback_steps, seed=seed
     )
@@ -165,68 +232,99 @@ def in_process_run(seed: int, steps: int, feedback_steps: int, rate: float, corr
     return area_under_curve(curve.cumulative_rewards), len(model.feedback_buffer)
 
 
+def welch_greater(a: np.ndarray, b: np.ndarray) -> float:
+    return float(stats.ttest_ind(a, b, equal_var=False, alternative="greater").pvalue) if len(a) > 1 else float("nan")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=5, help="seeds per algorithm (default: 5)")
     parser.add_argument("--steps", type=int, default=30_000, help="training steps per run (default: 30000)")
     parser.add_argument("--feedback-steps", type=int, default=2000, help="steps taught through the page (default: 2000)")
-    parser.add_argument("--fps", type=float, default=20.0, help="frames per second while teaching (default: 20)")
-    parser.add_argument("--correctness", type=float, default=1.0, help="P: how often the scripted person is right")
-    parser.add_argument("--reaction-time", type=float, default=0.25, help="mean reaction time in seconds (default: 0.25)")
-    parser.add_argument("--reaction-sd", type=float, default=0.03, help="its standard deviation (default: 0.03)")
+    parser.add_argument("--fps", type=float, nargs="+", default=[20.0], help="frames per second while teaching")
+    parser.add_argument("--trainer", nargs="+", choices=("every_frame", "person_like"), default=["every_frame", "person_like"])
+    parser.add_argument("--credit", nargs="+", choices=sorted(CREDITS), default=["point", "gamma_fit"])
+    parser.add_argument("--correctness", type=float, default=None, help="P (default: 1 every_frame, 0.9 person_like)")
+    parser.add_argument("--reaction-time", type=float, default=0.25, help="every_frame: mean reaction time (s)")
+    parser.add_argument("--reaction-sd", type=float, default=0.03, help="every_frame: its sd (s)")
+    parser.add_argument("--person-reaction-time", type=float, default=0.4, help="person_like: median reaction time (s)")
+    parser.add_argument("--person-reaction-sd", type=float, default=0.15, help="person_like: its sd (s)")
+    parser.add_argument("--judge-interval", type=float, default=0.5, help="person_like: seconds between judgements")
+    parser.add_argument("--miss-rate", type=float, default=0.1, help="person_like: frames meant to judge but missed")
+    parser.add_argument("--advice-rate", type=float, default=0.1, help="person_like: judgements given as advice")
     parser.add_argument("--chromium", default="/usr/bin/chromium", help="the browser Playwright drives")
-    parser.add_argument("--results", type=pathlib.Path, default=None, help="write the runs there (JSON)")
+    parser.add_argument("--json", type=pathlib.Path, default=None, help="append one row per trainer, fps and credit")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     seeds = list(range(args.seeds))
-    with ProcessPoolExecutor(max_workers=1) as pool:  # the baseline on the other core while the page runs here
+    rows = []
+    with ProcessPoolExecutor(max_workers=1) as pool:  # the baseline and in-process runs on the other core
         baseline_futures = [pool.submit(baseline_run, seed, args.steps) for seed in seeds]
-        taught = []
-        for seed in seeds:
-            taught.append(taught_through_the_page(seed, args))
-            run = taught[-1]
-            print(
-                f"seed {seed}: {run['labels']} labels from {run['presses']} key presses ({run['refused']} refused), "
-                f"AUC {run['auc']:.4g}, {run['wall_time']:.0f} s",
-                flush=True,
-            )
+        for trainer in args.trainer:
+            run_args = argparse.Namespace(**vars(args))
+            if run_args.correctness is None:
+                run_args.correctness = 1.0 if trainer == "every_frame" else 0.9
+            for fps in args.fps:
+                for credit in args.credit:
+                    taught, in_process = [], []
+                    for seed in seeds:
+                        run = taught_through_the_page(seed, run_args, trainer, fps, credit)
+                        taught.append(run)
+                        in_process.append(
+                            pool.submit(
+                                in_process_run, seed, args.steps, args.feedback_steps, run["meant"], run_args.correctness
+                            )
+                        )
+                        print(
+                            f"{trainer} {fps:g} fps {credit} seed {seed}: {run['presses']} presses, {run['labels']} labels "
+                            f"({run['refused']} refused), reaction time {run['reaction_time']:.3f} s, AUC {run['auc']:.4g}, "
+                            f"{run['wall_time']:.0f} s",
+                            flush=True,
+                        )
+                    rows.append(
+                        {"trainer": trainer, "fps": fps, "credit": credit, "correctness": run_args.correctness},
+                    )
+                    rows[-1]["taught"], rows[-1]["in_process_futures"] = taught, in_process
         baseline = np.array([future.result() for future in baseline_futures])
-        rate = min(1.0, float(np.mean([run["labels"] for run in taught])) / args.feedback_steps)
-        in_process = [
-            pool.submit(in_process_run, seed, args.steps, args.feedback_steps, rate, args.correctness) for seed in seeds
-        ]
-        in_process_results = [future.result() for future in in_process]
-    page_aucs = np.array([run["auc"] for run in taught])
-    oracle_aucs = np.array([auc for auc, _ in in_process_results])
-    mean_labels = np.mean([run["labels"] for run in taught])
-    print(
-        f"\n{args.steps} steps, {args.seeds} seeds, P = C = {args.correctness}, {args.feedback_steps} steps taught at "
-        f"{args.fps:g} fps, reaction time {args.reaction_time} +- {args.reaction_sd} s; AUC ratio to the Boltzmann DQN"
-    )
-    print("| teacher | labels (mean) | mean AUC (sd) | AUC / DQN | one-sided Welch p |")
-    print("|---|---:|---:|---:|---:|")
-    print(f"| none (Boltzmann DQN) | 0 | {baseline.mean():.4g} ({baseline.std(ddof=1):.2g}) | 1.00 | |")
-    for name, aucs, labels in (
-        ("scripted person through the page", page_aucs, mean_labels),
-        ("the oracle in-process, as many labels", oracle_aucs, np.mean([n for _, n in in_process_results])),
-    ):
-        p = stats.ttest_ind(aucs, baseline, equal_var=False, alternative="greater").pvalue
-        print(
-            f"| {name} | {labels:.0f} | {aucs.mean():.4g} ({aucs.std(ddof=1):.2g}) | "
-            f"{aucs.mean() / baseline.mean():.2f} | {p:.2g} |"
-        )
-    if args.results is not None:
-        args.results.write_text(
-            json.dumps(
-                {
-                    "arguments": {k: str(v) if isinstance(v, pathlib.Path) else v for k, v in vars(args).items()},
-                    "page": taught,
-                    "baseline": baseline.tolist(),
-                    "in_process": [{"auc": auc, "labels": n} for auc, n in in_process_results],
-                },
-                indent=1,
+        for row in rows:
+            taught = row.pop("taught")
+            in_process = [future.result() for future in row.pop("in_process_futures")]
+            page_aucs = np.array([run["auc"] for run in taught])
+            process_aucs = np.array([auc for auc, _ in in_process])
+            row.update(
+                seeds=seeds,
+                steps=args.steps,
+                feedback_steps=args.feedback_steps,
+                labels=[run["labels"] for run in taught],
+                presses=[run["presses"] for run in taught],
+                judged=[len(run["meant"]) for run in taught],
+                in_process_labels=[n for _, n in in_process],
+                reaction_time=[run["reaction_time"] for run in taught],
+                page_auc=page_aucs.tolist(),
+                dqn_auc=baseline.tolist(),
+                in_process_auc=process_aucs.tolist(),
+                page_over_dqn=float(page_aucs.mean() / baseline.mean()),
+                in_process_over_dqn=float(process_aucs.mean() / baseline.mean()),
+                page_over_in_process=float(page_aucs.mean() / process_aucs.mean()),
+                p_page_over_dqn=welch_greater(page_aucs, baseline),
+                wall_time=[run["wall_time"] for run in taught],
             )
+    print(
+        f"\n{args.steps} steps, {args.seeds} seeds, {args.feedback_steps} steps taught through the page; AUC over the "
+        f"Boltzmann DQN's (mean AUC {baseline.mean():.4g})"
+    )
+    print("| trainer | fps | credit | P | presses | labels | page / DQN | in-process / DQN | page / in-process | p |")
+    print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|")
+    for row in rows:
+        print(
+            f"| {row['trainer']} | {row['fps']:g} | {row['credit']} | {row['correctness']:g} | "
+            f"{np.mean(row['presses']):.0f} | "
+            f"{np.mean(row['labels']):.0f} | {row['page_over_dqn']:.2f} | {row['in_process_over_dqn']:.2f} | "
+            f"{row['page_over_in_process']:.0%} | {row['p_page_over_dqn']:.2g} |"
         )
+    if args.json is not None:
+        existing = json.loads(args.json.read_text()) if args.json.exists() else []
+        args.json.write_text(json.dumps(existing + rows, indent=1))
 
 
 if __name__ == "__main__":

@@ -367,7 +367,10 @@ def command_replay_feedback(args: argparse.Namespace) -> int:
     except (FileNotFoundError, UnicodeDecodeError) as error:
         args.parser.error(f"log: {error}")
     replaced = f", {summary['replaced']} more given again (the last counts)" if summary["replaced"] else ""
-    print(f"{args.log}: {summary['labels']} labels ({summary['advice']} of them advice){replaced}")
+    print(
+        f"{args.log}: {summary['presses']} key presses ({summary['advice']} of them advice), {summary['labels']} labels "
+        f"on {summary['credited_frames']} frames credited{replaced}"
+    )
     if summary["skipped"]:
         print(f"  {summary['skipped']} bad lines skipped; the first: {summary['first_bad']}")
         if not summary["labels"]:
@@ -375,7 +378,7 @@ def command_replay_feedback(args: argparse.Namespace) -> int:
     if summary["labels"]:
         first, last = summary["timesteps"]
         print(f"  time steps {first} to {last}, positive rate {summary['positive_rate']:.2f}")
-        print(f"  labels per minute: {summary['labels_per_minute']:.1f}")
+        print(f"  key presses per minute: {summary['labels_per_minute']:.1f}")
         print("  trainers: " + ", ".join(f"{name} ({count})" for name, count in summary["trainers"].items()))
     reaction = summary["reaction_times"]
     if not reaction:

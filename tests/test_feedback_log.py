@@ -143,8 +143,8 @@ def test_replay_feedback_command(tmp_path, capsys):
     histogram = tmp_path / "reaction.png"
     assert main(["replay-feedback", str(path), "--histogram", str(histogram)]) == 0
     out = capsys.readouterr().out
-    assert "6 labels (1 of them advice)" in out and "positive rate 0.50" in out
-    assert "labels per minute: 36.0" in out and "ann (4), bob (2)" in out and "median 0.25 s" in out
+    assert "6 key presses (1 of them advice), 6 labels on 6 frames credited" in out and "positive rate 0.50" in out
+    assert "key presses per minute: 36.0" in out and "ann (4), bob (2)" in out and "median 0.25 s" in out
     import matplotlib.image
 
     image = matplotlib.image.imread(histogram)

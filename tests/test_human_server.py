@@ -28,6 +28,7 @@ from sb3_policy_shaping.human.server import (
     FLUSH_TIMEOUT,
     FRAME,
     MAX_MESSAGE_BYTES,
+    MAX_PRESS_FRAMES,
     RateLimiter,
     _Connection,
     action_labels,
@@ -201,6 +202,13 @@ GOOD = {"type": "label", "step": 5, "label": 1, "action": 2, "shown_at": 1.5, "p
         (json.dumps({**GOOD, "shown_at": "now"}), "shown_at must be"),
         ('{"type": "label", "step": 1, "label": 1, "action": 1, "pressed_at": NaN}', "pressed_at must be"),
         (json.dumps({**GOOD, "pad": "x" * MAX_MESSAGE_BYTES}), "longer than"),
+        (json.dumps({**GOOD, "frames": {"5": 1}}), "frames must be a list"),
+        (json.dumps({**GOOD, "frames": [[5, 0.1]]}), r"\[step, appeared, replaced\]"),
+        (json.dumps({**GOOD, "frames": [[-1, 0.1, 0]]}), "a step must be an integer >= 0"),
+        (json.dumps({**GOOD, "frames": [[1, "x", 0]]}), "finite numbers"),
+        (json.dumps({**GOOD, "frames": [[1, 0.1, 0.2]]}), "replaced <= appeared"),
+        (json.dumps({**GOOD, "frames": [[1, 0.1, -0.1]]}), "0 <= replaced"),
+        (json.dumps({**GOOD, "frames": [[1, 0.1, 0]] * (MAX_PRESS_FRAMES + 1)}), "at most"),
         (b"\x00\x01", "binary"),
         ("[" * 100_000, "longer than"),
     ],
@@ -211,9 +219,11 @@ def test_bad_messages_are_refused(message, error):
 
 
 def test_good_messages_parse():
-    assert parse_message(json.dumps(GOOD), 5) == {**GOOD}
+    assert parse_message(json.dumps(GOOD), 5) == {**GOOD, "frames": []}
     advice = parse_message(json.dumps({"type": "advice", "step": 3, "action": 4}), 5)
-    assert advice == {"type": "advice", "step": 3, "action": 4, "shown_at": None, "pressed_at": None}
+    assert advice == {"type": "advice", "step": 3, "action": 4, "shown_at": None, "pressed_at": None, "frames": []}
+    framed = parse_message(json.dumps({**GOOD, "frames": [[5, 0.05, 0], [4, 0.1, 0.05]]}), 5)
+    assert framed["frames"] == [(5, 0.05, 0.0), (4, 0.1, 0.05)]
     assert parse_message('{"type": "pause"}', 5) == {"type": "pause"}
 
 
@@ -427,9 +437,10 @@ def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
     records = list(FeedbackLog(tmp_path / "log.jsonl").records())
     assert [(r["timestep"], r["action"], r["label"], r["kind"], r["trainer"], r.get("repeat", False)) for r in records] == [
         (step, action, 0, "critique", "bob", False),
-        (step, advice, 1, "advice", "bob", False),
-        (step, action, 0, "advice", "bob", True),
+        (step, advice, 1, "advice", "bob", True),  # (its "the action taken was wrong" was given already)
     ]
+    assert [[frame["timestep"], frame["taken"], frame["weight"]] for frame in records[1]["credit"]] == [[step, action, 1.0]]
+    assert len(FeedbackLog(tmp_path / "log.jsonl").to_buffer(model.observation_space, model.action_space)) == 2
     assert records[0]["pressed_at"] == 3.0 and records[0]["connection"] == 1
     np.testing.assert_allclose(records[0]["observation"], buffer.observations[0], rtol=1e-6)
     np.testing.assert_allclose(labelled["observation"], buffer.observations[0], rtol=1e-6)  # the step shown
@@ -496,7 +507,7 @@ def test_the_same_step_and_action_labelled_again_counts_once_and_the_last_label_
     assert buffer.actions[:2].tolist() == [action, (action + 1) % 5] and buffer.labels[:2].tolist() == [0.0, 1.0]
     assert len(model.consistency_estimator) == 2  # estimated afresh from the labels as they now are
     records = list(FeedbackLog(log).records())
-    assert [r.get("repeat", False) for r in records] == [False, True, True, False, True]  # every press, and what it was
+    assert [r.get("repeat", False) for r in records] == [False, True, True, True]  # every press, and what it was
     rebuilt = FeedbackLog(log).to_buffer(model.observation_space, model.action_space)
     assert len(rebuilt) == 2 and rebuilt.labels[:2].tolist() == [0.0, 1.0]
     summary = FeedbackLog(log).summary()

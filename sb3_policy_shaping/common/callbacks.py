@@ -91,7 +91,12 @@ class LabelingCallback(FeedbackCallback):
         return self.recent_steps.record(self.num_timesteps - n_envs, self.learner.current_observations(), actions)
 
     def deliver_labels(
-        self, timesteps: np.ndarray, actions: np.ndarray, labels: np.ndarray, trainer: str | Sequence[str] = "teacher"
+        self,
+        timesteps: np.ndarray,
+        actions: np.ndarray,
+        labels: np.ndarray,
+        trainer: str | Sequence[str] = "teacher",
+        weights: np.ndarray | None = None,
     ) -> np.ndarray:
         """
         Store labels about recent steps in the model's feedback buffer, each with the observation of its own step.
@@ -100,6 +105,8 @@ class LabelingCallback(FeedbackCallback):
         :param actions: the action each label is about (the one taken, or another one: advice)
         :param labels: 1 (optimal), 0 (not optimal) or NaN (no label: skipped)
         :param trainer: who gave the labels: one name for all, or one name per label
+        :param weights: how much each label counts, in (0, 1] (``None``: 1 each): the probability that a key press
+            was about that step (see ``FeedbackBuffer.add``)
         :return: which labels were stored: not those without a label, about a step no longer kept (see ``history``)
             or about an action outside the action space
         """
@@ -113,6 +120,10 @@ class LabelingCallback(FeedbackCallback):
             trainers = np.asarray([str(name) for name in trainer], dtype=object)
             if len(trainers) != len(labels):
                 raise ValueError(f"trainer: got {len(trainers)} trainer names for {len(labels)} labels")
+        if weights is not None:
+            weights = np.asarray(weights, dtype=np.float32).reshape(-1)
+            if len(weights) != len(labels):
+                raise ValueError(f"weights: got {len(weights)} weights for {len(labels)} labels")
         given = ~np.isnan(labels)
         if not are_binary(labels[given]):
             raise ValueError(f"labels must be 0, 1 or NaN (no label), got {np.unique(labels[given]).tolist()}")
@@ -121,8 +132,9 @@ class LabelingCallback(FeedbackCallback):
         if stored.any():
             observations, _, _ = self.recent_steps.get(timesteps[stored])
             buffer = self.learner.feedback_buffer
+            stored_weights = None if weights is None else weights[stored]
             if isinstance(trainer, str):
-                buffer.add(observations, actions[stored], labels[stored], timesteps[stored], trainer)
+                buffer.add(observations, actions[stored], labels[stored], timesteps[stored], trainer, stored_weights)
             else:
                 # One add per run of labels by the same trainer: the buffer keeps the labels' order
                 assert trainers is not None
@@ -137,7 +149,12 @@ class LabelingCallback(FeedbackCallback):
                     else:
                         part_observations = observations[part]
                     buffer.add(
-                        part_observations, actions[stored][part], labels[stored][part], timesteps[stored][part], names[start]
+                        part_observations,
+                        actions[stored][part],
+                        labels[stored][part],
+                        timesteps[stored][part],
+                        names[start],
+                        None if stored_weights is None else stored_weights[part],
                     )
         return stored
 

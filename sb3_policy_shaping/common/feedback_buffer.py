@@ -14,7 +14,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 class FeedbackSamples(NamedTuple):
     """
     A minibatch of labelled pairs, as tensors on the buffer's device; with the labels' indices in the buffer and
-    their trainers (indices into the buffer's ``trainer_names``) as NumPy arrays.
+    their trainers (indices into the buffer's ``trainer_names``) as NumPy arrays, and their weights (a label
+    credited to a frame with a probability: see ``FeedbackBuffer.add``) as a tensor, ``None`` when all are 1.
     """
 
     observations: th.Tensor | TensorDict
@@ -22,6 +23,15 @@ class FeedbackSamples(NamedTuple):
     labels: th.Tensor
     indices: np.ndarray | None = None
     trainers: np.ndarray | None = None
+    weights: th.Tensor | None = None
+
+
+def relative_weights(weights: th.Tensor | None) -> th.Tensor | None:
+    """
+    The labels' weights over their batch mean (``None`` stays ``None``: every label counts 1): a loss averaged with
+    them is the weighted mean of the labels' losses, whatever the weights' scale.
+    """
+    return None if weights is None else weights / weights.mean().clamp_min(1e-12)
 
 
 def are_binary(labels: np.ndarray) -> bool:
@@ -74,6 +84,10 @@ class FeedbackBuffer:
         #: Who gave each label: an index into ``trainer_names``
         self.trainers = np.zeros(capacity, dtype=np.int32)
         self.trainer_names: list[str] = []
+        #: How much each label counts in the losses, in (0, 1]: the probability that a person's press was about
+        #: that step (credit over time); 1 for every label of a simulated teacher
+        self.weights = np.ones(capacity, dtype=np.float32)
+        self._all_weights_one = True
         #: How many labels were replaced (``relabel``): what was learnt from the old ones is to be computed afresh
         self.relabelled = 0
 
@@ -83,6 +97,10 @@ class FeedbackBuffer:
             state["trainers"] = np.zeros(len(state["actions"]), dtype=np.int32)
             state["trainer_names"] = ["teacher"]
         state.setdefault("relabelled", 0)
+        # Buffers saved before labels had weights: every label counts fully
+        if "weights" not in state:
+            state["weights"] = np.ones(len(state["actions"]), dtype=np.float32)
+            state["_all_weights_one"] = True
         self.__dict__.update(state)
 
     def trainer_of(self, index: int) -> str:
@@ -133,6 +151,7 @@ class FeedbackBuffer:
             self.observations = grown(self.observations)
         self.actions, self.labels, self.timesteps = grown(self.actions), grown(self.labels), grown(self.timesteps)
         self.trainers = grown(self.trainers)
+        self.weights = grown(self.weights)
 
     def add(
         self,
@@ -141,6 +160,7 @@ class FeedbackBuffer:
         labels: np.ndarray,
         timesteps: np.ndarray | int,
         trainer: str = "teacher",
+        weights: np.ndarray | None = None,
     ) -> None:
         """
         Store a batch of labelled pairs.
@@ -150,6 +170,8 @@ class FeedbackBuffer:
         :param labels: the labels in {0, 1}, shape (n,)
         :param timesteps: the time step each pair is about
         :param trainer: who gave the labels
+        :param weights: how much each label counts in the losses, in (0, 1], shape (n,) (``None``: 1 each): the
+            probability that the label is about that step, when a person's key press is credited to several frames
         """
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         labels = np.asarray(labels, dtype=np.float32).reshape(-1)
@@ -158,6 +180,12 @@ class FeedbackBuffer:
             raise ValueError(f"got {len(labels)} labels for {n} actions")
         if not are_binary(labels):
             raise ValueError(f"labels must be 0 or 1, got {np.unique(labels)}")
+        if weights is not None:
+            weights = np.asarray(weights, dtype=np.float32).reshape(-1)
+            if len(weights) != n:
+                raise ValueError(f"weights: got {len(weights)} weights for {n} labels")
+            if not (np.isfinite(weights).all() and (weights > 0).all() and (weights <= 1).all()):
+                raise ValueError(f"weights must be in (0, 1], got {weights.min()} to {weights.max()}")
         if n == 0:
             return
         if self.size + n > self.capacity:
@@ -175,6 +203,9 @@ class FeedbackBuffer:
         if trainer not in self.trainer_names:
             self.trainer_names.append(str(trainer))
         self.trainers[self.size : end] = self.trainer_names.index(trainer)
+        self.weights[self.size : end] = 1.0 if weights is None else weights
+        if weights is not None and (weights != 1.0).any():
+            self._all_weights_one = False
         self.size = end
         self._n_positive += int(labels.sum())
 
@@ -222,4 +253,5 @@ class FeedbackBuffer:
             labels=th.as_tensor(self.labels[indices], device=self.device),
             indices=indices,
             trainers=self.trainers[indices],
+            weights=None if self._all_weights_one else th.as_tensor(self.weights[indices], device=self.device),
         )

@@ -15,7 +15,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from sb3_policy_shaping.common.bootstrap import UNCERTAINTY_BOOTSTRAP, bootstrap_weights
 from sb3_policy_shaping.common.consistency import ConsistencyEstimator
 from sb3_policy_shaping.common.feedback import FeedbackMixin, FeedbackNetPolicyMixin
-from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
+from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples, relative_weights
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
 from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, ShapingSettings
 from sb3_policy_shaping.common.policies import ActingObs
@@ -198,6 +198,9 @@ class PolicyShapingMixin(FeedbackMixin):
         else:
             assert not isinstance(self.consistency, str)
             consistency = self.consistency
+        label_weights = relative_weights(samples.weights)  # (a press credited to several frames: see FeedbackBuffer.add)
+        if label_weights is not None:
+            weights = label_weights.view(-1, 1) if weights is None else weights * label_weights.view(-1, 1)
         loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), consistency, weights)
         return loss, (self._feedback_scalars(labelled_logits.detach(), samples) if with_scalars else {})
 

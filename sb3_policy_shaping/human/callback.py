@@ -1,5 +1,6 @@
 """A person teaches the agent from a web browser: ``HumanFeedbackCallback``."""
 
+import collections
 import math
 import os
 import queue
@@ -18,7 +19,26 @@ from sb3_policy_shaping.checks import (
 )
 from sb3_policy_shaping.common.callbacks import LabelingCallback
 from sb3_policy_shaping.common.queries import QuerySchedule, check_callback_queries, choose_schedule
-from sb3_policy_shaping.human.feedback_log import FeedbackLogWriter, label_key, make_record
+from sb3_policy_shaping.human.credit import (
+    FIT_EVERY,
+    FIT_PRESSES,
+    FIT_SHIFTS,
+    MAX_CREDIT_WINDOW,
+    MIN_PRESSES_TO_FIT,
+    ReactionTimeDensity,
+    credited_frames,
+    fit_shift,
+    make_density,
+)
+from sb3_policy_shaping.human.feedback_log import (
+    CreditedFrame,
+    FeedbackLogWriter,
+    LabelKey,
+    credit_record,
+    label_key,
+    make_record,
+    press_entries,
+)
 from sb3_policy_shaping.human.rendering import check_frame, jpeg_data_url
 from sb3_policy_shaping.human.server import FRAME, ControlEvent, FeedbackServer, LabelEvent, action_labels, check_trainer
 
@@ -40,6 +60,21 @@ def _jsonable(observation: Any) -> Any:
         return {key: _jsonable(value) for key, value in observation.items()}
     values = np.asarray(observation, dtype=np.float64).reshape(-1)
     return [float(value) if math.isfinite(value) else None for value in values.tolist()]
+
+
+def flat_rows(observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
+    """A batch of observations as flat float64 rows (a ``Dict`` observation's keys side by side, in sorted order)."""
+    if isinstance(observations, dict):
+        n = len(next(iter(observations.values())))
+        return np.concatenate([np.asarray(observations[key]).reshape(n, -1) for key in sorted(observations)], axis=1)
+    observations = np.asarray(observations)
+    return observations.reshape(len(observations), -1).astype(np.float64)
+
+
+def _row(observations: np.ndarray | dict[str, np.ndarray], index: int) -> Any:
+    if isinstance(observations, dict):
+        return {key: value[index] for key, value in observations.items()}
+    return observations[index]
 
 
 def _finite_or_none(value: Any) -> float | None:
@@ -132,6 +167,9 @@ class HumanFeedbackCallback(LabelingCallback):
         verbose: int = 0,
         query: str | None = None,
         budget: int | None = None,
+        credit: Any = "point",
+        credit_parameters: dict[str, float] | None = None,
+        fit_reaction_time: bool = False,
     ) -> None:
         fps = check_positive(fps, "fps")
         history = max(check_positive_int(history, "history"), math.ceil(HISTORY_SECONDS * fps * MAX_SPEEDUP))
@@ -141,6 +179,11 @@ class HumanFeedbackCallback(LabelingCallback):
         self.fps = fps
         self.feedback_stop = check_non_negative_int(feedback_stop, "feedback_stop")
         self.reaction_time = check_non_negative(reaction_time, "reaction_time")
+        self.credit = credit
+        self.credit_parameters = dict(credit_parameters or {})
+        #: The reaction-time density presses are credited with (each trainer's own once fitted: ``density_of``)
+        self.density = make_density(credit, self.reaction_time, **self.credit_parameters)
+        self.fit_reaction_time = bool(fit_reaction_time)
         self.wait_for_viewer = bool(wait_for_viewer)
         self.feedback_log = None if feedback_log is None else os.fspath(feedback_log)
         self.trainer = check_trainer(trainer)
@@ -168,8 +211,15 @@ class HumanFeedbackCallback(LabelingCallback):
         #: Labels stored from the pages (this ``learn``), refused ones, and the current pace
         self.labels_given = 0
         self.refused_labels = 0
-        #: The buffer index of each (step, env, action, trainer) labelled: a press about it again replaces that label
-        self._labelled: dict[tuple[int, int, int, str], int] = {}
+        #: Key presses handled (each credited to one frame or more)
+        self.presses = 0
+        #: The buffer index of each label given, by its ``label_key``: a press about it again replaces that label
+        self._labelled: dict[LabelKey, int] = {}
+        #: Each trainer's fitted density, and the presses it is fitted to
+        self._densities: dict[str, ReactionTimeDensity] = {}
+        self._fit_presses: dict[str, collections.deque] = {}
+        self._presses_since_fit: dict[str, int] = {}
+        self._fitted: set[str] = set()
         self.current_fps = self.fps
         self.paused = False
         self.episode_returns: list[float] = []
@@ -187,6 +237,12 @@ class HumanFeedbackCallback(LabelingCallback):
         """The page's address with its access token (``None`` while no server runs)."""
         server = self.server
         return None if server is None or not server.running else server.url
+
+    @property
+    def credit_window(self) -> float:
+        """How many seconds before a press the page names the frames shown (those the press may be credited to)."""
+        window = self.density.window + (float(FIT_SHIFTS.max()) if self.fit_reaction_time else 0.0)
+        return min(MAX_CREDIT_WINDOW, window + 2.0 / self.fps)
 
     @property
     def feedback_on(self) -> bool:
@@ -251,6 +307,9 @@ class HumanFeedbackCallback(LabelingCallback):
             hello={
                 "action_names": self.action_names,
                 "reaction_time": self.reaction_time,
+                # How far back the page names the frames a press may be about (a fit may move the density later)
+                "credit_window": self.credit_window,
+                "credit": self.density.describe(),
                 "fps": self.fps,
                 "feedback_stop": self.feedback_stop,
                 "schedule_name": self._schedule()[0],
@@ -418,67 +477,156 @@ class HumanFeedbackCallback(LabelingCallback):
         self.logger.record("feedback/refused_labels", self.refused_labels)
         self.server.send(event.connection, {"type": "error", "message": message, "step": event.timestep})
 
+    def density_of(self, trainer: str) -> ReactionTimeDensity:
+        """The reaction-time density a press of ``trainer`` is credited with (fitted to them once they pressed enough)."""
+        return self._densities.get(trainer, self.density)
+
+    def _credit(self, event: LabelEvent) -> tuple[np.ndarray, np.ndarray]:
+        """The steps a press is credited to (in the feedback period, still kept) and their weights."""
+        if not event.frames:  # (a message that names its step: about that step only)
+            steps, weights = np.array([event.timestep], dtype=np.int64), np.ones(1)
+        else:
+            frame_steps = np.array([frame[0] for frame in event.frames], dtype=np.int64)
+            intervals = np.array([(frame[1], frame[2]) for frame in event.frames], dtype=np.float64)
+            kept, weights = credited_frames(self.density_of(event.trainer), intervals)
+            steps = frame_steps[kept]
+        usable = (steps < self.feedback_stop) & self.recent_steps.contains(steps)
+        return steps[usable], weights[usable]
+
+    def _remember_for_fit(self, event: LabelEvent) -> None:
+        """Keep a press's frames to fit the trainer's reaction time to (``fit_reaction_time``)."""
+        steps = np.array([frame[0] for frame in event.frames], dtype=np.int64)
+        kept = self.recent_steps.contains(steps)
+        if not kept.any():
+            return
+        observations, taken, _ = self.recent_steps.get(steps[kept])
+        actions = np.full(int(kept.sum()), event.action) if event.kind == "advice" else np.asarray(taken)
+        intervals = np.array([(frame[1], frame[2]) for frame in event.frames], dtype=np.float64)[kept]
+        presses = self._fit_presses.setdefault(event.trainer, collections.deque(maxlen=FIT_PRESSES))
+        presses.append((intervals, flat_rows(observations), actions, steps[kept], event.label))
+        count = self._presses_since_fit.get(event.trainer, 0) + 1
+        self._presses_since_fit[event.trainer] = count
+        first = event.trainer not in self._fitted
+        if len(presses) >= MIN_PRESSES_TO_FIT and (first or count >= FIT_EVERY):
+            self._fitted.add(event.trainer)
+            self._presses_since_fit[event.trainer] = 0
+            self._fit(event.trainer)
+
+    def _fit(self, trainer: str) -> None:
+        """Fit ``trainer``'s reaction time: the shift of ``density`` that makes their labels agree most."""
+        presses = list(self._fit_presses[trainer])
+        width = max(len(press[0]) for press in presses)
+        n, dimension = len(presses), presses[0][1].shape[1]
+        intervals = np.full((n, width, 2), -1.0)
+        observations = np.zeros((n, width, dimension))
+        actions = np.zeros((n, width), dtype=np.int64)
+        steps = np.zeros((n, width), dtype=np.int64)
+        for row, (press_intervals, press_observations, press_actions, press_steps, _) in enumerate(presses):
+            m = len(press_intervals)
+            intervals[row, :m], observations[row, :m], actions[row, :m], steps[row, :m] = (
+                press_intervals,
+                press_observations,
+                press_actions,
+                press_steps,
+            )
+        labels = np.array([press[4] for press in presses])
+        shift, agreement = fit_shift(self.density, intervals, observations, actions, steps, labels)
+        if math.isfinite(agreement):
+            self._densities[trainer] = self.density.shifted(shift)
+            self.logger.record(f"feedback/reaction_time/{trainer}", self._densities[trainer].median)
+            if self.verbose >= 1:
+                print(
+                    f"HumanFeedbackCallback: {trainer}'s reaction time fitted: median "
+                    f"{self._densities[trainer].median:.3f} s (labels agree {agreement:.1%})"
+                )
+
     def _handle_label(self, event: LabelEvent) -> bool:
-        """Store a page's label (and say so to the page), or refuse it; whether it was stored."""
+        """Store a page's label, credited to the frames it may be about (and say so to the page), or refuse it;
+        whether it was stored."""
         assert self.server is not None
         step = event.timestep
         if step >= self.feedback_stop or not self.feedback_on:  # (a label that comes after the period, too)
             self._refuse(event, f"step {step}: feedback finished at step {self.feedback_stop}, label refused")
             return False
-        if not self.recent_steps.contains(np.array([step]))[0]:
-            self._refuse(event, f"step {step} is no longer kept (only the last {self.history} steps are): label refused")
-            return False
-        observation, taken, env_index = self.recent_steps.get_step(step)
-        if event.kind == "critique":
-            actions, labels = [event.action], [event.label]
-        else:
-            actions, labels = ([event.action, taken], [1, 0]) if event.action != taken else ([event.action], [1])
-        keys = [label_key(step, env_index, action, event.trainer) for action in actions]
-        earlier = [self._labelled.get(key) for key in keys]  # the trainer labelled it before: the last label counts
-        # The log first: a label whose record could not be written is not stored either (the page hears of it)
-        if self.log_writer is not None:
-            for action, label, index in zip(actions, labels, earlier):
-                record = make_record(
-                    step,
-                    action,
-                    label,
-                    observation,
-                    kind=event.kind,
-                    trainer=event.trainer,
-                    env_index=env_index,
-                    shown_at=event.shown_at,
-                    pressed_at=event.pressed_at,
+        if self.fit_reaction_time and event.frames:
+            self._remember_for_fit(event)
+        steps, weights = self._credit(event)
+        if len(steps) == 0:
+            if event.frames:
+                self._refuse(
+                    event,
+                    f"no frame of the feedback period still kept was on screen when this press may be about "
+                    f"(credit {self.density_of(event.trainer).describe()}): label refused",
                 )
-                record["connection"] = event.connection
-                if index is not None:
-                    record["repeat"] = True  # (it replaces the trainer's earlier label of this step and action)
-                self.log_writer.write(record)
+            else:
+                self._refuse(event, f"step {step} is no longer kept (only the last {self.history} steps are): label refused")
+            return False
+        observations, taken, env_indices = self.recent_steps.get(steps)
+        frames = [
+            CreditedFrame(int(frame_step), int(action), float(weight), _row(observations, k))
+            for k, (frame_step, action, weight) in enumerate(zip(steps, taken, weights))
+        ]
+        top = int(np.argmax(weights))
+        top_step, env_index = int(steps[top]), int(env_indices[top])
+        press_action = event.action if event.kind == "advice" else int(taken[top])
+        entries = press_entries(event.kind, event.action, event.label, frames)
+        keys = [label_key(entry.timestep, env_index, entry.action, event.trainer, top_step) for entry in entries]
+        earlier = [self._labelled.get(key) for key in keys]  # the trainer labelled it before: the last label counts
+        # The log first: a press whose record could not be written is not stored either (the page hears of it)
+        if self.log_writer is not None:
+            shown_at = event.shown_at
+            if event.frames and event.pressed_at is not None:  # (when the frame credited most appeared)
+                appeared = {frame[0]: frame[1] for frame in event.frames}
+                shown_at = event.pressed_at - appeared[top_step]
+            record = make_record(
+                top_step,
+                press_action,
+                event.label,
+                frames[top].observation,
+                kind=event.kind,
+                trainer=event.trainer,
+                env_index=env_index,
+                shown_at=shown_at,
+                pressed_at=event.pressed_at,
+            )
+            record["credit"] = credit_record(frames)
+            record["on_screen"] = int(step)
+            record["connection"] = event.connection
+            if any(index is not None for index in earlier):
+                record["repeat"] = True  # (it replaces labels the trainer gave about this frame before)
+            self.log_writer.write(record)
         new = [position for position, index in enumerate(earlier) if index is None]
         if new:
             start = len(self.learner.feedback_buffer)
             stored = self.deliver_labels(
-                np.full(len(new), step), np.array([actions[k] for k in new]), np.array([labels[k] for k in new]), event.trainer
+                np.array([entries[k].timestep for k in new]),
+                np.array([entries[k].action for k in new]),
+                np.array([entries[k].label for k in new]),
+                event.trainer,
+                weights=np.array([entries[k].weight for k in new]),
             )
-            if not stored.all():  # (not expected: the step is in the ring and the server checked the action)
-                self._refuse(event, f"step {step}: label refused")
+            if not stored.all():  # (not expected: the steps are in the ring and the server checked the action)
+                self._refuse(event, f"step {top_step}: label refused")
                 return False
             for offset, position in enumerate(new):
                 self._labelled[keys[position]] = start + offset
-        for index, label in zip(earlier, labels):
+        for index, entry in zip(earlier, entries):
             if index is not None:
-                self.learner.feedback_buffer.relabel(index, label)
+                self.learner.feedback_buffer.relabel(index, entry.label)
         self.labels_given += len(new)
+        self.presses += 1
         self.logger.record("feedback/human_labels", self.labels_given)
         self.logger.record("feedback/labels", len(self.learner.feedback_buffer))
         self.server.send(
             event.connection,
             {
                 "type": "ack",
-                "step": step,
-                "actions": actions,
-                "labels_given": labels,
+                "step": top_step,
+                "actions": [entry.action for entry in entries if entry.timestep == top_step],
+                "labels_given": [entry.label for entry in entries if entry.timestep == top_step],
                 "kind": event.kind,
-                "replaced": len(actions) - len(new),
+                "replaced": len(entries) - len(new),
+                "credited": [[int(frame.timestep), round(frame.weight, 3)] for frame in frames],
             },
         )
         return True

@@ -10,12 +10,15 @@ import os
 import pathlib
 import threading
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
 
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer
+
+#: What a label is about (see ``label_key``): the step its press was credited to most, step, env, action, trainer
+LabelKey = tuple[int, int, int, int, str]
 
 #: The kinds of label: a critique of the action taken, or advice ("action k was the right one")
 KINDS = ("critique", "advice")
@@ -32,6 +35,8 @@ FIELDS = (
     "pressed_at",
     "observation",
 )
+#: The fields of each frame of a record's ``credit`` (a key press credited to the frames before it)
+CREDIT_FIELDS = ("timestep", "taken", "weight", "observation")
 
 
 def make_record(
@@ -62,10 +67,7 @@ def make_record(
         raise ValueError(f"label must be 0 or 1, got {label!r}")
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
-    if isinstance(observation, dict):
-        obs: Any = {key: np.asarray(value).tolist() for key, value in observation.items()}
-    else:
-        obs = np.asarray(observation).tolist()
+    obs = _observation_json(observation)
     return {
         "timestep": int(timestep),
         "env_index": int(env_index),
@@ -79,6 +81,65 @@ def make_record(
     }
 
 
+class CreditedFrame(NamedTuple):
+    """A frame a key press was credited to: its step, the action taken there, the weight, the observation."""
+
+    timestep: int
+    taken: int
+    weight: float
+    observation: Any
+
+
+class PressEntry(NamedTuple):
+    """One label a key press gives: about ``action`` at ``timestep``, with a weight (the frame's credit)."""
+
+    timestep: int
+    action: int
+    label: int
+    weight: float
+    observation: Any
+
+
+def press_entries(kind: str, action: int, label: int, frames: list[CreditedFrame]) -> list[PressEntry]:
+    """
+    The labels one key press gives, for each frame it was credited to: a critique labels the action taken at the
+    frame; advice (action ``action`` was the right one) labels ``action`` 1, and the action taken 0 where it differs.
+
+    :param kind: "critique" or "advice"
+    :param action: the advised action (advice; ignored for a critique)
+    :param label: the critique's label, 0 or 1 (advice: 1)
+    :param frames: the frames the press was credited to
+    """
+    entries = []
+    for frame in frames:
+        if kind == "critique":
+            entries.append(PressEntry(frame.timestep, frame.taken, label, frame.weight, frame.observation))
+        else:
+            entries.append(PressEntry(frame.timestep, action, 1, frame.weight, frame.observation))
+            if frame.taken != action:
+                entries.append(PressEntry(frame.timestep, frame.taken, 0, frame.weight, frame.observation))
+    return entries
+
+
+def credit_record(frames: list[CreditedFrame]) -> list[dict[str, Any]]:
+    """A press's ``credit`` field: each frame it was credited to, with its weight and observation."""
+    return [
+        {
+            "timestep": int(frame.timestep),
+            "taken": int(frame.taken),
+            "weight": round(float(frame.weight), 6),
+            "observation": _observation_json(frame.observation),
+        }
+        for frame in frames
+    ]
+
+
+def _observation_json(observation: Any) -> Any:
+    if isinstance(observation, dict):
+        return {key: np.asarray(value).tolist() for key, value in observation.items()}
+    return np.asarray(observation).tolist()
+
+
 def _is_integer(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
@@ -87,13 +148,22 @@ def _is_time(value: Any) -> bool:
     return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value))
 
 
-def label_key(timestep: int, env_index: int, action: int, trainer: str) -> tuple[int, int, int, str]:
-    """What a label is about: its step, environment, action and trainer (a second label of one key replaces the first)."""
-    return (int(timestep), int(env_index), int(action), str(trainer))
+def label_key(timestep: int, env_index: int, action: int, trainer: str, about: int | None = None) -> LabelKey:
+    """
+    What a label is about: its step, environment, action and trainer, and the step its key press was credited to
+    most (``about``; ``None``: ``timestep``). A second label of one key replaces the first: a person who presses
+    again about the same frame changes their mind; presses about neighbouring frames, whose credit overlaps, do not
+    replace each other's labels.
+    """
+    return (int(timestep if about is None else about), int(timestep), int(env_index), int(action), str(trainer))
 
 
-def _record_key(record: dict[str, Any]) -> tuple[int, int, int, str]:
-    return label_key(record["timestep"], record["env_index"], record["action"], record["trainer"])
+def record_keys(record: dict[str, Any]) -> list[tuple[LabelKey, PressEntry]]:
+    """The labels a record gives (``record_entries``), each with its key (``label_key``)."""
+    return [
+        (label_key(entry.timestep, record["env_index"], entry.action, record["trainer"], record["timestep"]), entry)
+        for entry in record_entries(record)
+    ]
 
 
 def record_problem(record: Any) -> str | None:
@@ -117,7 +187,30 @@ def record_problem(record: Any) -> str | None:
             return f"{field} must be a number of seconds or null, got {json.dumps(record[field])}"
     if not isinstance(record["observation"], (list, dict)):
         return f"observation must be a list or an object, got {json.dumps(record['observation'])}"
+    credit = record.get("credit")
+    if credit is not None:
+        if not isinstance(credit, list) or not credit:
+            return f"credit must be a non-empty list of frames, got {json.dumps(credit)[:60]}"
+        for frame in credit:
+            if not isinstance(frame, dict) or any(field not in frame for field in CREDIT_FIELDS):
+                return f"credit: each frame must be an object with {list(CREDIT_FIELDS)}"
+            if not _is_integer(frame["timestep"]) or frame["timestep"] < 0 or not _is_integer(frame["taken"]):
+                return "credit: a frame's timestep and taken must be integers >= 0"
+            weight = frame["weight"]
+            if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not 0 < weight <= 1:
+                return f"credit: a frame's weight must be in (0, 1], got {json.dumps(weight)}"
+            if not isinstance(frame["observation"], (list, dict)):
+                return "credit: a frame's observation must be a list or an object"
     return None
+
+
+def record_entries(record: dict[str, Any]) -> list[PressEntry]:
+    """The labels a record gives: a key press credited to frames (``credit``), or one label (a record without it)."""
+    credit = record.get("credit")
+    if credit is None:
+        return [PressEntry(record["timestep"], record["action"], record["label"], 1.0, record["observation"])]
+    frames = [CreditedFrame(f["timestep"], f["taken"], float(f["weight"]), f["observation"]) for f in credit]
+    return press_entries(record["kind"], record["action"], record["label"], frames)
 
 
 class FeedbackLogWriter:
@@ -187,6 +280,18 @@ class FeedbackLogWriter:
         self.close()
 
 
+def _observation_batch(observation: Any, observation_space: spaces.Space) -> Any:
+    """A record's observation as a batch of one for ``observation_space`` (checked)."""
+    if isinstance(observation_space, spaces.Dict):
+        return {key: np.asarray([value]) for key, value in observation.items()}
+    obs = np.asarray([observation], dtype=observation_space.dtype)
+    if obs.shape[1:] != observation_space.shape:
+        raise ValueError(
+            f"observation_space: the log's observations have shape {obs.shape[1:]}, the space {observation_space.shape}"
+        )
+    return obs
+
+
 class FeedbackLog:
     """
     A recorded log of labels (see ``FeedbackLogWriter``), read back.
@@ -245,56 +350,51 @@ class FeedbackLog:
         :param device: where the buffer's samples go
         """
         buffer = FeedbackBuffer(observation_space, action_space, device)
-        stored: dict[tuple[int, int, int, str], int] = {}  # a label given again replaces the earlier one
+        stored: dict[LabelKey, int] = {}  # a label given again replaces the earlier one
         for record in self.records():
-            key = _record_key(record)
-            if key in stored:
-                buffer.relabel(stored[key], record["label"])
-                continue
-            stored[key] = len(buffer)
-            observation = record["observation"]
-            if isinstance(observation_space, spaces.Dict):
-                obs: Any = {key: np.asarray([value]) for key, value in observation.items()}
-            else:
-                obs = np.asarray([observation], dtype=observation_space.dtype)
-                if obs.shape[1:] != observation_space.shape:
-                    raise ValueError(
-                        f"observation_space: the log's observations have shape {obs.shape[1:]}, "
-                        f"the space {observation_space.shape}"
-                    )
-            if not 0 <= record["action"] < action_space.n:
-                raise ValueError(f"action_space: the log has action {record['action']}, outside {action_space}")
-            buffer.add(
-                obs,
-                np.asarray([record["action"]]),
-                np.asarray([record["label"]]),
-                np.asarray([record["timestep"]]),
-                trainer=record["trainer"],
-            )
+            for key, entry in record_keys(record):
+                if key in stored:
+                    buffer.relabel(stored[key], entry.label)
+                    continue
+                if not 0 <= entry.action < action_space.n:
+                    raise ValueError(f"action_space: the log has action {entry.action}, outside {action_space}")
+                stored[key] = len(buffer)
+                buffer.add(
+                    _observation_batch(entry.observation, observation_space),
+                    np.asarray([entry.action]),
+                    np.asarray([entry.label]),
+                    np.asarray([entry.timestep]),
+                    trainer=record["trainer"],
+                    weights=None if entry.weight == 1.0 else np.asarray([entry.weight]),
+                )
         return buffer
 
     def summary(self, skip_bad: bool = False) -> dict[str, Any]:
         """
-        Labels (a label given again counts once, its last value: ``replaced`` counts those given again), positive
-        rate, labels per minute, reaction times (pressed_at - shown_at, seconds), per trainer; with ``skip_bad``,
-        also the bad lines skipped (``skipped``, ``first_bad``).
+        Key presses, the labels they give (a press credited to several frames gives one label per frame, advice
+        two; a label given again counts once, its last value: ``replaced`` counts those given again), the frames
+        credited, the positive rate, presses per minute (``labels_per_minute``), reaction times (pressed_at minus
+        when the frame credited most was shown, seconds), labels per trainer; with ``skip_bad``, also the bad lines
+        skipped (``skipped``, ``first_bad``).
 
         :param skip_bad: skip the bad lines (see ``records``) instead of raising
         """
-        given = list(self.records(skip_bad))
-        last = {_record_key(record): record for record in given}  # the last label of each step, action and trainer
-        records = list(last.values())
+        records = list(self.records(skip_bad))
+        labels = {key: entry.label for record in records for key, entry in record_keys(record)}  # the last of each
+        given = sum(len(record_entries(record)) for record in records)
         pressed = [r["pressed_at"] for r in records if r["pressed_at"] is not None]
         reaction = [
             r["pressed_at"] - r["shown_at"] for r in records if r["pressed_at"] is not None and r["shown_at"] is not None
         ]
         minutes = (max(pressed) - min(pressed)) / 60.0 if len(pressed) >= 2 else 0.0
         trainers: dict[str, int] = {}
-        for record in records:
-            trainers[record["trainer"]] = trainers.get(record["trainer"], 0) + 1
+        for key in labels:
+            trainers[key[4]] = trainers.get(key[4], 0) + 1
         return {
-            "labels": len(records),
-            "positive_rate": float(np.mean([r["label"] for r in records])) if records else math.nan,
+            "presses": len(records),
+            "labels": len(labels),
+            "credited_frames": sum(len(record.get("credit") or [None]) for record in records),
+            "positive_rate": float(np.mean(list(labels.values()))) if labels else math.nan,
             "advice": sum(r["kind"] == "advice" for r in records),
             "labels_per_minute": len(pressed) / minutes if minutes > 0 else math.nan,
             "reaction_times": reaction,
@@ -302,5 +402,5 @@ class FeedbackLog:
             "timesteps": (min(r["timestep"] for r in records), max(r["timestep"] for r in records)) if records else None,
             "skipped": self.skipped,
             "first_bad": self.first_bad,
-            "replaced": len(given) - len(records),
+            "replaced": given - len(labels),
         }

@@ -45,7 +45,9 @@ LABEL_TYPES = ("label", "advice")
 CONTROL_TYPES = ("pause", "resume", "faster", "slower")
 
 #: The largest message from the page that is read (bytes; a longer one is refused, a much longer one closes the socket)
-MAX_MESSAGE_BYTES = 1024
+MAX_MESSAGE_BYTES = 8192
+#: The most frames a key press may name (the frames shown in the window before it, newest first)
+MAX_PRESS_FRAMES = 160
 
 #: Wildcard addresses: a page may reach the server under any name of the machine
 WILDCARD_HOSTS = ("0.0.0.0", "::", "")
@@ -87,6 +89,9 @@ class LabelEvent:
     :param kind: "critique" or "advice"
     :param shown_at: wall-clock time the step's frame was shown (seconds since the epoch), if the page said
     :param pressed_at: wall-clock time of the key press
+    :param frames: the frames shown in a window before the press, by the page's clock (credit over time): for each,
+        ``(step, appeared, replaced)``, how many seconds before the press it appeared and was replaced (0 for the
+        frame on screen), and the action taken at that step; empty: the label is about ``timestep`` only
     """
 
     connection: int
@@ -97,6 +102,7 @@ class LabelEvent:
     kind: str
     shown_at: float | None
     pressed_at: float | None
+    frames: tuple[tuple[int, float, float, int], ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,6 +168,30 @@ def parse_message(raw: str | bytes, n_actions: int) -> dict[str, Any]:
         parsed["label"] = label
     parsed["shown_at"] = _optional_time(message, "shown_at")
     parsed["pressed_at"] = _optional_time(message, "pressed_at")
+    parsed["frames"] = _frames(message)
+    return parsed
+
+
+def _frames(message: dict[str, Any]) -> list[tuple[int, float, float]]:
+    """A press's ``frames``: ``[[step, appeared, replaced], ...]`` (seconds before the press), or none."""
+    frames = message.get("frames")
+    if frames is None:
+        return []
+    if not isinstance(frames, list) or len(frames) > MAX_PRESS_FRAMES:
+        raise MessageError(f"frames must be a list of at most {MAX_PRESS_FRAMES} [step, appeared, replaced]")
+    parsed = []
+    for frame in frames:
+        if not isinstance(frame, list) or len(frame) != 3:
+            raise MessageError("frames: each frame must be [step, appeared, replaced]")
+        step, appeared, replaced = frame
+        if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+            raise MessageError(f"frames: a step must be an integer >= 0, got {json.dumps(step)[:40]}")
+        times = (appeared, replaced)
+        if any(isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t) for t in times):
+            raise MessageError("frames: appeared and replaced must be finite numbers of seconds")
+        if not 0 <= replaced <= appeared:
+            raise MessageError(f"frames: need 0 <= replaced <= appeared, got {replaced}, {appeared}")
+        parsed.append((step, float(appeared), float(replaced)))
     return parsed
 
 
@@ -587,6 +617,12 @@ class FeedbackServer:
                     raise MessageError(f"step {message['step']} was not shown on this page (or is too old): label refused")
                 if message["type"] == "label" and message["action"] != taken:
                     raise MessageError(f"step {message['step']} took action {taken}, not {message['action']}: label refused")
+                # The frames this page was sent (another's, or one from before a reconnection, is not credited)
+                frames = tuple(
+                    (step, appeared, replaced, connection.sent[step])
+                    for step, appeared, replaced in message["frames"]
+                    if step in connection.sent
+                )
                 self._queue(
                     LabelEvent(
                         connection=connection.id,
@@ -597,6 +633,7 @@ class FeedbackServer:
                         kind="critique" if message["type"] == "label" else "advice",
                         shown_at=message["shown_at"],
                         pressed_at=message["pressed_at"],
+                        frames=frames,
                     )
                 )
             self.wake.set()

@@ -9,7 +9,7 @@ from torch.nn import functional as F
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
 from sb3_policy_shaping.common.feedback import FeedbackMixin
-from sb3_policy_shaping.common.feedback_buffer import FeedbackSamples
+from sb3_policy_shaping.common.feedback_buffer import FeedbackSamples, relative_weights
 from sb3_policy_shaping.common.feedback_settings import FeedbackSettings
 from sb3_policy_shaping.common.policies import policy_aliases_of
 from sb3_policy_shaping.common.shaping import attenuation_weight, human_reward_target
@@ -187,7 +187,11 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
         human_reward = self.policy.human_reward(samples.observations)
         predicted = human_reward.gather(1, samples.actions.long().view(-1, 1)).squeeze(1)
         target = human_reward_target(samples.labels)
-        loss = F.mse_loss(predicted, target)
+        label_weights = relative_weights(samples.weights)  # (a press credited to several frames: see FeedbackBuffer.add)
+        if label_weights is None:
+            loss = F.mse_loss(predicted, target)
+        else:
+            loss = (F.mse_loss(predicted, target, reduction="none") * label_weights).mean()
         if not with_scalars:
             return loss, {}
         with th.no_grad():

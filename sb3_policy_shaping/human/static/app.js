@@ -9,7 +9,9 @@
 
   let actionNames = [];
   let reactionTime = 0.2;
-  let shown = []; // the feedback frames displayed: {step, action, at (performance.now()), wall (s since epoch)}
+  let creditWindow = 2.0; // seconds: a press names the frames shown this long before it (the server credits them)
+  // The feedback frames displayed: {step, action, at, until (performance.now(): shown, replaced), wall (s since epoch)}
+  let shown = [];
   let state = { feedback: true, paused: false };
   let socket = null;
   let open = false;
@@ -153,14 +155,17 @@
     if (message.type === "hello") {
       actionNames = message.action_names || [];
       reactionTime = Number(message.reaction_time) || 0;
+      creditWindow = Number(message.credit_window) || 2.0;
       $("reaction-time").textContent = String(reactionTime);
       $("trainer").textContent = "teaching as " + message.trainer + " (connection " + message.connection + ")";
       buildAdvice();
       updateStatus();
     } else if (message.type === "frame") {
       await showImage(message.image);
+      const now = performance.now();
+      if (shown.length && shown[shown.length - 1].until === null) shown[shown.length - 1].until = now;
       if (message.action !== null && message.action !== undefined) {
-        shown.push({ step: message.step, action: message.action, at: performance.now(), wall: Date.now() / 1000 });
+        shown.push({ step: message.step, action: message.action, at: now, until: null, wall: Date.now() / 1000 });
         if (shown.length > 2000) shown = shown.slice(-1000);
         $("step").textContent = String(message.step);
         $("action").textContent = message.action_name;
@@ -182,7 +187,9 @@
     } else if (message.type === "ack") {
       const what = message.kind === "advice" ? "advice" : (message.labels_given[0] ? "right" : "wrong");
       const again = message.replaced ? " (it replaces your earlier label of this step)" : "";
-      showMessage("step " + message.step + ": " + what + " recorded" + again, false);
+      const frames = Array.isArray(message.credited) && message.credited.length > 1
+        ? " (credited to " + message.credited.length + " frames)" : "";
+      showMessage("step " + message.step + ": " + what + " recorded" + frames + again, false);
     } else if (message.type === "error") {
       showMessage(message.message, true);
     } else if (message.type === "end") {
@@ -219,23 +226,29 @@
     return true;
   }
 
-  // The frame that was on screen reactionTime seconds before the key press, by this page's clock
-  function frameAt(pressedAt) {
-    const target = pressedAt - reactionTime * 1000;
-    for (let index = shown.length - 1; index >= 0; index--) {
-      if (shown[index].at <= target) return shown[index];
+  // The frames shown in the creditWindow seconds before a key press, newest first, by this page's clock:
+  // [step, seconds before the press it appeared, seconds before the press it was replaced (0: on screen)]
+  function framesBefore(pressedAt) {
+    const frames = [];
+    const seconds = (time) => Math.round(Math.max(0, pressedAt - time)) / 1000;
+    for (let index = shown.length - 1; index >= 0 && frames.length < 160; index--) {
+      const frame = shown[index];
+      const until = frame.until === null ? pressedAt : frame.until;
+      if (pressedAt - until > creditWindow * 1000) break;
+      frames.push([frame.step, seconds(frame.at), seconds(until)]);
     }
-    return null;
+    return frames;
   }
 
   function sendLabel(kind, value) {
     const pressed = performance.now();
     const pressedWall = Date.now() / 1000;
     if (!state.feedback) { showMessage("feedback finished: labels are no longer taken", true); return; }
-    const frame = frameAt(pressed);
-    if (frame === null) { showMessage("no frame was on screen " + reactionTime + " s before the key press: nothing sent", true); return; }
-    const message = { type: kind, step: frame.step, shown_at: frame.wall, pressed_at: pressedWall };
-    if (kind === "label") { message.label = value; message.action = frame.action; } else { message.action = value; }
+    const frames = framesBefore(pressed);
+    const onScreen = shown.length ? shown[shown.length - 1] : null;
+    if (onScreen === null || frames.length === 0) { showMessage("no frame of the agent shown yet: nothing sent", true); return; }
+    const message = { type: kind, step: onScreen.step, shown_at: onScreen.wall, pressed_at: pressedWall, frames: frames };
+    if (kind === "label") { message.label = value; message.action = onScreen.action; } else { message.action = value; }
     send(message);
   }
 
