@@ -9,7 +9,7 @@ import torch as th
 from scipy import stats
 from websockets.sync.client import connect
 
-from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
+from sb3_policy_shaping import TamerDQN
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, relative_weights
 from sb3_policy_shaping.human import FeedbackLog, HumanFeedbackCallback
 from sb3_policy_shaping.human.credit import (
@@ -171,7 +171,7 @@ def test_a_press_is_credited_to_the_frames_before_it_live_and_replayed(tmp_path)
         press(websocket, frames, label=1)
         ack = receive(websocket, "ack")
         # Frames 6 to 1 before the press (newest last) appeared 0.05..0.30 s before it: [0.1, 0.2] covers two of them
-        credited = {step: weight for step, weight in ack["credited"]}
+        credited = dict(ack["credited"])
         assert credited == {frames[-3]["step"]: 0.5, frames[-4]["step"]: 0.5}
         press(websocket, frames, kind="advice", action=(frames[-3]["action"] + 1) % 5)
         receive(websocket, "ack")
@@ -271,7 +271,9 @@ def test_the_callback_fits_a_trainers_reaction_time_from_the_pages_presses():
             (int(steps[row, k]), float(intervals[row, k, 0]), float(intervals[row, k, 1]), int(actions[row, k]))
             for k in np.flatnonzero(named)
         )
-        event = LabelEvent(0, "ann", int(steps[row, named][-1]), int(actions[row, 0]), int(labels[row]), "critique", None, None, frames)
+        event = LabelEvent(
+            0, "ann", int(steps[row, named][-1]), int(actions[row, 0]), int(labels[row]), "critique", None, None, frames
+        )
         callback._remember_for_fit(event)
     assert 0.37 <= callback.density_of("ann").median <= 0.46  # (was 0.2)
     assert callback.density_of("bob").median == 0.2  # (another trainer keeps the density as given)
