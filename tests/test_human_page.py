@@ -10,8 +10,10 @@ import time
 import numpy as np
 from PIL import Image
 
+from sb3_policy_shaping import SPARSE_REACHER_ID
 from sb3_policy_shaping.human import FeedbackLog, FeedbackServer, HumanFeedbackCallback
 from sb3_policy_shaping.human.server import LabelEvent
+from sb3_policy_shaping.human.tasks import KNOWN_TASKS
 
 from .test_human_server import Training, port_is_closed, server_threads, small_model
 
@@ -73,7 +75,7 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
     # Frames come: a non-blank image, the step and the action by name
     wait_for_text(page, "status", "connected")
     first = wait_until_step_passes(page, -1)
-    assert text(page, "action") in ("idle", "joint0+", "joint0-", "joint1+", "joint1-")
+    assert text(page, "action") in KNOWN_TASKS[SPARSE_REACHER_ID].action_names
     assert wait_until_step_passes(page, first + 3) > first + 3
     pixels = np.asarray(Image.open(io.BytesIO(page.locator("#frame").screenshot())).convert("RGB"), dtype=np.float64)
     assert pixels.shape[0] > 300 and pixels.shape[1] > 300  # a large frame
@@ -121,8 +123,8 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
     assert {buffer.trainer_of(index) for index in range(2)} == {"carol"}
     np.testing.assert_allclose(buffer.observations[:2], np.tile(observation, (2, 1)), rtol=1e-6)  # the step shown
     records = list(FeedbackLog(log).records())  # every press is recorded, and whether it replaced an earlier label
-    assert [r["kind"] for r in records] == ["critique"] * 2 + ["advice"] * 2 + ["critique", "advice", "critique", "critique"]
-    assert [r.get("repeat", False) for r in records] == [False, True, False, True, True, True, True, True]
+    assert [r["kind"] for r in records] == ["critique"] * 2 + ["advice", "critique", "advice", "critique", "critique"]
+    assert [r.get("repeat", False) for r in records] == [False] + [True] * 6
     assert all(r["timestep"] == step and r["trainer"] == "carol" and r["env_index"] == 0 for r in records)
     assert all(r["pressed_at"] >= r["shown_at"] > 1e9 for r in records)
 
@@ -231,3 +233,75 @@ def test_advice_buttons_for_any_action_and_the_end_of_an_episode(page):
         assert page.is_hidden("#episode-end")
     finally:
         server.stop()
+
+
+def test_the_page_explains_the_task_and_ends_with_where_things_were_saved(page, tmp_path):
+    """The sparse Reacher's page: its goal, its actions by joint and direction, the observation's entries by name,
+    the measured frame rate; at the end, a screen that says training ended and where the model and the log are."""
+    model = small_model(feedback_stop=60)
+    log = tmp_path / "labels.jsonl"
+    callback = HumanFeedbackCallback(fps=40, feedback_stop=60, feedback_log=log, model_path=tmp_path / "model.zip")
+    training = Training(model, callback, steps=120)
+    page.goto(training.url)
+    wait_until_step_passes(page, 5)
+    assert "fingertip" in text(page, "task") and "red target" in text(page, "task")
+    names = [page.inner_text(f"#button-advice-{index}").strip() for index in range(5)]
+    assert names[0] == "idle 0" and names[1].startswith("shoulder") and "counter-clockwise" in names[1]
+    assert page.is_hidden("#directional-note")  # (the Reacher's actions are not left and right)
+    page.keyboard.press("o")
+    assert "fingertip - target x" in text(page, "observation")
+    page.wait_for_function("() => Number(document.getElementById('fps-measured').textContent) > 5")
+    # The buttons and the keys show g and b first
+    assert page.inner_text("#button-right").split()[-2:] == ["g", "→"]
+    training.join()
+    wait_for_text(page, "status", "training ended")
+    assert page.is_visible("#end-screen")
+    end = text(page, "end-screen")
+    assert "Training ended" in end and str(tmp_path / "model.zip") in end and str(log) in end
+    assert page.is_disabled("#button-right") and page.is_disabled("#button-advice-0")
+    colour = page.eval_on_selector("#status", "element => getComputedStyle(element).backgroundColor")
+    page.screenshot(path=str(tmp_path / "ended.png"))
+    if os.environ.get("SB3PS_END_SCREENSHOT"):
+        shutil.copy(tmp_path / "ended.png", os.environ["SB3PS_END_SCREENSHOT"])
+    page.evaluate("() => document.getElementById('status').className = 'status disconnected'")
+    assert page.eval_on_selector("#status", "element => getComputedStyle(element).backgroundColor") != colour
+
+
+def test_cartpole_page_says_the_arrows_mean_right_and_wrong(page, tmp_path):
+    import gymnasium as gym
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_policy_shaping import PolicyShapingDQN
+
+    env = make_vec_env("CartPole-v1", n_envs=1, seed=0, env_kwargs={"render_mode": "rgb_array"})
+    model = PolicyShapingDQN("MlpPolicy", env, learning_starts=30, buffer_size=1000, seed=0)
+    callback = HumanFeedbackCallback(fps=30, feedback_stop=80)
+    training = Training(model, callback, steps=100)
+    page.goto(training.url)
+    wait_until_step_passes(page, 3)
+    assert "pole upright" in text(page, "task")
+    assert page.is_visible("#directional-note") and "not the directions left and" in text(page, "directional-note")
+    assert {text(page, "action")} <= {"push left", "push right"}
+    page.keyboard.press("o")
+    assert "pole angle" in text(page, "observation")
+    page.screenshot(path=str(tmp_path / "cartpole.png"))
+    if os.environ.get("SB3PS_CARTPOLE_SCREENSHOT"):
+        shutil.copy(tmp_path / "cartpole.png", os.environ["SB3PS_CARTPOLE_SCREENSHOT"])
+    training.join()
+    assert gym.spec("CartPole-v1").id == "CartPole-v1"
+
+
+def test_a_refused_page_says_why_and_stops_trying(page):
+    model = small_model(feedback_stop=60)
+    callback = HumanFeedbackCallback(fps=100, feedback_stop=60)
+    training = Training(model, callback, steps=80)  # (it waits for a page that may teach)
+    page.goto(training.url + "&trainer=" + "x" * 80)  # (a trainer name of more than 64 characters)
+    wait_for_text(page, "status", "refused")
+    assert "trainer name is refused" in text(page, "message") and "stopped trying" in text(page, "message")
+    time.sleep(1.5)
+    assert text(page, "status") == "refused" and page.is_disabled("#button-right")  # (no retry loop)
+    assert callback.server.n_viewers == 0
+    other = page.context.new_page()  # a page with the right address lets the training go on
+    other.goto(training.url)
+    training.join()
+    other.close()

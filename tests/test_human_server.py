@@ -20,7 +20,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from sb3_policy_shaping import PolicyShapingDQN, TamerDQN
+from sb3_policy_shaping import SPARSE_REACHER_ID, PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.common.callbacks import FeedbackTrainingCallback, find_callback
 from sb3_policy_shaping.human import FeedbackLog, FeedbackServer, HumanFeedbackCallback, MessageError, parse_message
 from sb3_policy_shaping.human.server import (
@@ -33,6 +33,7 @@ from sb3_policy_shaping.human.server import (
     _Connection,
     action_labels,
 )
+from sb3_policy_shaping.human.tasks import KNOWN_TASKS
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -396,7 +397,7 @@ def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
     training = Training(model, callback, steps=400)
     server = training.server
     with connect(ws_url(server), origin=origin(server)) as websocket:
-        assert receive(websocket, "hello")["action_names"] == ["idle", "joint0+", "joint0-", "joint1+", "joint1-"]
+        assert receive(websocket, "hello")["action_names"] == list(KNOWN_TASKS[SPARSE_REACHER_ID].action_names)
         old = receive(websocket, "frame")
         assert old["image"].startswith("data:image/jpeg;base64,")
         for _ in range(80):

@@ -18,6 +18,9 @@ ACTION_DIRECTIONS = np.array(
     dtype=np.float64,
 )
 ACTION_NAMES = ("idle", "joint0+", "joint0-", "joint1+", "joint1-")
+#: The camera of the frames (a person teaching sees them): straight down on the arm, close, the whole reach in view
+#: (positive torque turns a joint counter-clockwise on screen); rendering only, the physics is Reacher-v5's
+TOP_DOWN_CAMERA = {"distance": 0.62, "elevation": -90.0, "azimuth": 90.0, "lookat": np.zeros(3)}
 
 
 class DiscreteSparseReacherEnv(ReacherEnv):
@@ -33,7 +36,8 @@ class DiscreteSparseReacherEnv(ReacherEnv):
     :param torque: the control applied by a non-idle action, in the actuators' range (0, 1]
         (the actuators have a gear of 200)
     :param goal_radius: the distance (in metres) under which the fingertip is at the goal
-    :param kwargs: passed to ``ReacherEnv`` (``frame_skip``, ``render_mode``, ``width``, ...)
+    :param kwargs: passed to ``ReacherEnv`` (``frame_skip``, ``render_mode``, ``width``, ...; the camera is
+        ``TOP_DOWN_CAMERA`` unless ``default_camera_config`` is given)
     """
 
     def __init__(self, torque: float = 1.0, goal_radius: float = 0.015, **kwargs: Any) -> None:
@@ -42,6 +46,7 @@ class DiscreteSparseReacherEnv(ReacherEnv):
         if not goal_radius > 0.0:
             raise ValueError(f"goal_radius must be > 0, got {goal_radius}")
         kwargs.setdefault("reward_control_weight", 0.0)
+        kwargs.setdefault("default_camera_config", TOP_DOWN_CAMERA)
         super().__init__(**kwargs)
         utils.EzPickle.__init__(self, torque, goal_radius, **kwargs)
         self.torque = float(torque)

@@ -6,9 +6,11 @@ import os
 import queue
 import time
 import warnings
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import (
@@ -41,6 +43,7 @@ from sb3_policy_shaping.human.feedback_log import (
 )
 from sb3_policy_shaping.human.rendering import check_frame, jpeg_data_url
 from sb3_policy_shaping.human.server import FRAME, ControlEvent, FeedbackServer, LabelEvent, action_labels, check_trainer
+from sb3_policy_shaping.human.tasks import TaskDescription, describe_task
 
 #: Hosts that only this machine reaches
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -95,10 +98,11 @@ class HumanFeedbackCallback(LabelingCallback):
     training runs at full speed and the page shows progress about once every ``progress_interval`` seconds. The
     server stops when training ends or fails.
 
-    On the page: ``ArrowRight``/``g``: the action shown was right (label 1); ``ArrowLeft``/``b``: it was wrong
+    On the page: ``g``/``ArrowRight``: the action shown was right (label 1); ``b``/``ArrowLeft``: it was wrong
     (label 0); digit ``k``: advice, action ``k`` was the right one (label 1 for action ``k``, and label 0 for the
-    action taken if it differs); ``Space``: pause/resume training; ``+``/``-``: faster/slower.
-    A key press labels the step whose frame was on screen ``reaction_time`` seconds before it, by the page's clock.
+    action taken if it differs); ``Space``: pause/resume training; ``+``/``-``: faster/slower. The page states the
+    task and names the actions (``task``, ``action_names``). A key press is credited to the frames shown before it
+    (``credit``; by default the one on screen ``reaction_time`` seconds before it, by the page's clock).
 
     Each frame shows the state right after the step's action; the labels are about (the observation the action was
     taken in, the action). When the step ended an episode, the vectorized environment has already reset: its frame
@@ -148,6 +152,22 @@ class HumanFeedbackCallback(LabelingCallback):
     :param query: which steps to ask about (``"every_step"``, ``"random"``, ``"uncertainty"``); ``None``: the
         model's ``feedback_query`` and ``feedback_budget``
     :param budget: the number of queries in the feedback period, with ``query`` (``None``: no limit)
+    :param credit: which frames a key press is credited to (credit over time): ``"point"`` (the frame on screen
+        ``reaction_time`` before the press), ``"gamma"`` (TAMER's Gamma(2, 0.28) s), ``"uniform"`` (TAMER's [0.2, 0.6]
+        s), a ``ReactionTimeDensity``, or a callable density of the delay in seconds; each frame shown in the window
+        before the press (by the page's clock) gets the probability that the press was about it, frames below
+        ``MIN_CREDIT_WEIGHT`` none; the labels go to the buffer with those weights, and the losses weigh them
+    :param credit_parameters: the density's shape parameters (``"gamma"``: shape, scale, location; ``"uniform"``:
+        low, high; a callable: window)
+    :param fit_reaction_time: fit each trainer's reaction time: once they pressed ``MIN_PRESSES_TO_FIT`` times, and
+        every ``FIT_EVERY`` presses after, the density is moved to where their labels agree most with each other
+        (``fit_shift``; a move must beat the density as given beyond the noise); it credits their later presses, and
+        is logged as ``feedback/reaction_time/<trainer>`` (the median, seconds)
+    :param task: the task's goal as the page states it (``None``: the known task's, ``KNOWN_TASKS``, else the env id)
+    :param action_names: a name per action for the page (``None``: the known task's, else the env's
+        ``action_names``, else ``action k``)
+    :param observation_names: a name per entry of a flat observation for the page's observation panel
+    :param model_path: where the model is saved at the end (said on the page when training ends)
     """
 
     def __init__(
@@ -170,6 +190,10 @@ class HumanFeedbackCallback(LabelingCallback):
         credit: Any = "point",
         credit_parameters: dict[str, float] | None = None,
         fit_reaction_time: bool = False,
+        task: str | None = None,
+        action_names: Sequence[str] | None = None,
+        observation_names: Sequence[str] | None = None,
+        model_path: str | os.PathLike | None = None,
     ) -> None:
         fps = check_positive(fps, "fps")
         history = max(check_positive_int(history, "history"), math.ceil(HISTORY_SECONDS * fps * MAX_SPEEDUP))
@@ -184,6 +208,12 @@ class HumanFeedbackCallback(LabelingCallback):
         #: The reaction-time density presses are credited with (each trainer's own once fitted: ``density_of``)
         self.density = make_density(credit, self.reaction_time, **self.credit_parameters)
         self.fit_reaction_time = bool(fit_reaction_time)
+        self.task = None if task is None else str(task)
+        self.given_action_names = None if action_names is None else [str(name) for name in action_names]
+        self.given_observation_names = None if observation_names is None else [str(name) for name in observation_names]
+        self.model_path = None if model_path is None else os.fspath(model_path)
+        #: What the page says of the task (set when training starts)
+        self.description: TaskDescription | None = None
         self.wait_for_viewer = bool(wait_for_viewer)
         self.feedback_log = None if feedback_log is None else os.fspath(feedback_log)
         self.trainer = check_trainer(trainer)
@@ -269,7 +299,22 @@ class HumanFeedbackCallback(LabelingCallback):
             names = env.get_attr("action_names", indices=0)[0]
         except AttributeError:
             names = None
-        self.action_names = action_labels(names, n_actions)
+        try:
+            spec = env.get_attr("spec", indices=0)[0]
+        except AttributeError:
+            spec = None
+        space = self.learner.observation_space
+        flat = isinstance(space, spaces.Box) and len(space.shape) == 1
+        self.description = describe_task(
+            getattr(spec, "id", None),
+            n_actions,
+            int(space.shape[0]) if flat else None,
+            task=self.task,
+            action_names=self.given_action_names,
+            observation_names=self.given_observation_names,
+            env_action_names=names,
+        )
+        self.action_names = action_labels(self.description.action_names, n_actions)
         model = self.learner
         # (the model's schedule, or this callback's own, kept for a continued learn(); a new run resets it when
         # training starts)
@@ -299,6 +344,7 @@ class HumanFeedbackCallback(LabelingCallback):
         if self.num_timesteps == 0:  # a new run (not learn(reset_num_timesteps=False)): the whole budget again
             self.query_schedule.reset()
         self._render()  # an env that cannot render fails now, not when a page connects mid-training
+        assert self.description is not None
         server = FeedbackServer(
             n_actions=len(self.action_names),
             host=self.host,
@@ -306,6 +352,9 @@ class HumanFeedbackCallback(LabelingCallback):
             trainer=self.trainer,
             hello={
                 "action_names": self.action_names,
+                "task": self.description.task,
+                "observation_names": self.description.observation_names,
+                "directional": self.description.directional,
                 "reaction_time": self.reaction_time,
                 # How far back the page names the frames a press may be about (a fit may move the density later)
                 "credit_window": self.credit_window,
@@ -338,7 +387,8 @@ class HumanFeedbackCallback(LabelingCallback):
         server, self.server = self.server, None
         if server is not None:
             try:
-                server.broadcast({"type": "end", **self._state()})  # sent before the server closes
+                end = {"type": "end", **self._state(), "model_path": self.model_path, "feedback_log": self.feedback_log}
+                server.broadcast(end)  # sent before the server closes
             except Exception as error:
                 warnings.warn(f"HumanFeedbackCallback: the end of training was not sent to the pages: {error}", stacklevel=2)
             try:

@@ -529,6 +529,17 @@ class FeedbackServer:
             except MessageError as error:
                 return self._response(connection, http.HTTPStatus.BAD_REQUEST, f"{error}\n".encode())
             return None  # the websocket handshake goes on
+        if url.path == "/check":  # why a page's websocket would be refused (the browser cannot read a refusal)
+            reason = None
+            if len(self._connections) >= MAX_CONNECTIONS:
+                reason = f"{MAX_CONNECTIONS} pages already teach this training (the most at once): close one of them"
+            else:
+                try:
+                    check_trainer_name(query.get("trainer", [self.trainer])[0])
+                except MessageError as error:
+                    reason = f"the address's trainer name is refused: {error}"
+            body = json.dumps({"ok": reason is None, "reason": reason}).encode()
+            return self._response(connection, http.HTTPStatus.OK, body, "application/json")
         if url.path not in STATIC_FILES:
             return self._response(connection, http.HTTPStatus.NOT_FOUND, b"404 Not Found\n")
         name, content_type = STATIC_FILES[url.path]

@@ -16,6 +16,9 @@
   let socket = null;
   let open = false;
   let ended = false;
+  let refused = null; // why the server refuses this page's connection (then it stops trying)
+  let observationNames = null;
+  let arrivals = []; // when the last frames arrived (performance.now()): the frame rate measured
   let retry = 500;
   let chain = Promise.resolve(); // messages are handled one after the other (a frame is shown before the next)
   let messageTimer = null;
@@ -35,6 +38,7 @@
   function updateStatus() {
     let text = "connected";
     if (ended) text = "training ended";
+    else if (refused !== null) text = "refused";
     else if (!open) text = socket && socket.readyState === WebSocket.CONNECTING ? "connecting" : "disconnected";
     else if (state.paused) text = "paused"; // (training pauses at any time, also after the feedback period)
     else if (!state.feedback) text = "feedback finished";
@@ -56,6 +60,7 @@
     $("schedule-name").textContent = message.schedule_name || "beta";
     $("schedule").textContent = format(message.schedule, 4);
     $("fps").textContent = format(message.fps, 1);
+    $("fps-measured").textContent = measuredFps();
     $("feedback-stop").textContent = String(message.feedback_stop);
     // The agent's queries (not with every step open: "every_step" without a budget)
     const marks = message.marks_queries === true;
@@ -124,8 +129,10 @@
     }
     panel.dataset.values = JSON.stringify(observation);
     const lines = [];
+    const named = Array.isArray(observation) && Array.isArray(observationNames) && observationNames.length === observation.length;
     const add = (prefix, values) => values.forEach((value, index) => {
-      lines.push(prefix + String(index).padStart(2) + ": " + (value === null ? "nan" : value.toFixed(5)));
+      const name = named ? " " + observationNames[index] : "";
+      lines.push(prefix + String(index).padStart(2) + name + ": " + (value === null ? "nan" : value.toFixed(5)));
     });
     if (Array.isArray(observation)) add("", observation);
     else for (const key of Object.keys(observation)) add(key + " ", observation[key]);
@@ -156,13 +163,22 @@
       actionNames = message.action_names || [];
       reactionTime = Number(message.reaction_time) || 0;
       creditWindow = Number(message.credit_window) || 2.0;
-      $("reaction-time").textContent = String(reactionTime);
+      observationNames = Array.isArray(message.observation_names) ? message.observation_names : null;
+      $("task").textContent = message.task || "Teach the agent: say whether each action shown was right.";
+      $("directional-note").hidden = message.directional !== true;
+      const credit = message.credit || { credit: "point" };
+      $("credit-note").textContent = credit.credit === "point"
+        ? "A key labels the frame shown " + reactionTime + " s before you press it."
+        : "A key labels the frames shown about " + Number(credit.median).toFixed(2) + " s before you press it (" +
+          credit.credit + " credit, spread over the frames around then).";
       $("trainer").textContent = "teaching as " + message.trainer + " (connection " + message.connection + ")";
       buildAdvice();
       updateStatus();
     } else if (message.type === "frame") {
       await showImage(message.image);
       const now = performance.now();
+      arrivals.push(now);
+      if (arrivals.length > 30) arrivals.shift();
       if (shown.length && shown[shown.length - 1].until === null) shown[shown.length - 1].until = now;
       if (message.action !== null && message.action !== undefined) {
         shown.push({ step: message.step, action: message.action, at: now, until: null, wall: Date.now() / 1000 });
@@ -195,8 +211,57 @@
     } else if (message.type === "end") {
       ended = true;
       showAsks(null);
+      showEnd(message);
       applyState(message);
     }
+  }
+
+  // The frame rate the page really shows (the last 30 frames)
+  function measuredFps() {
+    if (arrivals.length < 2) return "–";
+    const seconds = (arrivals[arrivals.length - 1] - arrivals[0]) / 1000;
+    return seconds > 0 ? ((arrivals.length - 1) / seconds).toFixed(1) : "–";
+  }
+
+  function showEnd(message) {
+    const detail = $("end-detail");
+    detail.textContent = "";
+    const line = (text, path) => {
+      const row = document.createElement("div");
+      row.append(text);
+      if (path) { const code = document.createElement("code"); code.textContent = path; row.append(" ", code); }
+      detail.appendChild(row);
+    };
+    line(String(message.labels) + " labels given over " + String(message.num_timesteps) + " steps.", null);
+    if (message.model_path) line("The model is saved to", message.model_path); else line("The model was not saved to a file (no --save).", null);
+    if (message.feedback_log) line("Every label is recorded in", message.feedback_log);
+    $("end-screen").hidden = false;
+  }
+
+  // null: nothing refuses the page (the training may just be busy or gone); else why the server refuses it
+  async function checkRefusal() {
+    const url = new URL("/check", location.href);
+    url.search = "";
+    url.searchParams.set("token", token);
+    if (trainerParam) url.searchParams.set("trainer", trainerParam);
+    try {
+      const response = await fetch(url.toString(), { cache: "no-store" });
+      if (response.status === 403) return "the address's token is not this training's: open the address the training printed";
+      if (!response.ok) return null;
+      const answer = await response.json();
+      return answer.ok ? null : String(answer.reason);
+    } catch (error) {
+      return null; // (the server is not reachable: training may have ended; keep trying)
+    }
+  }
+
+  function refuse(reason) {
+    refused = reason;
+    const box = $("message");
+    clearTimeout(messageTimer);
+    box.className = "message error refused-reason";
+    box.textContent = "This page cannot teach: " + reason + ". (It stopped trying; reload it once that is fixed.)";
+    updateStatus();
   }
 
   function connect() {
@@ -208,6 +273,8 @@
     socket = new WebSocket(url.toString());
     updateStatus();
     socket.onopen = () => { open = true; retry = 500; updateStatus(); };
+    let opened = false;
+    socket.addEventListener("open", () => { opened = true; });
     socket.onmessage = (event) => {
       let message;
       try { message = JSON.parse(event.data); } catch (error) { showMessage("bad message from the server", true); return; }
@@ -216,7 +283,14 @@
     socket.onclose = () => {
       open = false;
       updateStatus();
-      if (!ended) { setTimeout(connect, retry); retry = Math.min(5000, retry * 2); }
+      if (ended) return;
+      if (opened) { setTimeout(connect, retry); return; }
+      // Refused before it opened: ask the server why (a browser cannot read the refusal itself)
+      checkRefusal().then((reason) => {
+        if (reason !== null) { refuse(reason); return; }
+        setTimeout(connect, retry);
+        retry = Math.min(5000, retry * 2);
+      });
     };
   }
 
