@@ -35,8 +35,12 @@ docs: setup
 figures: setup
 	cd benchmarks && ../$(BIN)/python feedback_efficiency.py --plot-from results/feedback_efficiency.jsonl \
 		--plot ../docs/images/feedback_efficiency.png
-	SB3PS_SCREENSHOT=docs/images/teach_page.png SB3PS_ASKS_SCREENSHOT=docs/images/teach_page_asks.png $(BIN)/python -m pytest -q \
+	SB3PS_SCREENSHOT=docs/images/teach_page.png SB3PS_ASKS_SCREENSHOT=docs/images/teach_page_asks.png \
+		SB3PS_CARTPOLE_SCREENSHOT=docs/images/teach_page_cartpole.png SB3PS_END_SCREENSHOT=docs/images/teach_page_end.png \
+		$(BIN)/python -m pytest -q \
 		tests/test_human_page.py::test_a_person_teaches_through_the_page \
+		tests/test_human_page.py::test_the_page_explains_the_task_and_ends_with_where_things_were_saved \
+		tests/test_human_page.py::test_cartpole_page_says_the_arrows_mean_right_and_wrong \
 		tests/test_human_queries.py::test_random_queries_are_marked_on_the_page_within_the_budget
 
 lint: setup

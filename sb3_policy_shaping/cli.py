@@ -308,6 +308,10 @@ def _teach(args: argparse.Namespace) -> int:
             feedback_log=args.feedback_log,
             trainer=args.trainer,
             verbose=1,
+            credit=args.credit,
+            fit_reaction_time=args.fit_reaction_time,
+            task=args.task,
+            model_path=args.save,
         )
         kwargs: dict[str, Any] = dict(feedback_stop=args.feedback_steps, seed=args.seed, verbose=0)
         if args.consistency is not None:
@@ -521,6 +525,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="C: how often you think you are right (DPS; default 1), or auto: estimated from your labels",
     )
     add_query_arguments(teach)
+    teach.add_argument(
+        "--credit",
+        choices=("point", "gamma", "uniform"),
+        default="point",
+        help="which frames a key press labels: point (the one shown --reaction-time before it; default), gamma "
+        "(TAMER's Gamma(2, 0.28) s) or uniform ([0.2, 0.6] s), the frames weighted by the density",
+    )
+    teach.add_argument("--fit-reaction-time", action="store_true", help="fit your reaction time to your labels as you teach")
+    teach.add_argument("--task", default=None, help="the task's goal as the page states it (default: the known task's)")
     teach.add_argument("--trainer", default="anonymous", help="your name in the recorded labels")
     teach.add_argument("--seed", type=int, default=0, help="seed of the agent (default: 0)")
     teach.add_argument("--save", default=None, help="save the trained model there")
