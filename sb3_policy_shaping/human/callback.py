@@ -304,11 +304,11 @@ class HumanFeedbackCallback(LabelingCallback):
         except AttributeError:
             spec = None
         space = self.learner.observation_space
-        flat = isinstance(space, spaces.Box) and len(space.shape) == 1
+        size = int(space.shape[0]) if isinstance(space, spaces.Box) and len(space.shape) == 1 else None
         self.description = describe_task(
             getattr(spec, "id", None),
             n_actions,
-            int(space.shape[0]) if flat else None,
+            size,
             task=self.task,
             action_names=self.given_action_names,
             observation_names=self.given_observation_names,

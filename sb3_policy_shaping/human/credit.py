@@ -272,7 +272,7 @@ FIT_MIN_STEP_GAP = 10
 
 def label_agreement(
     observations: np.ndarray, actions: np.ndarray, labels: np.ndarray, timesteps: np.ndarray, valid: np.ndarray
-) -> float:
+) -> tuple[float, float]:
     """
     How consistent labels are with each other: the mean fraction, over the labels, of their nearest labels (same
     action, nearest observations, not about nearly the same step) that say the same, less the fraction that labels
@@ -305,7 +305,9 @@ def label_agreement(
         chance = rate**2 + (1.0 - rate) ** 2
         agreements.append(same.sum(axis=1)[counted > 0] / counted[counted > 0] - chance)
     values = np.concatenate(agreements) if agreements else np.zeros(0)
-    return float(values.mean()) if len(values) else math.nan, float(values.std() / np.sqrt(max(len(values), 1)))
+    if not len(values):
+        return math.nan, math.nan
+    return float(values.mean()), float(values.std() / np.sqrt(len(values)))
 
 
 def _agreement_at(
