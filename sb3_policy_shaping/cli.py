@@ -23,6 +23,7 @@ from collections.abc import Callable
 from typing import Any, NoReturn
 
 from sb3_policy_shaping.common.queries import QUERY_STRATEGIES
+from sb3_policy_shaping.envs import SPARSE_REACHER_ID
 from sb3_policy_shaping.experiments.protocol import EXPERIMENTS, SCALES, Protocol
 from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_parameters, algorithm_registry, parse_hyperparameters
 from sb3_policy_shaping.paper import FEEDBACK_STOP, SEARCH_RANGES, STEPS
@@ -112,6 +113,51 @@ def add_query_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_env_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--env", default=SPARSE_REACHER_ID, help=f"a registered Gymnasium env, Discrete actions (default: {SPARSE_REACHER_ID})"
+    )
+    parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="NAME=VALUE", help="keyword arguments of gym.make")
+    parser.add_argument(
+        "--oracle",
+        default=None,
+        help="a saved SB3 model with Q-values (DQN, QR-DQN, this package's) that labels --env's actions "
+        "(default: the bundled one, the sparse Reacher's)",
+    )
+    parser.add_argument(
+        "--oracle-rule",
+        choices=("tolerance", "greedy"),
+        default="tolerance",
+        help="optimal actions: within the paper's 2.5%% of the best Q-value (tolerance, default), or the greedy ones",
+    )
+
+
+def env_settings(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
+    """``--env``/``--env-kwargs``/``--oracle`` checked (one line naming the option on bad input), as env kwargs."""
+    from sb3_policy_shaping.experiments.runs import check_env, check_oracle_spaces, load_oracle
+
+    try:
+        env_kwargs = parse_hyperparameters(args.env_kwargs, option="--env-kwargs")
+        observation_space, action_space = check_env(args.env, env_kwargs)
+        if algorithm_registry()[args.algorithm][2]:  # (an algorithm that learns from the oracle's labels)
+            oracle = load_oracle(RunSpec(args.algorithm, seed=0, env_id=args.env, teacher=teacher_settings(args)))
+            check_oracle_spaces(oracle, observation_space, action_space, args.env)
+    except ValueError as error:
+        message = str(error)
+        args.parser.error("--" + message if message.startswith("oracle:") else message)  # (the option's name)
+    return tuple(sorted(env_kwargs.items()))
+
+
+def teacher_settings(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
+    """The teacher options ``--oracle`` and ``--oracle-rule`` give a run."""
+    options: dict[str, Any] = {}
+    if args.oracle is not None:
+        options["oracle"] = str(args.oracle)
+    if args.oracle_rule == "greedy":
+        options["oracle_tolerance"] = 0.0
+    return tuple(sorted(options.items()))
+
+
 def command_train(args: argparse.Namespace) -> int:
     from sb3_policy_shaping.experiments.runs import train_run
 
@@ -123,6 +169,7 @@ def command_train(args: argparse.Namespace) -> int:
     if args.consistency is not None:
         hyperparameters["consistency"] = args.consistency
     hyperparameters.update(query_kwargs(args))
+    env_kwargs = env_settings(args)
     spec = RunSpec(
         args.algorithm,
         seed=args.seed,
@@ -131,13 +178,16 @@ def command_train(args: argparse.Namespace) -> int:
         feedback_stop=args.feedback_stop,
         hyperparameters=tuple(sorted(hyperparameters.items())),
         tensorboard_log=args.tensorboard_log,
+        env_id=args.env,
+        env_kwargs=env_kwargs,
+        teacher=teacher_settings(args),
     )
     try:
         result = train_run(spec, keep_model=args.save is not None)
     except ValueError as error:  # a bad setting, named, before training starts
         args.parser.error(str(error))
     print(
-        f"{algorithm_registry()[args.algorithm][0]}, P = {args.correctness}, seed {args.seed}: "
+        f"{algorithm_registry()[args.algorithm][0]} on {args.env}, P = {args.correctness}, seed {args.seed}: "
         f"cumulative reward {result.final_reward:.0f}, AUC {result.auc:.6g}, {result.wall_time:.0f} s "
         f"({args.steps / result.wall_time:.0f} steps/s)"
     )
@@ -419,7 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
     algorithms = list(algorithm_registry())
 
-    train = commands.add_parser("train", help="one run of one algorithm on the sparse Reacher")
+    train = commands.add_parser("train", help="one run of one algorithm (on the sparse Reacher, or any --env)")
     train.add_argument(
         "--algorithm", choices=algorithms, default="dps", help="dqn = Boltzmann DQN, dps, tamer, qrdqn, ps_qrdqn"
     )
@@ -435,6 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--feedback-stop", type=integer_in(0), default=FEEDBACK_STOP, help=f"steps with feedback (default: {FEEDBACK_STOP})"
     )
+    add_env_arguments(train)
     train.add_argument("--hp", nargs="*", default=[], metavar="NAME=VALUE", help="more algorithm arguments (JSON values)")
     train.add_argument("--tensorboard-log", default=None, help="TensorBoard folder (default: none)")
     train.add_argument("--save", default=None, help="save the trained model there")

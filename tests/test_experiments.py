@@ -427,7 +427,7 @@ def test_a_run_can_have_another_saved_dqn_as_its_oracle(tmp_path):
     # A path with no saved DQN: the run's error says so (the batch's too)
     missing = dataclasses.replace(spec, teacher=(("oracle", str(tmp_path / "none.zip")),))
     for record in (execute_run(missing), execute_batch([missing])[0]):
-        assert record["status"] == "error" and "path: no saved DQN at" in record["error"]
+        assert record["status"] == "error" and "oracle: no saved model at" in record["error"]
 
 
 def test_a_batch_shares_one_oracle_among_its_noisy_teachers(reacher_oracle):

@@ -3,7 +3,9 @@
 import copy
 import dataclasses
 import json
+import pathlib
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -33,8 +35,10 @@ class RunSpec:
         turns), ``rationality`` (a ``BoltzmannRationalTeacher`` instead of the flips), ``sparse_rate``
         (``SparseTeacher``), ``label_every`` (``PeriodicTeacher``: one label every so many steps),
         ``delay_steps`` and ``jitter_steps`` (``DelayedTeacher``), ``credit_delay`` (the agent's guess of the
-        delay, ``TeacherFeedbackCallback``), ``oracle`` (the path of a saved SB3 ``DQN`` to use as the oracle
-        instead of the bundled one, see ``load_reacher_oracle``)
+        delay, ``TeacherFeedbackCallback``), ``oracle`` (the path of a saved SB3 model with Q-values to use as the
+        oracle instead of the bundled one, see ``load_oracle``), ``oracle_tolerance`` (the oracle's relative
+        tolerance: 0.025 by default, the paper's; 0: its greedy actions only)
+    :param env_kwargs: keyword arguments of ``gym.make(env_id, ...)``
     """
 
     algorithm: str
@@ -48,6 +52,7 @@ class RunSpec:
     experiment: str = ""
     setting: int = 0
     teacher: tuple[tuple[str, Any], ...] = ()
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
 
     @property
     def run_id(self) -> str:
@@ -59,6 +64,7 @@ class RunSpec:
         data = dataclasses.asdict(self)
         data["hyperparameters"] = dict(self.hyperparameters)
         data["teacher"] = dict(self.teacher)
+        data["env_kwargs"] = dict(self.env_kwargs)
         return data
 
     @classmethod
@@ -66,6 +72,7 @@ class RunSpec:
         data = dict(data)
         data["hyperparameters"] = tuple(sorted(dict(data.get("hyperparameters", {})).items()))
         data["teacher"] = tuple(sorted(dict(data.get("teacher", {})).items()))
+        data["env_kwargs"] = tuple(sorted(dict(data.get("env_kwargs", {})).items()))
         return cls(**data)
 
 
@@ -137,14 +144,102 @@ TEACHER_OPTIONS = (
     "jitter_steps",
     "credit_delay",
     "oracle",
+    "oracle_tolerance",
 )
 
 
-def load_oracle(spec: RunSpec) -> Any:
-    """The oracle of a run's teacher: the bundled one, or the saved DQN of its ``oracle`` teacher option."""
-    from sb3_policy_shaping.teachers import load_reacher_oracle
+def load_q_model(path: str | pathlib.Path) -> BaseAlgorithm:
+    """
+    A saved SB3 model with Q-values, whatever its class: SB3's ``DQN``, sb3-contrib's ``QRDQN``, or one of this
+    package's algorithms.
 
-    return load_reacher_oracle(path=dict(spec.teacher).get("oracle"))
+    :param path: its ``.zip`` file
+    """
+    from sb3_contrib import QRDQN
+    from stable_baselines3 import DQN
+
+    if not pathlib.Path(path).is_file():
+        raise ValueError(f"oracle: no saved model at {str(path)!r} (an SB3 DQN, QR-DQN or this package's, .zip)")
+    errors = []
+    for cls in (DQN, QRDQN, *(entry[1] for entry in algorithm_registry().values())):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return cls.load(path, device="cpu")
+        except Exception as error:  # (the next class may be the one it was saved by)
+            errors.append(f"{cls.__name__}: {type(error).__name__}")
+    raise ValueError(f"oracle: {str(path)!r} is not a saved DQN, QR-DQN or model of this package ({'; '.join(errors)})")
+
+
+def check_oracle_spaces(oracle: Any, observation_space: Any, action_space: Any, env_id: str) -> None:
+    """An oracle must label the env's observations and actions: the same observation shape and number of actions."""
+    oracle_n = getattr(oracle.model.action_space, "n", None)
+    if oracle.observation_space.shape != observation_space.shape or oracle_n != getattr(action_space, "n", None):
+        raise ValueError(
+            f"oracle: its spaces (observations {oracle.observation_space.shape}, {oracle_n} actions) do not match "
+            f"{env_id!r}'s (observations {observation_space.shape}, {getattr(action_space, 'n', action_space)} actions)"
+        )
+
+
+def load_oracle(spec: RunSpec) -> Any:
+    """
+    The oracle of a run's teacher: the bundled one, or the saved model of its ``oracle`` teacher option (any SB3
+    model with Q-values, ``load_q_model``), with the paper's 2.5% rule or the ``oracle_tolerance`` option (0: the
+    oracle's greedy actions only).
+    """
+    from sb3_policy_shaping import paper
+    from sb3_policy_shaping.envs import SPARSE_REACHER_ID
+    from sb3_policy_shaping.teachers import QValueOracle, load_reacher_oracle
+
+    options = dict(spec.teacher)
+    tolerance = options.get("oracle_tolerance", paper.ORACLE_TOLERANCE)
+    path = options.get("oracle")
+    if path is None:
+        if spec.env_id != SPARSE_REACHER_ID:
+            raise ValueError(
+                f"oracle: no oracle is bundled for {spec.env_id!r}: give one (a saved DQN or QR-DQN of that env, "
+                "e.g. from `sb3-policy-shaping train-oracle`)"
+            )
+        return load_reacher_oracle(tolerance=tolerance)
+    return QValueOracle(load_q_model(path), tolerance=tolerance)
+
+
+def make_env(spec: RunSpec) -> Any:
+    """The run's environment: its id (as SB3 makes it) or, with ``env_kwargs``, ``gym.make(env_id, **env_kwargs)``."""
+    if not spec.env_kwargs:
+        return spec.env_id
+    import gymnasium as gym
+
+    return gym.make(spec.env_id, **dict(spec.env_kwargs))
+
+
+def check_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> Any:
+    """
+    The env a run would train on, made once to check it (a registered id, ``Discrete`` actions, a flat ``Box``
+    observation), closed; errors name ``--env`` or ``--env-kwargs``.
+
+    :return: its observation and action spaces
+    """
+    import gymnasium as gym
+    from gymnasium import spaces
+
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as error:
+        raise ValueError(f"--env: {error}") from None
+    try:
+        env = gym.make(env_id, **(env_kwargs or {}))
+    except (gym.error.Error, TypeError, ValueError) as error:
+        raise ValueError(f"--env-kwargs: cannot make {env_id!r} with {env_kwargs or {}}: {error}") from None
+    try:
+        if not isinstance(env.action_space, spaces.Discrete):
+            raise ValueError(f"--env: {env_id!r} has {env.action_space} actions; the algorithms need Discrete actions")
+        space = env.observation_space
+        if not (isinstance(space, spaces.Box) and len(space.shape) == 1):
+            raise ValueError(f"--env: {env_id!r} has {space} observations; the command line needs a flat Box")
+        return space, env.action_space
+    finally:
+        env.close()
 
 
 def build_teacher(spec: RunSpec, oracle: Any) -> Any:
@@ -234,7 +329,7 @@ def make_model(spec: RunSpec, **overrides: Any) -> tuple[Any, Any, list[Any]]:
         kwargs["feedback_stop"] = spec.feedback_stop
         if "consistency" in algorithm_parameters(algorithm):
             kwargs.setdefault("consistency", spec.correctness)  # the paper: C = P
-    model = algorithm("MlpPolicy", spec.env_id, seed=spec.seed, tensorboard_log=spec.tensorboard_log, **kwargs)
+    model = algorithm("MlpPolicy", make_env(spec), seed=spec.seed, tensorboard_log=spec.tensorboard_log, **kwargs)
     return model, teacher, callbacks
 
 

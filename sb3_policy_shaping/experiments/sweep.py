@@ -69,6 +69,8 @@ def batch_refusal(spec: RunSpec) -> str | None:
     if spec.algorithm not in registry:
         return f"algorithm: no such algorithm, got {spec.algorithm!r}"
     _, algorithm, uses_feedback = registry[spec.algorithm]
+    if spec.env_kwargs:
+        return f"env_kwargs: the batched engine runs its env as registered, got {dict(spec.env_kwargs)}"
     arguments = {
         "policy": "MlpPolicy",
         "env": spec.env_id,

@@ -137,7 +137,8 @@ class HumanFeedbackCallback(LabelingCallback):
     :param port: the port (0: a free one)
     :param fps: frames a second while feedback is on (the pace of training then)
     :param feedback_stop: number of time steps after which the person's feedback stops (>= 0)
-    :param reaction_time: a key press labels the step shown this many seconds before it (0: the one on screen)
+    :param reaction_time: with ``credit="point"``, a key press labels the step shown this many seconds before it (0:
+        the one on screen)
     :param wait_for_viewer: whether the feedback period waits for a page to be connected (training blocks until
         then, and while no page is connected); otherwise training runs on, unseen, without a page
     :param feedback_log: a JSON-lines file every label is appended to (``FeedbackLogWriter``), or ``None``
