@@ -132,15 +132,18 @@ def add_env_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def env_settings(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
-    """``--env``/``--env-kwargs``/``--oracle`` checked (one line naming the option on bad input), as env kwargs."""
+def env_settings(args: argparse.Namespace, algorithms: tuple[str, ...] | None = None) -> tuple[tuple[str, Any], ...]:
+    """``--env``/``--env-kwargs``/``--oracle`` checked for ``algorithms`` (default: ``--algorithm``), one line naming
+    the option on bad input; the env kwargs."""
     from sb3_policy_shaping.experiments.runs import check_env, check_oracle_spaces, load_oracle
 
     try:
         env_kwargs = parse_hyperparameters(args.env_kwargs, option="--env-kwargs")
         observation_space, action_space = check_env(args.env, env_kwargs)
-        if algorithm_registry()[args.algorithm][2]:  # (an algorithm that learns from the oracle's labels)
-            oracle = load_oracle(RunSpec(args.algorithm, seed=0, env_id=args.env, teacher=teacher_settings(args)))
+        registry = algorithm_registry()
+        learners = [name for name in (algorithms or (args.algorithm,)) if registry[name][2]]
+        if learners:  # (algorithms that learn from the oracle's labels)
+            oracle = load_oracle(RunSpec(learners[0], seed=0, env_id=args.env, teacher=teacher_settings(args)))
             check_oracle_spaces(oracle, observation_space, action_space, args.env)
     except ValueError as error:
         message = str(error)
@@ -215,6 +218,9 @@ def protocol_from_args(args: argparse.Namespace) -> Protocol:
         settings["algorithms"] = tuple(args.algorithms)
     if args.experiments:
         settings["experiments"] = tuple(args.experiments)
+    settings["env_id"] = args.env
+    settings["env_kwargs"] = env_settings(args, settings.get("algorithms", Protocol.algorithms))
+    settings["teacher"] = teacher_settings(args)
     return Protocol(**settings)
 
 
@@ -230,6 +236,8 @@ def command_sweep(args: argparse.Namespace) -> int:
         raise SystemExit(f"sweep: {error}") from error
     store = ResultStore(args.output)
     stored = store.read_protocol()
+    if stored is not None:  # (a protocol.json written before the env was part of it: the sparse Reacher's)
+        stored = json.loads(json.dumps(Protocol.from_dict(stored).as_dict()))
     if stored is not None and stored != json.loads(json.dumps(protocol.as_dict())):
         raise SystemExit(
             f"--output: {args.output} holds a sweep with another protocol ({args.output}/protocol.json); "
@@ -265,10 +273,10 @@ def command_report(args: argparse.Namespace) -> int:
     stored = store.read_protocol()
     if stored is None:
         raise SystemExit(f"--output: no sweep in {args.output} (no protocol.json)")
-    stored["ranges"] = tuple((name, tuple(bounds)) for name, bounds in stored["ranges"].items())
-    for name in ("algorithms", "correctness", "experiments"):
-        stored[name] = tuple(stored[name])
-    written = write_report(store, Protocol(**stored), args.report_dir)
+    protocol = Protocol.from_dict(stored)
+    if args.env is not None and args.env != protocol.env_id:
+        raise SystemExit(f"--env: the sweep in {args.output} is on {protocol.env_id!r}, not {args.env!r}")
+    written = write_report(store, protocol, args.report_dir)
     _print_report(written)
     return 0
 
@@ -513,6 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sweep.add_argument("--experiments", nargs="+", choices=EXPERIMENTS, default=None, help="override: best and/or average")
     sweep.add_argument("--seed", type=int, default=None, help="override: seed of the random search and first run seed")
+    add_env_arguments(sweep)
     sweep.add_argument("--backend", choices=["local", "ray"], default="local", help="local processes or Ray tasks")
     sweep.add_argument(
         "--engine",
@@ -544,6 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     report = commands.add_parser("report", help="Table 1, the best settings and Figure 3 from a sweep's results")
     report.add_argument("--output", type=pathlib.Path, default=pathlib.Path("runs/sweep"), help="the sweep's folder")
     report.add_argument("--report-dir", type=pathlib.Path, default=None, help="where to write (default: <output>/report)")
+    report.add_argument("--env", default=None, help="check that the sweep is on this env (default: the sweep's own)")
     report.set_defaults(handler=command_report, parser=report)
 
     teach = commands.add_parser(

@@ -117,7 +117,19 @@ def reduced(command: str) -> str:
         command = re.sub(pattern, replacement, command)
     if ZOO_TRAIN.search(command) and not re.search(r"\s-n\s", command):
         command += f" -n {MAX_LEARN_STEPS}"
+    if TRAIN_ORACLE.search(command):
+        command += " --eval-episodes 2"  # (an evaluation every tenth of the 300 steps: short ones)
     return command
+
+
+#: ``train-oracle``: reduced to 300 steps it trains no oracle, and says so (exit status 1, "NOT an oracle"): that is
+#: what it must do, and the page's next blocks read the files it wrote all the same
+TRAIN_ORACLE = re.compile(r"(train-oracle|teachers\.train_oracle)\b")
+
+
+def expected_failure(command: str, returncode: int, output: str) -> bool:
+    """Whether a reduced command's failure is the right answer to the reduction (see ``TRAIN_ORACLE``)."""
+    return bool(TRAIN_ORACLE.search(command)) and returncode == 1 and "NOT an oracle" in output
 
 
 def not_run_reason(command: str) -> str | None:
@@ -298,7 +310,10 @@ def run_command(command: str, cwd: pathlib.Path, echo: Callable[[str], None]) ->
     except subprocess.TimeoutExpired:
         process.kill()
         return False, visitor.finish() + f"\n(the command did not end within {BLOCK_TIMEOUT} s)"
-    return process.returncode == 0, visitor.finish() + ("" if process.returncode == 0 else f"\n(exit {process.returncode})")
+    output = visitor.finish()
+    if process.returncode == 0 or expected_failure(command, process.returncode, output):
+        return True, output
+    return False, output + f"\n(exit {process.returncode})"
 
 
 @dataclasses.dataclass

@@ -1,5 +1,7 @@
 """The command line on another task than the sparse Reacher: train --env, --env-kwargs, --oracle, --oracle-rule."""
 
+import json
+
 import numpy as np
 import pytest
 from sb3_contrib import QRDQN
@@ -78,7 +80,7 @@ def test_load_q_model_names_what_it_cannot_read(tmp_path):
     [
         (["--env", "NoSuchEnv-v0"], "--env: Environment `NoSuchEnv` doesn't exist"),
         (["--env", "Pendulum-v1"], "--env: 'Pendulum-v1' has Box"),
-        (["--env", "CartPole-v1"], "--oracle: no oracle is bundled for 'CartPole-v1'"),
+        (["--env", "CartPole-v0"], "--oracle: no oracle is bundled for 'CartPole-v0'"),
         (["--env", "CartPole-v1", "--oracle", "missing.zip"], "--oracle: no saved model at 'missing.zip'"),
         (["--env", "CartPole-v1", "--env-kwargs", "bogus=1"], "--env-kwargs: cannot make 'CartPole-v1'"),
         (["--env", "CartPole-v1", "--env-kwargs", "bogus"], "--env-kwargs: expected NAME=VALUE"),
@@ -103,3 +105,78 @@ def test_the_batched_engine_refuses_a_run_on_another_env_or_with_env_kwargs():
     assert "env" in batch_refusal(RunSpec("dps", seed=0, env_id="CartPole-v1"))
     refusal = batch_refusal(RunSpec("dps", seed=0, env_kwargs=(("goal_radius", 0.05),)))
     assert refusal.startswith("env_kwargs: the batched engine runs its env as registered")
+
+
+def test_every_bundled_oracle_has_its_card_is_small_and_beats_random():
+    import json
+
+    import gymnasium as gym
+
+    from sb3_policy_shaping.teachers.oracles import bundled_oracles, load_bundled_oracle
+
+    oracles = bundled_oracles()
+    assert {"DiscreteSparseReacher-v0", "CartPole-v1", "Acrobot-v1", "MountainCar-v0"} <= set(oracles)
+    for env_id, path in oracles.items():
+        card = json.loads(path.with_suffix(".json").read_text())
+        assert card["env"] == env_id and card["command"].startswith(("sb3-policy-shaping train-oracle", "python -m"))
+        assert path.stat().st_size <= 1.2e6, (env_id, path.stat().st_size)  # (no optimizer moments, no buffer)
+        if env_id != "DiscreteSparseReacher-v0":  # (its card predates the comparison: its reach rate is 1.0)
+            assert card["better_than_random"] and card["evaluation"]["p_better_than_random"] < 0.05
+        oracle = load_bundled_oracle(env_id)
+        env = gym.make(env_id)
+        assert oracle.observation_space.shape == env.observation_space.shape
+        assert oracle.model.action_space.n == env.action_space.n
+
+
+def test_train_on_a_task_with_a_bundled_oracle(capsys):
+    assert main(["train", "--env", "CartPole-v1", "--steps", "300", "--feedback-stop", "100"]) == 0
+    assert "DPS on CartPole-v1" in capsys.readouterr().out
+
+
+def test_train_oracle_writes_a_card_and_refuses_to_call_a_random_policy_an_oracle(tmp_path, capsys):
+    from sb3_policy_shaping.teachers.train_oracle import main as train_oracle_main
+
+    argv = ["--env", "CartPole-v1", "--eval-freq", "1000", "--eval-episodes", "3", "--output", str(tmp_path)]
+    assert train_oracle_main([*argv, "--steps", "3000"]) == 0
+    card = json.loads((tmp_path / "CartPole-v1_oracle.json").read_text())
+    assert card["better_than_random"] and card["evaluation"]["episodes"] == 100
+    assert card["command"].startswith("sb3-policy-shaping train-oracle --env CartPole-v1 --steps 3000")
+    # 20 steps train nothing (learning starts at 1000): its greedy policy is no better than random
+    assert train_oracle_main([*argv, "--steps", "20", "--name", "untrained"]) == 1
+    assert "NOT an oracle" in capsys.readouterr().err
+    assert json.loads((tmp_path / "untrained.json").read_text())["better_than_random"] is False
+    with pytest.raises(SystemExit):
+        train_oracle_main(["--env", "Pendulum-v1", "--output", str(tmp_path)])
+    assert "--env: 'Pendulum-v1' has Box" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_oracle_main(["--env", "CartPole-v1", "--reward", "reacher_dense", "--output", str(tmp_path)])
+    assert "--reward: reacher_dense is the sparse Reacher's dense reward" in capsys.readouterr().err
+
+
+def test_sweep_and_report_on_another_env(tmp_path, capsys):
+    output = tmp_path / "sweep"
+    argv = ["sweep", "--scale", "smoke", "--steps", "200", "--feedback-stop", "50", "--correctness", "1.0", "--quiet"]
+    assert main([*argv, "--env", "CartPole-v1", "--output", str(output)]) == 0
+    protocol = json.loads((output / "protocol.json").read_text())
+    assert protocol["env_id"] == "CartPole-v1" and protocol["env_kwargs"] == {} and protocol["teacher"] == {}
+    runs = [json.loads(path.read_text()) for path in sorted((output / "runs").glob("*.json"))]
+    assert runs and {run["spec"]["env_id"] for run in runs} == {"CartPole-v1"} and all(r["status"] == "ok" for r in runs)
+    assert main(["report", "--output", str(output)]) == 0
+    capsys.readouterr()
+    with pytest.raises(SystemExit, match=r"--env: the sweep in .* is on 'CartPole-v1', not 'Acrobot-v1'"):
+        main(["report", "--output", str(output), "--env", "Acrobot-v1"])
+    # The same sweep again resumes it; on another env it is refused
+    assert main([*argv, "--env", "CartPole-v1", "--output", str(output)]) == 0
+    with pytest.raises(SystemExit, match="holds a sweep with another protocol"):
+        main([*argv, "--env", "CartPole-v1", "--env-kwargs", "sutton_barto_reward=true", "--output", str(output)])
+    assert "--oracle: no oracle is bundled for 'CartPole-v0'" in cli_error(capsys, [*argv, "--env", "CartPole-v0"])
+
+
+def test_a_sweep_written_before_the_env_was_in_its_protocol_resumes(tmp_path):
+    from sb3_policy_shaping.experiments.protocol import SCALES, Protocol
+
+    protocol = Protocol(**SCALES["smoke"])
+    old = protocol.as_dict()
+    for name in ("env_id", "env_kwargs", "teacher"):
+        del old[name]
+    assert Protocol.from_dict(old) == protocol

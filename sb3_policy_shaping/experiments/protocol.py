@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from sb3_policy_shaping import paper
+from sb3_policy_shaping.envs import SPARSE_REACHER_ID
 from sb3_policy_shaping.experiments.runs import RunSpec
 
 EXPERIMENTS = ("best", "average")
@@ -42,6 +43,11 @@ class Protocol:
     :param target_update_interval: target network update period (the paper: 2500)
     :param seed: seed of the random search and first run seed
     :param experiments: which experiments to run
+    :param env_id: the task (any registered env with ``Discrete`` actions; the batched engine runs the sparse
+        Reacher's runs, the SB3 classes the others)
+    :param env_kwargs: keyword arguments of ``gym.make(env_id, ...)``
+    :param teacher: the teacher options of the feedback runs (``RunSpec.teacher``: e.g. ``oracle``, the path of the
+        task's oracle where none is bundled, and ``oracle_tolerance``)
     """
 
     algorithms: tuple[str, ...] = ("dps", "tamer")
@@ -57,6 +63,9 @@ class Protocol:
     target_update_interval: int = paper.TARGET_UPDATE_INTERVAL
     seed: int = 0
     experiments: tuple[str, ...] = EXPERIMENTS
+    env_id: str = SPARSE_REACHER_ID
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
+    teacher: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("steps", "best_settings", "best_runs", "average_settings"):
@@ -85,7 +94,9 @@ class Protocol:
         """Every run of one experiment, the baseline's included."""
         n_runs = self.best_runs if experiment == "best" else 1
         n_settings = self.best_settings if experiment == "best" else self.average_settings
-        common: dict[str, Any] = dict(steps=self.steps, feedback_stop=self.feedback_stop)
+        common: dict[str, Any] = dict(
+            steps=self.steps, feedback_stop=self.feedback_stop, env_id=self.env_id, env_kwargs=self.env_kwargs
+        )
         dqn = (("learning_rate", self.dqn_learning_rate), ("target_update_interval", self.target_update_interval))
         specs = []
         for algorithm in self.algorithms:
@@ -100,6 +111,7 @@ class Protocol:
                                 hyperparameters=(*dqn, *sorted(setting.items())),
                                 experiment=experiment,
                                 setting=index,
+                                teacher=self.teacher,
                                 **common,
                             )
                         )
@@ -117,7 +129,21 @@ class Protocol:
     def as_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["ranges"] = {name: list(bounds) for name, bounds in self.ranges}
+        data["env_kwargs"] = dict(self.env_kwargs)
+        data["teacher"] = dict(self.teacher)
         return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "Protocol":
+        """The protocol ``as_dict`` wrote (a sweep's ``protocol.json``; one written before the env was in it is the
+        sparse Reacher's)."""
+        data = dict(data)
+        data["ranges"] = tuple((name, tuple(bounds)) for name, bounds in data["ranges"].items())
+        for name in ("algorithms", "correctness", "experiments"):
+            data[name] = tuple(data[name])
+        for name in ("env_kwargs", "teacher"):
+            data[name] = tuple(sorted(dict(data.get(name, {})).items()))
+        return cls(**data)
 
 
 def sample_log_uniform(ranges: dict[str, tuple[float, float]], rng: np.random.Generator) -> dict[str, float]:

@@ -183,24 +183,19 @@ def check_oracle_spaces(oracle: Any, observation_space: Any, action_space: Any, 
 
 def load_oracle(spec: RunSpec) -> Any:
     """
-    The oracle of a run's teacher: the bundled one, or the saved model of its ``oracle`` teacher option (any SB3
+    The oracle of a run's teacher: the one bundled for its env, or the saved model of its ``oracle`` option (any SB3
     model with Q-values, ``load_q_model``), with the paper's 2.5% rule or the ``oracle_tolerance`` option (0: the
     oracle's greedy actions only).
     """
     from sb3_policy_shaping import paper
-    from sb3_policy_shaping.envs import SPARSE_REACHER_ID
-    from sb3_policy_shaping.teachers import QValueOracle, load_reacher_oracle
+    from sb3_policy_shaping.teachers import QValueOracle
+    from sb3_policy_shaping.teachers.oracles import load_bundled_oracle
 
     options = dict(spec.teacher)
     tolerance = options.get("oracle_tolerance", paper.ORACLE_TOLERANCE)
     path = options.get("oracle")
     if path is None:
-        if spec.env_id != SPARSE_REACHER_ID:
-            raise ValueError(
-                f"oracle: no oracle is bundled for {spec.env_id!r}: give one (a saved DQN or QR-DQN of that env, "
-                "e.g. from `sb3-policy-shaping train-oracle`)"
-            )
-        return load_reacher_oracle(tolerance=tolerance)
+        return load_bundled_oracle(spec.env_id, tolerance=tolerance)
     return QValueOracle(load_q_model(path), tolerance=tolerance)
 
 

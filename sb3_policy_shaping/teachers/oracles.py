@@ -133,6 +133,48 @@ class NoisyTeacher:
         return f"NoisyTeacher({self.teacher!r}, correctness={self.correctness}, seed={self.seed})"
 
 
+def bundled_oracle_path(env_id: str) -> pathlib.Path | None:
+    """The oracle bundled for ``env_id`` (``<env id>_oracle.zip`` in the package; the sparse Reacher's is
+    ``reacher_oracle.zip``), or ``None`` when none is."""
+    from sb3_policy_shaping.envs import SPARSE_REACHER_ID
+
+    path = REACHER_ORACLE_PATH if env_id == SPARSE_REACHER_ID else ORACLE_DIR / f"{env_id}_oracle.zip"
+    return path if path.is_file() else None
+
+
+def bundled_oracles() -> dict[str, pathlib.Path]:
+    """Every bundled oracle: env id -> its ``.zip`` (its card, the ``.json`` beside it, says how it was made)."""
+    found = {}
+    for card_path in sorted(ORACLE_DIR.glob("*.json")):
+        card = json.loads(card_path.read_text())
+        model_path = card_path.with_suffix(".zip")
+        if model_path.is_file() and "env" in card:
+            found[str(card["env"])] = model_path
+    return found
+
+
+def load_bundled_oracle(
+    env_id: str, tolerance: float = paper.ORACLE_TOLERANCE, device: th.device | str = "cpu"
+) -> QValueOracle:
+    """
+    The oracle bundled for ``env_id`` (see ``bundled_oracles``), as a ``QValueOracle``.
+
+    :param env_id: the task
+    :param tolerance: the oracle's relative Q-value tolerance (0: its greedy actions only)
+    :param device: where its network runs
+    """
+    from stable_baselines3 import DQN
+
+    path = bundled_oracle_path(env_id)
+    if path is None:
+        known = ", ".join(bundled_oracles()) or "none"
+        raise ValueError(
+            f"oracle: no oracle is bundled for {env_id!r} (bundled: {known}): give one (a saved DQN or QR-DQN of that "
+            "env, e.g. from `sb3-policy-shaping train-oracle --env ...`)"
+        )
+    return QValueOracle(DQN.load(path, device=device), tolerance=tolerance)
+
+
 def reacher_oracle_card() -> dict[str, Any]:
     """What the bundled oracle is: how it was trained (seed, steps, reward) and the figures it reaches."""
     return json.loads(REACHER_ORACLE_CARD.read_text())
