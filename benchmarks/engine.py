@@ -1,12 +1,14 @@
 """
 The batched engine against the SB3 classes: runs of the paper's protocol per core-hour, side by side.
 
-    python benchmarks/engine.py [--steps 100000] [--batch 64] [--sb3-runs 2] [--algorithms dqn dps tamer]
+    python benchmarks/engine.py [--steps 100000] [--batch 64] [--sb3-runs 2] [--algorithms dqn dps tamer] [--env ID]
 
 For each algorithm: ``--sb3-runs`` runs through the SB3 classes one after the other (``experiments.train_run``,
 one process, one torch thread), then one batch of ``--batch`` runs through the batched engine
 (``sweep.execute_batch``, one process, one torch thread), each at ``--steps`` steps with P = 1 and the default
-hyper-parameters. Printed: runs per core-hour of each and their ratio, and the mean AUC of each (a sanity check:
+hyper-parameters, on ``--env`` (the sparse Reacher by default: its batch steps one MuJoCo model; another env's
+batch steps a copy of the env per run, ``BatchedGymEnv``, with the env's bundled oracle).
+Printed: runs per core-hour of each and their ratio, and the mean AUC of each (a sanity check:
 the statistical agreement of the two engines is measured on more seeds elsewhere). ``--results`` gets the figures
 as JSON.
 """
@@ -30,12 +32,13 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=64, help="runs in the batched engine's batch (default: 64, sweep's)")
     parser.add_argument("--sb3-runs", type=int, default=2, help="runs through the SB3 classes per algorithm (default: 2)")
     parser.add_argument("--algorithms", nargs="+", default=["dqn", "dps", "tamer"], choices=["dqn", "dps", "tamer"])
+    parser.add_argument("--env", default="DiscreteSparseReacher-v0", help="the task (default: DiscreteSparseReacher-v0)")
     parser.add_argument("--results", type=pathlib.Path, default=None, help="also write the figures there (JSON)")
     args = parser.parse_args()
     if args.steps < 1 or args.batch < 1 or args.sb3_runs < 1:
         parser.error("--steps, --batch and --sb3-runs must be >= 1")
     figures = []
-    print(f"{args.steps} steps per run, P = 1, default hyper-parameters; one process, one torch thread each")
+    print(f"{args.env}, {args.steps} steps per run, P = 1, default hyper-parameters; one process, one torch thread each")
     columns = ["algorithm", "SB3 classes: runs / core-hour", "batched engine: runs / core-hour", "ratio"]
     print("| " + " | ".join([*columns, "mean AUC SB3", "mean AUC batched"]) + " |")
     print("|---|---:|---:|---:|---:|---:|")
@@ -43,11 +46,11 @@ def main() -> None:
         sb3_times, sb3_aucs = [], []
         for seed in range(args.sb3_runs):
             start = time.perf_counter()
-            result = train_run(RunSpec(algorithm, seed, args.steps))
+            result = train_run(RunSpec(algorithm, seed, args.steps, env_id=args.env))
             sb3_times.append(time.perf_counter() - start)
             sb3_aucs.append(result.auc)
         start = time.perf_counter()
-        records = execute_batch([RunSpec(algorithm, 1000 + seed, args.steps) for seed in range(args.batch)])
+        records = execute_batch([RunSpec(algorithm, 1000 + seed, args.steps, env_id=args.env) for seed in range(args.batch)])
         batch_time = time.perf_counter() - start
         if any(record["status"] != "ok" for record in records):
             raise SystemExit(f"the batch crashed: {records[0].get('error')}")
@@ -55,6 +58,7 @@ def main() -> None:
         batched_rate = 3600.0 * args.batch / batch_time
         figure = {
             "algorithm": algorithm,
+            "env": args.env,
             "steps": args.steps,
             "batch": args.batch,
             "sb3_seconds_per_run": float(np.mean(sb3_times)),

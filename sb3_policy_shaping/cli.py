@@ -527,7 +527,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--engine",
         choices=["batched", "sb3"],
         default="batched",
-        help="batched (default): the runs it can train in lockstep batches (DPS, DQN-TAMER, DQN on the sparse Reacher, "
+        help="batched (default): the runs it can train in lockstep batches (DPS, DQN-TAMER, DQN on an env as registered, "
         "without --tensorboard-log), the others through the SB3 classes; sb3: every run through the SB3 classes",
     )
     sweep.add_argument("--batch-size", type=int, default=64, help="runs per batch of the batched engine (default: 64)")

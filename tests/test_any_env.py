@@ -98,11 +98,12 @@ def test_an_oracle_of_other_spaces_is_refused_naming_the_option(capsys):
     assert "--oracle: its spaces (observations (10,), 5 actions) do not match 'CartPole-v1'" in error
 
 
-def test_the_batched_engine_refuses_a_run_on_another_env_or_with_env_kwargs():
+def test_the_batched_engine_takes_a_run_on_another_env_and_refuses_env_kwargs():
     from sb3_policy_shaping.experiments.sweep import batch_refusal
 
     assert batch_refusal(RunSpec("dps", seed=0)) is None
-    assert "env" in batch_refusal(RunSpec("dps", seed=0, env_id="CartPole-v1"))
+    assert batch_refusal(RunSpec("dps", seed=0, env_id="CartPole-v1")) is None  # (another env: in copies)
+    assert batch_refusal(RunSpec("dqn", seed=0, env_id="Acrobot-v1")) is None
     refusal = batch_refusal(RunSpec("dps", seed=0, env_kwargs=(("goal_radius", 0.05),)))
     assert refusal.startswith("env_kwargs: the batched engine runs its env as registered")
 
@@ -180,3 +181,57 @@ def test_a_sweep_written_before_the_env_was_in_its_protocol_resumes(tmp_path):
     for name in ("env_id", "env_kwargs", "teacher"):
         del old[name]
     assert Protocol.from_dict(old) == protocol
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Acrobot-v1", "MountainCar-v0"])
+def test_batched_copies_step_as_sb3s_dummy_vec_env(env_id):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_policy_shaping.envs.batched_gym import BatchedGymEnv
+
+    n_envs, seed = 3, 10
+    vec_env = make_vec_env(env_id, n_envs=n_envs, seed=seed)  # env i is seeded with seed + i
+    batched = BatchedGymEnv(env_id, n_envs)
+    observations = batched.reset([seed + index for index in range(n_envs)])
+    np.testing.assert_array_equal(observations, vec_env.reset())
+    rng = np.random.default_rng(1)
+    n_dones = 0
+    for _ in range(600):
+        actions = rng.integers(0, batched.action_space.n, n_envs)
+        observations, rewards, terminated, truncated, info = batched.step(actions)
+        vec_observations, vec_rewards, vec_dones, vec_infos = vec_env.step(actions)
+        np.testing.assert_array_equal(observations, vec_observations)
+        np.testing.assert_array_equal(rewards, vec_rewards)
+        np.testing.assert_array_equal(info["dones"], vec_dones)
+        for index in np.flatnonzero(vec_dones):
+            np.testing.assert_array_equal(info["terminal_observations"][index], vec_infos[index]["terminal_observation"])
+            assert truncated[index] == vec_infos[index]["TimeLimit.truncated"] or terminated[index]
+        n_dones += int(vec_dones.sum())
+    assert n_dones >= n_envs  # (episodes ended, and the copies went on in new ones)
+
+
+def test_the_batched_engine_runs_a_registered_env_and_refuses_what_it_cannot():
+    import gymnasium as gym
+
+    from sb3_policy_shaping import BoltzmannDQN
+    from sb3_policy_shaping.engine import check_batchable_arguments
+    from sb3_policy_shaping.envs.batched_gym import BatchedGymEnv
+
+    assert check_batchable_arguments(BoltzmannDQN, {"policy": "MlpPolicy", "env": "CartPole-v1"}) == "dqn"
+    with pytest.raises(ValueError, match="env"):
+        check_batchable_arguments(BoltzmannDQN, {"policy": "MlpPolicy", "env": "Pendulum-v1"})
+    with pytest.raises(ValueError, match="env"):
+        check_batchable_arguments(BoltzmannDQN, {"policy": "MlpPolicy", "env": "NoSuchEnv-v0"})
+    with pytest.raises(ValueError, match="env_id: 'Pendulum-v1' has Box"):
+        BatchedGymEnv("Pendulum-v1", 2)
+    with pytest.raises(ValueError, match="n_envs must be an integer >= 1"):
+        BatchedGymEnv("CartPole-v1", 0)
+    batched = BatchedGymEnv("CartPole-v1", 2)
+    with pytest.raises(RuntimeError, match="reset"):
+        batched.step(np.array([0, 1]))
+    batched.reset([0, None])
+    with pytest.raises(ValueError, match=r"actions must be in \[0, 1\]"):
+        batched.step(np.array([0, 2]))
+    with pytest.raises(ValueError, match="seeds must hold one seed per copy"):
+        batched.reset([0])
+    assert gym.spec("CartPole-v1").max_episode_steps == 500

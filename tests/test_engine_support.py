@@ -140,7 +140,7 @@ MODELS = [
         lambda: build(BoltzmannDQN, env=gym.wrappers.TransformReward(gym.make(ENV), lambda reward: 2 * reward)),
         "env",
     ),
-    (BoltzmannDQN, lambda: build(BoltzmannDQN, env="CartPole-v1"), "env"),
+    (BoltzmannDQN, lambda: build(BoltzmannDQN, env=gym.make("CartPole-v1", max_episode_steps=100)), "env"),
     (BoltzmannDQN, lambda: build(BoltzmannDQN, env=make_vec_env(ENV, n_envs=2)), "n_envs"),
     (PolicyShapingDQN, lambda: build(PolicyShapingDQN, env=VecNormalize(make_vec_env(ENV, n_envs=1))), "VecNormalize"),
     (PolicyShapingDQN, lambda: build(PolicyShapingDQN, policy=SubclassedPolicy), "policy"),
@@ -218,7 +218,7 @@ def test_the_teachers_of_a_batch_label_the_same_steps(reacher_oracle):
 @pytest.mark.parametrize(
     "spec",
     [
-        RunSpec("dps", 0, 50, env_id="CartPole-v1"),
+        RunSpec("dps", 0, 50, env_id="CartPole-v1", env_kwargs=(("sutton_barto_reward", True),)),
         RunSpec("qrdqn", 0, 50),
         RunSpec("ps_qrdqn", 0, 50),
         RunSpec("dqn", 0, 50, tensorboard_log="tensorboard-runs"),
@@ -231,7 +231,11 @@ def test_the_teachers_of_a_batch_label_the_same_steps(reacher_oracle):
         RunSpec("dqn", 0, 50, hyperparameters=(("policy_kwargs", {"share_features_extractor": True}),)),
         RunSpec("dqn", 0, 50, hyperparameters=(("consistency", 0.8),)),
     ],
-    ids=lambda spec: spec.run_id + "-" + repr(spec.teacher or spec.hyperparameters or spec.env_id or spec.tensorboard_log),
+    ids=lambda spec: (
+        spec.run_id
+        + "-"
+        + repr(spec.teacher or spec.hyperparameters or spec.env_kwargs or spec.env_id or spec.tensorboard_log)
+    ),
 )
 def test_a_run_the_engine_does_not_implement_goes_through_the_sb3_classes(spec):
     assert not batchable(spec) and batch_refusal(spec)

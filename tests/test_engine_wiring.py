@@ -117,15 +117,15 @@ def teacher_of(cls, run: dict, oracle):
     return PeriodicTeacher(noisy, 2) if cls is TamerDQN else noisy
 
 
-def build(cls, run: dict, oracle=None):
-    """A float64 model of ``run`` (with its teacher, for learn(), where ``oracle`` is given)."""
+def build(cls, run: dict, oracle=None, env: str = ENV):
+    """A float64 model of ``run`` on ``env`` (with its teacher, for learn(), where ``oracle`` is given)."""
     dropped = {"correctness", *(() if cls is PolicyShapingDQN else DPS_ONLY), *(FEEDBACK_ONLY if cls is BoltzmannDQN else ())}
     kwargs = {key: value for key, value in run.items() if key not in dropped}
     if cls is not BoltzmannDQN:
         kwargs.update(FEEDBACK)
         if oracle is not None:
             kwargs["teacher"] = teacher_of(cls, run, oracle)
-    model = cls("MlpPolicy", ENV, **SHARED, **ALGORITHM_SETTINGS[cls], **kwargs)
+    model = cls("MlpPolicy", env, **SHARED, **ALGORITHM_SETTINGS[cls], **kwargs)
     model.policy.double()
     return model
 
@@ -234,11 +234,15 @@ def assert_same_run(engine_model, sb3_model, engine_rewards: np.ndarray, sb3_rew
         )
 
 
+@pytest.mark.parametrize("env", [ENV, "CartPole-v1"])  # (the Reacher in one MuJoCo model; another env in copies)
 @pytest.mark.parametrize("cls", [PolicyShapingDQN, TamerDQN, BoltzmannDQN])
-def test_the_engine_trains_each_run_as_learn_does_on_the_same_draws(cls, reacher_oracle):
+def test_the_engine_trains_each_run_as_learn_does_on_the_same_draws(cls, env, reacher_oracle):
+    from sb3_policy_shaping.teachers.oracles import load_bundled_oracle
+
+    oracle = reacher_oracle if env == ENV else load_bundled_oracle(env)
     references = []
     for run in RUNS:
-        model = build(cls, run, reacher_oracle)
+        model = build(cls, run, oracle, env)
         rewards, counts = learn_on_the_engines_draws(model, STEPS)
         # Every random choice of learn() came from the engine's draws: one acting draw a step, one replay
         # minibatch a gradient step, one feedback minibatch a feedback gradient step
@@ -248,13 +252,13 @@ def test_the_engine_trains_each_run_as_learn_does_on_the_same_draws(cls, reacher
         references.append((model, rewards))
 
     def teachers(runs):
-        return None if cls is BoltzmannDQN else [teacher_of(cls, run, reacher_oracle) for run in runs]
+        return None if cls is BoltzmannDQN else [teacher_of(cls, run, oracle) for run in runs]
 
     # One run alone, then the three in one batch, each run as learn() trained it
-    single = build(cls, RUNS[0])
+    single = build(cls, RUNS[0], env=env)
     result = train_in_lockstep([single], STEPS, teachers(RUNS[:1]))
     assert_same_run(single, references[0][0], result.cumulative_rewards[0], references[0][1], 0)
-    batch = [build(cls, run) for run in RUNS]
+    batch = [build(cls, run, env=env) for run in RUNS]
     result = train_in_lockstep(batch, STEPS, teachers(RUNS))
     for run, (model, (reference, rewards)) in enumerate(zip(batch, references)):
         assert_same_run(model, reference, result.cumulative_rewards[run], rewards, run)

@@ -1,5 +1,6 @@
 """The lockstep engine trains K runs as the SB3 classes train one: same schedules, same equations."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -134,8 +135,8 @@ def test_what_the_engine_cannot_train_is_refused_before_training(reacher_oracle)
     teacher = [NoisyTeacher(reacher_oracle, 1.0)]
     with pytest.raises(ValueError, match="algorithm: the batched engine implements one algorithm per batch"):
         train_in_lockstep([build(PolicyShapingDQN, 0), build(TamerDQN, 1)], 10, teacher * 2)
-    with pytest.raises(ValueError, match="env: the batched engine implements 'DiscreteSparseReacher-v0' as registered"):
-        train_in_lockstep([BoltzmannDQN("MlpPolicy", "CartPole-v1")], 10)
+    with pytest.raises(ValueError, match="env: the batched engine implements a registered env as registered"):
+        train_in_lockstep([BoltzmannDQN("MlpPolicy", gym.make("CartPole-v1", max_episode_steps=100))], 10)
     with pytest.raises(ValueError, match="feedback_query: the batched engine implements 'every_step'"):
         train_in_lockstep([build(PolicyShapingDQN, 0, feedback_query="random", feedback_budget=10)], 10, teacher)
     with pytest.raises(ValueError, match="consistency: the batched engine implements a number in"):

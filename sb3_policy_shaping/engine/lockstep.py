@@ -36,7 +36,9 @@ from sb3_policy_shaping.common.shaping import (
 )
 from sb3_policy_shaping.engine.stacked import StackedAdam, StackedEnsemble, StackedMLP, clip_grad_norm_per_run
 from sb3_policy_shaping.engine.steps import double_dqn_losses, feedback_losses, human_reward_losses
-from sb3_policy_shaping.engine.support import check_batchable, labelled_steps, labelling_teacher
+from sb3_policy_shaping.engine.support import check_batchable, engine_env, labelled_steps, labelling_teacher
+from sb3_policy_shaping.envs import SPARSE_REACHER_ID
+from sb3_policy_shaping.envs.batched_gym import BatchedGymEnv
 from sb3_policy_shaping.envs.batched_reacher import BatchedSparseReacher
 from sb3_policy_shaping.subnormals import subnormals_flushed
 from sb3_policy_shaping.teachers import NoisyTeacher, QValueOracle
@@ -255,7 +257,10 @@ def _train_in_lockstep(
 
     acting_uniforms = streams(ACTING_DRAWS)
     replay_uniforms = streams(REPLAY_DRAWS, (first.batch_size,))
-    env = BatchedSparseReacher(n_runs)
+    env_id = engine_env(first)  # (checked by check_batchable: an id the engine runs)
+    env: BatchedSparseReacher | BatchedGymEnv = (
+        BatchedSparseReacher(n_runs) if env_id == SPARSE_REACHER_ID else BatchedGymEnv(env_id, n_runs)
+    )
     observation_size = int(env.observation_space.shape[0])
     n_actions = int(env.action_space.n)
 
@@ -382,7 +387,7 @@ def _train_in_lockstep(
         cumulative_probs = np.cumsum(np.exp(logits), axis=1)
         uniforms = acting_uniforms.next()[:, None] * cumulative_probs[:, -1:]
         actions = (cumulative_probs > uniforms).argmax(axis=1)
-        next_observations, rewards, terminated, truncated, info = env.step(actions)
+        next_observations, rewards, terminated, _, info = env.step(actions)
         total += rewards
         cumulative[:, t] = total
         # The teacher labels the step (then the feedback network trains, as the callbacks do after the step)
@@ -429,7 +434,8 @@ def _train_in_lockstep(
                 next_training = next_feedback_training(
                     t + 1, first.feedback_train_freq, first.feedback_train_freq_after_stop, first.feedback_stop
                 )
-        replay.add(observations, info["terminal_observations"], actions, rewards, (terminated & ~truncated).astype(np.float32))
+        # (SB3's replay buffer: a step that ended the episode by a time limit alone is not a terminal one)
+        replay.add(observations, info["terminal_observations"], actions, rewards, terminated.astype(np.float32))
         observations = next_observations
         # SB3's DQN: the target network is copied every target_update_interval steps, the Q-network trained after
         # each rollout of train_freq steps once learning_starts steps are done

@@ -7,9 +7,11 @@ that names the setting: such runs go through the SB3 classes' own ``learn``.
 """
 
 import dataclasses
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import Wrapper
@@ -23,6 +25,7 @@ from torch import nn
 
 from sb3_policy_shaping.boltzmann_dqn import BoltzmannDQN
 from sb3_policy_shaping.envs import SPARSE_REACHER_ID
+from sb3_policy_shaping.envs.batched_gym import batchable_env_problem
 from sb3_policy_shaping.envs.batched_reacher import SPARSE_REACHER_EPISODE_STEPS
 from sb3_policy_shaping.envs.sparse_reacher import DiscreteSparseReacherEnv
 from sb3_policy_shaping.ps_dqn import PolicyShapingDQN
@@ -101,7 +104,7 @@ def _policy_name(model: Any) -> Any:
     return "MlpPolicy" if type(model.policy) is type(model).policy_aliases["MlpPolicy"] else type(model.policy)
 
 
-def _env_of(model: Any) -> Any:
+def engine_env(model: Any) -> Any:
     """The model's environment as the engine sees it: ``SPARSE_REACHER_ID`` where it is that env as registered."""
     venv = model.env
     if type(venv) is not DummyVecEnv or len(venv.envs) != 1:
@@ -124,8 +127,32 @@ def _env_of(model: Any) -> Any:
         and not extra_wrappers
     ):
         return SPARSE_REACHER_ID
+    if (
+        spec is not None
+        and spec.id != SPARSE_REACHER_ID
+        and not kwargs
+        and not extra_wrappers
+        and episode_steps == gym.spec(spec.id).max_episode_steps
+        and engine_env_problem(spec.id) is None
+    ):
+        return spec.id  # (any other env as registered: stepped in copies, BatchedGymEnv)
     name = spec.id if spec is not None else type(env.unwrapped).__name__
     return f"{name} (keyword arguments {kwargs}, {episode_steps} steps an episode, wrappers {extra_wrappers})"
+
+
+@functools.lru_cache(maxsize=64)
+def engine_env_problem(env_id: str) -> str | None:
+    """Why the batched engine cannot run ``env_id`` as registered (``None``: it can); the env is made once to see."""
+    if env_id == SPARSE_REACHER_ID:
+        return None
+    try:
+        env = gym.make(env_id)
+    except Exception as error:  # (an id that is not registered, or an env that cannot be made)
+        return f"cannot be made ({type(error).__name__}: {error})"
+    try:
+        return batchable_env_problem(env.observation_space, env.action_space)
+    finally:
+        env.close()
 
 
 def _dtype_of(model: Any) -> th.dtype:
@@ -153,10 +180,11 @@ ENGINE_SUPPORT: dict[str, Support] = {
     ),
     "env": Support(
         "shared",
-        f"{SPARSE_REACHER_ID!r} as registered (no keyword arguments but render_mode, "
-        f"{SPARSE_REACHER_EPISODE_STEPS} steps an episode, no wrappers but Monitor), in a DummyVecEnv",
-        _env_of,
-        lambda env: env == SPARSE_REACHER_ID,
+        "a registered env as registered (no keyword arguments but render_mode, its own steps an episode, no "
+        "wrappers but Monitor), in a DummyVecEnv, with Discrete actions and flat float32 Box observations: "
+        f"{SPARSE_REACHER_ID!r} in one MuJoCo model (BatchedSparseReacher), any other in copies (BatchedGymEnv)",
+        engine_env,
+        lambda env: isinstance(env, str) and engine_env_problem(env) is None,
     ),
     "num_timesteps": Support(
         "shared", "models not trained yet (0)", lambda model: model.num_timesteps, lambda steps: steps == 0, "model"
