@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common import policies as sb3_policies
-from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_policy_shaping import BoltzmannDQN, PolicyShapingDQN, TamerDQN
 from sb3_policy_shaping.engine.lockstep import ACTING_DRAWS, LABEL_DRAWS, REPLAY_DRAWS, run_generator, train_in_lockstep
+from sb3_policy_shaping.experiments.monitoring import RewardCurveCallback
 from sb3_policy_shaping.teachers import NoisyTeacher, PeriodicTeacher
 
 ENV = "DiscreteSparseReacher-v0"
@@ -135,13 +135,8 @@ def integers(generator: np.random.Generator, size: int, high: int) -> np.ndarray
     return np.minimum((generator.random(size) * high).astype(np.int64), high - 1)
 
 
-class RewardLog(BaseCallback):
-    def _on_training_start(self) -> None:
-        self.rewards: list[float] = []
-
-    def _on_step(self) -> bool:
-        self.rewards.append(float(self.locals["rewards"][0]))
-        return True
+class RewardLog(RewardCurveCallback):
+    """(the cumulative rewards and episode returns of a run, as a sweep records them)"""
 
 
 def learn_on_the_engines_draws(model, steps: int) -> tuple[np.ndarray, dict[str, int]]:
@@ -192,6 +187,7 @@ def learn_on_the_engines_draws(model, steps: int) -> tuple[np.ndarray, dict[str,
     log = RewardLog()
     with mock.patch.object(np.random, "random", acting_draws), mock.patch.object(sb3_policies, "preprocess_obs", keep_float64):
         model.learn(steps, callback=log)
+    model.episode_returns_seen = log.episode_returns
     return np.cumsum(log.rewards), counts
 
 
@@ -205,9 +201,13 @@ def assert_close(actual: np.ndarray, expected: np.ndarray, what: str) -> None:
     assert error <= RTOL * np.abs(expected).max(), f"{what}: the engine differs from learn() by {error:.3g}"
 
 
-def assert_same_run(engine_model, sb3_model, engine_rewards: np.ndarray, sb3_rewards: np.ndarray, run: int) -> None:
+def assert_same_run(
+    engine_model, sb3_model, engine_rewards: np.ndarray, sb3_rewards: np.ndarray, run: int, episode_returns=None
+) -> None:
     where = f"run {run} ({type(sb3_model).__name__}, seed {sb3_model.seed})"
     np.testing.assert_allclose(engine_rewards, sb3_rewards, atol=1e-9, err_msg=f"{where}: cumulative rewards")
+    if episode_returns is not None:  # (the episodes that ended, and their returns)
+        np.testing.assert_allclose(episode_returns, sb3_model.episode_returns_seen, atol=1e-9, err_msg=where)
     assert engine_model._n_updates == sb3_model._n_updates, where
     for name in ("q_net", "q_net_target"):
         assert_close(
@@ -257,8 +257,8 @@ def test_the_engine_trains_each_run_as_learn_does_on_the_same_draws(cls, env, re
     # One run alone, then the three in one batch, each run as learn() trained it
     single = build(cls, RUNS[0], env=env)
     result = train_in_lockstep([single], STEPS, teachers(RUNS[:1]))
-    assert_same_run(single, references[0][0], result.cumulative_rewards[0], references[0][1], 0)
+    assert_same_run(single, references[0][0], result.cumulative_rewards[0], references[0][1], 0, result.episode_returns[0])
     batch = [build(cls, run, env=env) for run in RUNS]
     result = train_in_lockstep(batch, STEPS, teachers(RUNS))
     for run, (model, (reference, rewards)) in enumerate(zip(batch, references)):
-        assert_same_run(model, reference, result.cumulative_rewards[run], rewards, run)
+        assert_same_run(model, reference, result.cumulative_rewards[run], rewards, run, result.episode_returns[run])

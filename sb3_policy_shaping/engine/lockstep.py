@@ -46,10 +46,12 @@ from sb3_policy_shaping.teachers import NoisyTeacher, QValueOracle
 
 @dataclasses.dataclass
 class LockstepResult:
-    """What the lockstep training of K runs gives: each run's cumulative reward at every step, and the time."""
+    """What the lockstep training of K runs gives: each run's cumulative reward at every step, the time, and each
+    run's episode returns (of the episodes that ended, in order)."""
 
     cumulative_rewards: np.ndarray
     wall_time: float
+    episode_returns: list[list[float]] = dataclasses.field(default_factory=list)
 
 
 #: The uses of a run's random draws, one generator each (``run_generator``): its actions, its replay minibatches,
@@ -373,6 +375,8 @@ def _train_in_lockstep(
     observations = env.reset(seeds)
     cumulative = np.zeros((n_runs, steps), dtype=np.float64)
     total = np.zeros(n_runs)
+    episode_return = np.zeros(n_runs)
+    episode_returns: list[list[float]] = [[] for _ in range(n_runs)]
     train_freq = first.train_freq.frequency
     n_updates = 0
     for t in range(steps):
@@ -390,6 +394,10 @@ def _train_in_lockstep(
         next_observations, rewards, terminated, _, info = env.step(actions)
         total += rewards
         cumulative[:, t] = total
+        episode_return += rewards
+        for run in np.flatnonzero(info["dones"]):
+            episode_returns[run].append(float(episode_return[run]))
+            episode_return[run] = 0.0
         # The teacher labels the step (then the feedback network trains, as the callbacks do after the step)
         if ensemble is not None:
             if t < asked and is_labelled[t]:
@@ -475,4 +483,4 @@ def _train_in_lockstep(
                 labels[run, :n_labels],
                 label_steps,
             )
-    return LockstepResult(cumulative, wall_time)
+    return LockstepResult(cumulative, wall_time, episode_returns)

@@ -85,6 +85,8 @@ class RunResult:
     #: What the run's feedback was: labels, queries, the consistency estimates (``consistency="auto"``), the
     #: measured correctness of a Boltzmann-rational teacher
     feedback: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: The return of every episode that ended, in order
+    episode_returns: list[float] = dataclasses.field(default_factory=list)
 
     @property
     def auc(self) -> float:
@@ -295,7 +297,12 @@ def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:
     model.learn(spec.steps, callback=[curve, *callbacks], tb_log_name=spec.run_id)
     wall_time = time.perf_counter() - start
     return RunResult(
-        spec, curve.cumulative_rewards, wall_time, model if keep_model else None, feedback_summary(model, teacher)
+        spec,
+        curve.cumulative_rewards,
+        wall_time,
+        model if keep_model else None,
+        feedback_summary(model, teacher),
+        curve.episode_returns,
     )
 
 

@@ -15,6 +15,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 from sb3_policy_shaping.checks import check_choice, check_positive_int
+from sb3_policy_shaping.experiments.monitoring import episode_summary
 from sb3_policy_shaping.experiments.runs import (
     RunSpec,
     algorithm_registry,
@@ -44,6 +45,7 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         auc=result.auc,
         final_reward=result.final_reward,
         curve={"steps": steps, "cumulative_reward": values},
+        **episode_summary(result.episode_returns),
     )
     if result.feedback:
         record["feedback"] = result.feedback
@@ -175,6 +177,7 @@ def execute_batch(specs: Sequence[RunSpec], device: str = "cpu") -> list[dict[st
             auc=area_under_curve(cumulative),
             final_reward=float(cumulative[-1]) if len(cumulative) else 0.0,
             curve={"steps": steps, "cumulative_reward": values},
+            **episode_summary(result.episode_returns[run]),
         )
         summary = feedback_summary(model, teacher)
         if summary:
