@@ -395,9 +395,9 @@ def _train_in_lockstep(
         total += rewards
         cumulative[:, t] = total
         episode_return += rewards
-        for run in np.flatnonzero(info["dones"]):
-            episode_returns[run].append(float(episode_return[run]))
-            episode_return[run] = 0.0
+        for ended in np.flatnonzero(info["dones"]).tolist():
+            episode_returns[ended].append(float(episode_return[ended]))
+            episode_return[ended] = 0.0
         # The teacher labels the step (then the feedback network trains, as the callbacks do after the step)
         if ensemble is not None:
             if t < asked and is_labelled[t]:

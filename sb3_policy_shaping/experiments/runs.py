@@ -163,7 +163,8 @@ def load_q_model(path: str | pathlib.Path) -> BaseAlgorithm:
     if not pathlib.Path(path).is_file():
         raise ValueError(f"oracle: no saved model at {str(path)!r} (an SB3 DQN, QR-DQN or this package's, .zip)")
     errors = []
-    for cls in (DQN, QRDQN, *(entry[1] for entry in algorithm_registry().values())):
+    classes: list[type[BaseAlgorithm]] = [DQN, QRDQN, *(entry[1] for entry in algorithm_registry().values())]
+    for cls in classes:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
