@@ -27,7 +27,7 @@ def test_the_package_type_checks_and_a_misspelt_keyword_is_flagged(tmp_path):
             "--config-file",
             str(ROOT / "pyproject.toml"),
             "--cache-dir",
-            str(ROOT / ".mypy_cache"),
+            str(tmp_path / "mypy_cache"),  # (the shared cache keeps the scripts' errors under an earlier run's paths)
             str(ROOT / "sb3_policy_shaping"),
             str(good),
             str(typo),
