@@ -3,16 +3,18 @@ DPS, DQN-TAMER and the Boltzmann DQN on every task with a bundled oracle: does p
 paper's sparse Reacher?
 
     python benchmarks/tasks.py [--tasks CartPole-v1 Acrobot-v1 MountainCar-v0] [--seeds 5] [--steps 100000]
-        [--correctness 1.0 0.75 0.6] [--results benchmarks/results/tasks.json] [--plot docs/images/tasks.png]
+        [--correctness 1.0 0.75 0.6] [--oracle-rule tolerance] [--results benchmarks/results/tasks.json]
+        [--plot docs/images/tasks.png]
 
 For each task: the task's bundled oracle (``train-oracle --env``) labels every step of the first 10% of
-``--steps`` (flipped with probability 1 - P, C = P), default hyper-parameters, ``--seeds`` seeds, every run through
-the batched engine (one process). These tasks reward every step (CartPole +1, Acrobot and MountainCar -1 until the
-goal), so the paper's area under the cumulative-reward curve hardly differs between runs; the measure is the mean
-episode return over the whole run (the area under the learning curve in episodes). Printed per task and P: that
-measure for DPS and DQN-TAMER beside the Boltzmann DQN's, their gain over it ((R - R_DQN) / |R_DQN|: negative
-returns would make a ratio read backwards) and a one-sided Welch p for "greater". The plot shows the mean
-cumulative reward over the steps, one panel per task, at the first P.
+``--steps`` (flipped with probability 1 - P, C = P; an action is optimal within the paper's 2.5% of the best
+Q-value, or with ``--oracle-rule greedy`` only where it is the oracle's greedy action), default hyper-parameters,
+``--seeds`` seeds, every run through the batched engine (one process). These tasks reward every step (CartPole
++1, Acrobot and MountainCar -1 until the goal), so the paper's area under the cumulative-reward curve hardly
+differs between runs; the measure is the mean episode return over the whole run (the area under the learning curve
+in episodes). Printed per task and P: that measure for DPS and DQN-TAMER beside the Boltzmann DQN's, their gain
+over it ((R - R_DQN) / |R_DQN|: negative returns would make a ratio read backwards) and a one-sided Welch p for
+"greater". The plot shows the mean cumulative reward over the steps, one panel per task, at the first P.
 """
 
 import argparse
@@ -42,6 +44,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5, help="seeds per algorithm and P (default: 5)")
     parser.add_argument("--steps", type=int, default=100_000, help="steps per run (default: 100000)")
     parser.add_argument("--correctness", type=float, nargs="+", default=[1.0, 0.75, 0.6], help="values of P")
+    parser.add_argument("--oracle-rule", choices=("tolerance", "greedy"), default="tolerance", help="2.5%% or greedy")
     parser.add_argument("--results", type=pathlib.Path, default=None, help="write every run's AUC and curve there (JSON)")
     parser.add_argument("--plot", type=pathlib.Path, default=None, help="write the figure there (PNG)")
     args = parser.parse_args()
@@ -49,16 +52,24 @@ def main() -> None:
         parser.error("--seeds must be >= 2 and --steps >= 10")
     feedback_stop = args.steps // 10
     rows, curves = [], {}
-    print(f"{args.steps} steps, feedback on the first {feedback_stop}, {args.seeds} seeds, C = P, default settings")
+    print(
+        f"{args.steps} steps, feedback on the first {feedback_stop}, {args.seeds} seeds, C = P, default settings, "
+        f"oracle rule: {args.oracle_rule}"
+    )
     print("| task | P | DQN mean return | DPS mean return | DPS gain | p | DQN-TAMER mean return | DQN-TAMER gain | p |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for task in args.tasks:
         start = time.perf_counter()
-        common = dict(steps=args.steps, feedback_stop=feedback_stop, env_id=task)
+        common: dict = dict(steps=args.steps, feedback_stop=feedback_stop, env_id=task)
         baseline = execute_batch([RunSpec("dqn", seed, **common) for seed in range(args.seeds)])
+        teacher = (("oracle_tolerance", 0.0),) if args.oracle_rule == "greedy" else ()
         runs = {("dqn", None): baseline}
         for algorithm in ("dps", "tamer"):  # (every P of an algorithm in one batch: the engine takes P run by run)
-            specs = [RunSpec(algorithm, seed, correctness=p, **common) for p in args.correctness for seed in range(args.seeds)]
+            specs = [
+                RunSpec(algorithm, seed, correctness=p, teacher=teacher, **common)
+                for p in args.correctness
+                for seed in range(args.seeds)
+            ]
             records = execute_batch(specs)
             for p in args.correctness:
                 runs[(algorithm, p)] = [r for r, spec in zip(records, specs) if spec.correctness == p]
