@@ -1,19 +1,23 @@
 """
 The whole loop with a person's part played by a script in a real browser: DPS taught through the teaching page.
 
-    python benchmarks/human_loop.py [--seeds 5] [--steps 30000] [--feedback-steps 2000] [--fps 20] [--correctness 1.0]
+    python benchmarks/human_loop.py [--seeds 5] [--steps 30000] [--feedback-steps 2000] [--fps 20 10]
+        [--trainer every_frame person_like] [--credit point gamma_fit ...] [--json PATH]
 
-For each seed, ``PolicyShapingDQN`` trains on DiscreteSparseReacher-v0 with a ``HumanFeedbackCallback``; a scripted
-"person" in Chromium (Playwright) opens the page, shows the observation panel, and at every frame it sees reads the
-observation and the action taken, decides with the bundled oracle (right with probability ``--correctness``), waits a
-human-like reaction time (normal, mean ``--reaction-time``, sd ``--reaction-sd``) and presses the right or wrong key.
-The page credits each press to the frame shown ``--reaction-time`` before it (its own clock), so the jitter of the
-reaction mislabels some steps, as a person's does. After ``--feedback-steps`` training runs at full speed.
+For each trainer, fps, credit and seed, ``PolicyShapingDQN`` trains on DiscreteSparseReacher-v0 with a
+``HumanFeedbackCallback``; a scripted "person" in Chromium (Playwright) opens the page, shows the observation panel,
+reads the observation and the action shown, decides with the bundled oracle and presses a key after a reaction time
+(see ``ScriptedPerson``: ``every_frame`` judges every frame, always right by default; ``person_like`` judges at most
+twice a second, is right with probability 0.9 by default, and gives some advice). The page names the frames shown
+before each press and the callback credits the press to them by ``--credit`` (``CREDITS``). After
+``--feedback-steps`` training runs at full speed.
 
-Printed: the mean AUC (area under the cumulative-reward curve) of DPS taught through the page, of the Boltzmann DQN
-(no feedback) and of DPS taught in-process by the same oracle with the same number of labels (a teacher that labels
-each step of the feedback period with the probability that gives as many labels as the page delivered), each as a
-ratio to the Boltzmann DQN's with a one-sided Welch t-test. Needs the human extra, Playwright and /usr/bin/chromium.
+Beside each: the Boltzmann DQN (no feedback), and DPS taught in-process on the very steps the script judged, with its
+verdicts (its mistakes kept): the labels without the credit's errors. Printed: a table with each row's mean AUCs as
+ratios (through the page / DQN, in-process / DQN, through the page / in-process) and a one-sided Welch p of the page
+runs against the DQN's. ``--json`` appends one row per trainer, fps and credit to a JSON list (the keys ``trainer``,
+``fps``, ``credit``, ``seeds``, ``labels``, ``presses``, ``page_auc``, ``dqn_auc``, ``in_process_auc``,
+``page_over_dqn``, ``page_over_in_process``, ...). Needs the human extra, Playwright and /usr/bin/chromium.
 """
 
 import argparse
