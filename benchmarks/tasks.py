@@ -14,7 +14,9 @@ Q-value, or with ``--oracle-rule greedy`` only where it is the oracle's greedy a
 differs between runs; the measure is the mean episode return over the whole run (the area under the learning curve
 in episodes). Printed per task and P: that measure for DPS and DQN-TAMER beside the Boltzmann DQN's, their gain
 over it ((R - R_DQN) / |R_DQN|: negative returns would make a ratio read backwards) and a one-sided Welch p for
-"greater". The plot shows the mean cumulative reward over the steps, one panel per task, at the first P.
+"greater". The plot shows the learning curves in episodes (the mean return of the episodes that ended in each
+fiftieth of the steps, averaged over the seeds), one panel per task, at the first P: the cumulative reward, the
+paper's figure, is a straight line on these tasks.
 """
 
 import argparse
@@ -96,14 +98,17 @@ def main() -> None:
             rows.append(row)
             print(line, flush=True)
         first = args.correctness[0]
-        curves[task] = {
-            NAMES[algorithm]: {
-                "steps": records[0]["curve"]["steps"],
-                "mean": np.mean([r["curve"]["cumulative_reward"] for r in records], axis=0).tolist(),
+        curves[task] = {}
+        for (algorithm, p), records in runs.items():
+            if p not in (None, first):
+                continue
+            values = np.array(
+                [[np.nan if v is None else v for v in r["episode_curve"]["mean_return"]] for r in records], dtype=float
+            )
+            curves[task][NAMES[algorithm]] = {
+                "steps": records[0]["episode_curve"]["steps"],
+                "mean": [None if np.isnan(v) else float(v) for v in np.nanmean(values, axis=0)],
             }
-            for (algorithm, p), records in runs.items()
-            if p in (None, first)
-        }
         rows[-1]["seconds"] = time.perf_counter() - start
     if args.results is not None:
         content = (json.dumps({"arguments": vars(args) | {"results": str(args.results), "plot": str(args.plot)},
@@ -119,11 +124,11 @@ def main() -> None:
         figure, axes = plt.subplots(1, len(curves), figsize=(4.5 * len(curves), 3.6), squeeze=False)
         for axis, (task, lines) in zip(axes[0], curves.items()):
             for name, line in lines.items():
-                axis.plot(line["steps"], line["mean"], label=name)
+                axis.plot(line["steps"], [np.nan if v is None else v for v in line["mean"]], label=name)
             axis.set_title(f"{task} (P = {args.correctness[0]:g})")
             axis.set_xlabel("step")
             axis.axvline(feedback_stop, color="grey", linestyle=":", linewidth=1)
-        axes[0][0].set_ylabel(f"mean cumulative reward ({args.seeds} seeds)")
+        axes[0][0].set_ylabel(f"episode return ({args.seeds} seeds)")
         axes[0][0].legend()
         figure.tight_layout()
         figure.savefig(args.plot, dpi=100)

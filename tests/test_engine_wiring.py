@@ -187,7 +187,7 @@ def learn_on_the_engines_draws(model, steps: int) -> tuple[np.ndarray, dict[str,
     log = RewardLog()
     with mock.patch.object(np.random, "random", acting_draws), mock.patch.object(sb3_policies, "preprocess_obs", keep_float64):
         model.learn(steps, callback=log)
-    model.episode_returns_seen = log.episode_returns
+    model.episode_returns_seen = (log.episode_returns, log.episode_ends)
     return np.cumsum(log.rewards), counts
 
 
@@ -202,12 +202,13 @@ def assert_close(actual: np.ndarray, expected: np.ndarray, what: str) -> None:
 
 
 def assert_same_run(
-    engine_model, sb3_model, engine_rewards: np.ndarray, sb3_rewards: np.ndarray, run: int, episode_returns=None
+    engine_model, sb3_model, engine_rewards: np.ndarray, sb3_rewards: np.ndarray, run: int, episodes=None
 ) -> None:
     where = f"run {run} ({type(sb3_model).__name__}, seed {sb3_model.seed})"
     np.testing.assert_allclose(engine_rewards, sb3_rewards, atol=1e-9, err_msg=f"{where}: cumulative rewards")
-    if episode_returns is not None:  # (the episodes that ended, and their returns)
-        np.testing.assert_allclose(episode_returns, sb3_model.episode_returns_seen, atol=1e-9, err_msg=where)
+    if episodes is not None:  # (the episodes that ended: their returns, and when)
+        np.testing.assert_allclose(episodes[0], sb3_model.episode_returns_seen[0], atol=1e-9, err_msg=where)
+        assert episodes[1] == sb3_model.episode_returns_seen[1], where
     assert engine_model._n_updates == sb3_model._n_updates, where
     for name in ("q_net", "q_net_target"):
         assert_close(
@@ -257,8 +258,10 @@ def test_the_engine_trains_each_run_as_learn_does_on_the_same_draws(cls, env, re
     # One run alone, then the three in one batch, each run as learn() trained it
     single = build(cls, RUNS[0], env=env)
     result = train_in_lockstep([single], STEPS, teachers(RUNS[:1]))
-    assert_same_run(single, references[0][0], result.cumulative_rewards[0], references[0][1], 0, result.episode_returns[0])
+    episodes = (result.episode_returns[0], result.episode_ends[0])
+    assert_same_run(single, references[0][0], result.cumulative_rewards[0], references[0][1], 0, episodes)
     batch = [build(cls, run, env=env) for run in RUNS]
     result = train_in_lockstep(batch, STEPS, teachers(RUNS))
     for run, (model, (reference, rewards)) in enumerate(zip(batch, references)):
-        assert_same_run(model, reference, result.cumulative_rewards[run], rewards, run, result.episode_returns[run])
+        episodes = (result.episode_returns[run], result.episode_ends[run])
+        assert_same_run(model, reference, result.cumulative_rewards[run], rewards, run, episodes)

@@ -52,6 +52,8 @@ class LockstepResult:
     cumulative_rewards: np.ndarray
     wall_time: float
     episode_returns: list[list[float]] = dataclasses.field(default_factory=list)
+    #: The step (1-based) at which each of those episodes ended
+    episode_ends: list[list[int]] = dataclasses.field(default_factory=list)
 
 
 #: The uses of a run's random draws, one generator each (``run_generator``): its actions, its replay minibatches,
@@ -377,6 +379,7 @@ def _train_in_lockstep(
     total = np.zeros(n_runs)
     episode_return = np.zeros(n_runs)
     episode_returns: list[list[float]] = [[] for _ in range(n_runs)]
+    episode_ends: list[list[int]] = [[] for _ in range(n_runs)]
     train_freq = first.train_freq.frequency
     n_updates = 0
     for t in range(steps):
@@ -397,6 +400,7 @@ def _train_in_lockstep(
         episode_return += rewards
         for ended in np.flatnonzero(info["dones"]).tolist():
             episode_returns[ended].append(float(episode_return[ended]))
+            episode_ends[ended].append(t + 1)
             episode_return[ended] = 0.0
         # The teacher labels the step (then the feedback network trains, as the callbacks do after the step)
         if ensemble is not None:
@@ -483,4 +487,4 @@ def _train_in_lockstep(
                 labels[run, :n_labels],
                 label_steps,
             )
-    return LockstepResult(cumulative, wall_time, episode_returns)
+    return LockstepResult(cumulative, wall_time, episode_returns, episode_ends)

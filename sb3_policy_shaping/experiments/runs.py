@@ -85,8 +85,9 @@ class RunResult:
     #: What the run's feedback was: labels, queries, the consistency estimates (``consistency="auto"``), the
     #: measured correctness of a Boltzmann-rational teacher
     feedback: dict[str, Any] = dataclasses.field(default_factory=dict)
-    #: The return of every episode that ended, in order
+    #: The return of every episode that ended, in order, and the step at which each ended
     episode_returns: list[float] = dataclasses.field(default_factory=list)
+    episode_ends: list[int] = dataclasses.field(default_factory=list)
 
     @property
     def auc(self) -> float:
@@ -304,6 +305,7 @@ def train_run(spec: RunSpec, keep_model: bool = False) -> RunResult:
         model if keep_model else None,
         feedback_summary(model, teacher),
         curve.episode_returns,
+        curve.episode_ends,
     )
 
 

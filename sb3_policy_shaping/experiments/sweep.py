@@ -45,7 +45,7 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         auc=result.auc,
         final_reward=result.final_reward,
         curve={"steps": steps, "cumulative_reward": values},
-        **episode_summary(result.episode_returns),
+        **episode_summary(result.episode_returns, result.episode_ends, spec.steps),
     )
     if result.feedback:
         record["feedback"] = result.feedback
@@ -177,7 +177,7 @@ def execute_batch(specs: Sequence[RunSpec], device: str = "cpu") -> list[dict[st
             auc=area_under_curve(cumulative),
             final_reward=float(cumulative[-1]) if len(cumulative) else 0.0,
             curve={"steps": steps, "cumulative_reward": values},
-            **episode_summary(result.episode_returns[run]),
+            **episode_summary(result.episode_returns[run], result.episode_ends[run], specs[0].steps),
         )
         summary = feedback_summary(model, teacher)
         if summary:
