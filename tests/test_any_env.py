@@ -163,6 +163,8 @@ def test_sweep_and_report_on_another_env(tmp_path, capsys):
     runs = [json.loads(path.read_text()) for path in sorted((output / "runs").glob("*.json"))]
     assert runs and {run["spec"]["env_id"] for run in runs} == {"CartPole-v1"} and all(r["status"] == "ok" for r in runs)
     assert main(["report", "--output", str(output)]) == 0
+    summary = (output / "report" / "summary_best.md").read_text()
+    assert "mean episode return" in summary and "nan" not in summary.split("mean episode return")[1]
     capsys.readouterr()
     with pytest.raises(SystemExit, match=r"--env: the sweep in .* is on 'CartPole-v1', not 'Acrobot-v1'"):
         main(["report", "--output", str(output), "--env", "Acrobot-v1"])

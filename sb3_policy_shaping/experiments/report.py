@@ -83,7 +83,8 @@ def table_1(groups: Groups, experiment: str, algorithms: list[str], correctness:
 
 
 def summary_table(groups: Groups, experiment: str, algorithms: list[str], correctness: list[float]) -> list[dict[str, Any]]:
-    """Side by side, per P: each algorithm's mean final cumulative reward, mean AUC and AUC ratio to the baseline."""
+    """Side by side, per P: each algorithm's mean final cumulative reward, mean AUC, AUC ratio to the baseline and
+    mean episode return (the measure of tasks whose reward comes at every step)."""
     names = {key: value[0] for key, value in algorithm_registry().items()}
     baseline_aucs = _aucs(groups.baseline_runs(experiment))
     baseline_auc = float(baseline_aucs.mean()) if len(baseline_aucs) else float("nan")
@@ -102,6 +103,8 @@ def summary_table(groups: Groups, experiment: str, algorithms: list[str], correc
                     "cumulative reward": float(np.mean([r["final_reward"] for r in runs])),
                     "mean AUC": float(aucs.mean()),
                     "AUC / DQN": float(aucs.mean()) / baseline_auc if baseline_auc else float("nan"),
+                    # (the measure of tasks that reward every step, where the AUC hardly differs; NaN in older records)
+                    "mean episode return": float(np.mean([r.get("mean_episode_return", np.nan) for r in runs])),
                 }
             )
     return rows
