@@ -116,7 +116,7 @@ def test_every_bundled_oracle_has_its_card_is_small_and_beats_random():
     from sb3_policy_shaping.teachers.oracles import bundled_oracles, load_bundled_oracle
 
     oracles = bundled_oracles()
-    assert {"DiscreteSparseReacher-v0", "CartPole-v1", "Acrobot-v1", "MountainCar-v0"} <= set(oracles)
+    assert {"DiscreteSparseReacher-v0", "CartPole-v1", "Acrobot-v1", "MountainCar-v0", "LunarLander-v3"} <= set(oracles)
     for env_id, path in oracles.items():
         card = json.loads(path.with_suffix(".json").read_text())
         assert card["env"] == env_id and card["command"].startswith(("sb3-policy-shaping train-oracle", "python -m"))

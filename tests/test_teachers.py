@@ -144,9 +144,8 @@ def test_train_oracle_refuses_a_negative_distance_weight(tmp_path):
 
 
 def test_train_oracle_will_not_overwrite_the_bundled_oracle_with_another_reward():
-    from sb3_policy_shaping.teachers.train_oracle import train_oracle
-
     from sb3_policy_shaping.teachers.oracles import ORACLE_DIR
+    from sb3_policy_shaping.teachers.train_oracle import train_oracle
 
     with pytest.raises(ValueError, match="would overwrite the bundled oracle"):
         train_oracle(steps=10, distance_weight=0.0, output=ORACLE_DIR)
