@@ -1,5 +1,6 @@
 """The teach command: an env made to render, the page's address printed, the model and the labels saved."""
 
+import json
 import re
 import socket
 import threading
@@ -44,7 +45,8 @@ def test_teach_serves_the_page_with_its_token(tmp_path, capsys):
     def teach() -> None:
         result["code"] = main(
             ["teach", "--env", "CartPole-v1", "--algorithm", "tamer", "--steps", "200", "--feedback-steps", "50",
-             "--fps", "1000", "--save", str(tmp_path / "tamer.zip")]
+             "--fps", "1000", "--save", str(tmp_path / "tamer.zip"), "--credit", "gamma", "--fit-reaction-time",
+             "--task", "Balance the pole"]
         )  # fmt: skip
 
     thread = threading.Thread(target=teach, daemon=True)
@@ -65,6 +67,10 @@ def test_teach_serves_the_page_with_its_token(tmp_path, capsys):
     assert thread.is_alive() and "code" not in result, "training waits for a page"
     address = urllib.parse.urlsplit(url)
     with connect(f"ws://{address.netloc}/ws?{address.query}", origin=f"http://{address.netloc}", open_timeout=10) as page:
+        hello = json.loads(page.recv(timeout=10))  # (the page is told the task, the credit and where the model goes)
+        assert hello["type"] == "hello" and hello["task"] == "Balance the pole" and hello["credit"]["credit"] == "gamma"
+        assert hello["directional"] is True and hello["action_names"] == ["push left", "push right"]
+        assert hello["credit_window"] > 1.5  # (the density's reach, and the fit's)
         for _ in range(6000):  # a page reads what the server sends until training ends
             if not thread.is_alive():
                 break
