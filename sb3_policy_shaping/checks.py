@@ -3,7 +3,7 @@ The checks of user-given parameters: each raises a ``ValueError`` that names the
 range, before any model is built or any training starts.
 """
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -107,6 +107,30 @@ def check_layer_sizes(sizes: Iterable[int] | None, name: str) -> list[int] | Non
     if any(isinstance(size, (bool, np.bool_)) or not _is_integer(size) or size < 1 for size in sizes):
         raise ValueError(f"{name} must be a list of layer sizes >= 1, got {sizes!r}")
     return [int(size) for size in sizes]
+
+
+def check_copy_seeds(seeds: Sequence[Any], n_copies: int, name: str = "seeds") -> list[Any]:
+    """``seeds`` as a list, if it holds one seed per copy of a batched env: an integer >= 0 or None each."""
+    seeds = list(seeds)
+    if len(seeds) != n_copies:
+        raise ValueError(f"{name} must hold one seed per copy ({n_copies}), got {len(seeds)}")
+    for seed in seeds:
+        if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"{name} must be integers >= 0 or None, got {seed!r}")
+    return seeds
+
+
+def check_copy_actions(actions: Any, n_copies: int, n_actions: int, name: str = "actions") -> np.ndarray:
+    """``actions`` as an array, if it holds one integer action in ``[0, n_actions - 1]`` per copy of a batched env."""
+    actions = np.asarray(actions)
+    if actions.shape != (n_copies,) or actions.dtype.kind not in "iu":
+        raise ValueError(
+            f"{name} must be {n_copies} integers in [0, {n_actions - 1}], one per copy, "
+            f"got shape {actions.shape} and dtype {actions.dtype}"
+        )
+    if actions.min() < 0 or actions.max() >= n_actions:
+        raise ValueError(f"{name} must be in [0, {n_actions - 1}], got {actions}")
+    return actions
 
 
 def _is_number(value: Any) -> bool:

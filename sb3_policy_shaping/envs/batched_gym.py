@@ -7,6 +7,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_policy_shaping.checks import check_copy_actions, check_copy_seeds
+
 
 class BatchedGymEnv:
     """
@@ -40,14 +42,7 @@ class BatchedGymEnv:
         :param seeds: one seed per copy (an integer >= 0, or None: the copy's generator goes on)
         :return: the first observations, shape ``(n_envs, observation size)``, float32
         """
-        seeds = list(seeds)
-        if len(seeds) != self.n_envs:
-            raise ValueError(f"seeds must hold one seed per copy ({self.n_envs}), got {len(seeds)}")
-        for seed in seeds:
-            if seed is not None and (
-                isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0
-            ):
-                raise ValueError(f"seeds must be integers >= 0 or None, got {seed!r}")
+        seeds = check_copy_seeds(seeds, self.n_envs)
         observations = [env.reset(seed=None if seed is None else int(seed))[0] for env, seed in zip(self.envs, seeds)]
         self._needs_reset = False
         return np.asarray(observations, dtype=np.float32)
@@ -63,15 +58,7 @@ class BatchedGymEnv:
         """
         if self._needs_reset:
             raise RuntimeError("call reset(seeds) before step()")
-        actions = np.asarray(actions)
-        n_actions = int(self.action_space.n)
-        if actions.shape != (self.n_envs,) or actions.dtype.kind not in "iu":
-            raise ValueError(
-                f"actions must be {self.n_envs} integers in [0, {n_actions - 1}], one per copy, "
-                f"got shape {actions.shape} and dtype {actions.dtype}"
-            )
-        if actions.min() < 0 or actions.max() >= n_actions:
-            raise ValueError(f"actions must be in [0, {n_actions - 1}], got {actions}")
+        actions = check_copy_actions(actions, self.n_envs, int(self.action_space.n))
         size = int(self.observation_space.shape[0])
         observations = np.zeros((self.n_envs, size), dtype=np.float32)
         terminal = np.zeros((self.n_envs, size), dtype=np.float32)

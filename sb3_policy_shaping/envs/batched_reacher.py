@@ -14,7 +14,7 @@ from gymnasium import spaces
 from gymnasium.envs.mujoco.mujoco_env import expand_model_path
 from gymnasium.utils import seeding
 
-from sb3_policy_shaping.checks import check_positive, check_positive_int, check_rate
+from sb3_policy_shaping.checks import check_copy_actions, check_copy_seeds, check_positive, check_positive_int, check_rate
 from sb3_policy_shaping.envs.sparse_reacher import ACTION_DIRECTIONS
 
 #: The model Gymnasium's ``ReacherEnv`` loads (from Gymnasium's assets) and its default ``frame_skip``
@@ -101,14 +101,7 @@ class BatchedSparseReacher:
             (a new one from fresh entropy if it has none yet), as ``env.reset()`` does
         :return: the first observations, shape ``(n_envs, 10)``
         """
-        seeds = list(seeds)
-        if len(seeds) != self.n_envs:
-            raise ValueError(f"seeds must hold one seed per copy ({self.n_envs}), got {len(seeds)}")
-        for seed in seeds:
-            if seed is not None and (
-                isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0
-            ):
-                raise ValueError(f"seeds must be integers >= 0 or None, got {seed!r}")
+        seeds = check_copy_seeds(seeds, self.n_envs)
         for index, seed in enumerate(seeds):
             if seed is not None or self._generators[index] is None:
                 self._generators[index], _ = seeding.np_random(None if seed is None else int(seed))
@@ -132,15 +125,7 @@ class BatchedSparseReacher:
         """
         if self._needs_reset:
             raise RuntimeError("call reset(seeds) before step()")
-        actions = np.asarray(actions)
-        n_actions = len(self._controls)
-        if actions.shape != (self.n_envs,) or actions.dtype.kind not in "iu":
-            raise ValueError(
-                f"actions must be {self.n_envs} integers in [0, {n_actions - 1}], one per copy, "
-                f"got shape {actions.shape} and dtype {actions.dtype}"
-            )
-        if actions.min() < 0 or actions.max() >= n_actions:
-            raise ValueError(f"actions must be in [0, {n_actions - 1}], got {actions}")
+        actions = check_copy_actions(actions, self.n_envs, len(self._controls))
         model, frame_skip, mj_step = self.model, self.frame_skip, mujoco.mj_step
         # ReacherEnv.do_simulation without its mj_rnePostConstraint (which only fills cacc and the contact
         # forces, recomputed by the next mj_step before any use: the states stay identical)
