@@ -34,6 +34,15 @@ def relative_weights(weights: th.Tensor | None) -> th.Tensor | None:
     return None if weights is None else weights / weights.mean().clamp_min(1e-12)
 
 
+def flat_rows(observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
+    """A batch of observations as one flat row each (a ``Dict`` observation's keys side by side, in sorted order)."""
+    if isinstance(observations, dict):
+        n = len(next(iter(observations.values())))
+        return np.concatenate([np.asarray(observations[key]).reshape(n, -1) for key in sorted(observations)], axis=1)
+    observations = np.asarray(observations)
+    return observations.reshape(len(observations), -1)
+
+
 def are_binary(labels: np.ndarray) -> bool:
     """Whether every one of ``labels`` is 0 or 1 (two comparisons: ``np.isin`` costs several times more on the few
     labels of one step)."""
@@ -130,10 +139,8 @@ class FeedbackBuffer:
     def flat_observations(self) -> np.ndarray:
         """Every label's observation as one flat row (a ``Dict`` observation's keys side by side, in sorted order)."""
         if isinstance(self.observations, dict):
-            return np.concatenate(
-                [self.observations[key][: self.size].reshape(self.size, -1) for key in sorted(self.observations)], axis=1
-            )
-        return self.observations[: self.size].reshape(self.size, -1)
+            return flat_rows({key: value[: self.size] for key, value in self.observations.items()})
+        return flat_rows(self.observations[: self.size])
 
     def _grow(self, needed: int) -> None:
         capacity = self.capacity

@@ -20,6 +20,7 @@ from sb3_policy_shaping.checks import (
     check_positive_int,
 )
 from sb3_policy_shaping.common.callbacks import LabelingCallback
+from sb3_policy_shaping.common.feedback_buffer import flat_rows
 from sb3_policy_shaping.common.queries import QuerySchedule, check_callback_queries, choose_schedule
 from sb3_policy_shaping.human.credit import (
     FIT_EVERY,
@@ -65,13 +66,14 @@ def _jsonable(observation: Any) -> Any:
     return [float(value) if math.isfinite(value) else None for value in values.tolist()]
 
 
-def flat_rows(observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
-    """A batch of observations as flat float64 rows (a ``Dict`` observation's keys side by side, in sorted order)."""
-    if isinstance(observations, dict):
-        n = len(next(iter(observations.values())))
-        return np.concatenate([np.asarray(observations[key]).reshape(n, -1) for key in sorted(observations)], axis=1)
-    observations = np.asarray(observations)
-    return observations.reshape(len(observations), -1).astype(np.float64)
+def _frame_steps(event: LabelEvent) -> np.ndarray:
+    """The steps of the frames a press names."""
+    return np.array([frame[0] for frame in event.frames], dtype=np.int64)
+
+
+def _frame_intervals(event: LabelEvent) -> np.ndarray:
+    """How long before the press each frame it names appeared and was replaced, shape (n, 2)."""
+    return np.array([(frame[1], frame[2]) for frame in event.frames], dtype=np.float64).reshape(-1, 2)
 
 
 def _row(observations: np.ndarray | dict[str, np.ndarray], index: int) -> Any:
@@ -537,22 +539,20 @@ class HumanFeedbackCallback(LabelingCallback):
         if not event.frames:  # (a message that names its step: about that step only)
             steps, weights = np.array([event.timestep], dtype=np.int64), np.ones(1)
         else:
-            frame_steps = np.array([frame[0] for frame in event.frames], dtype=np.int64)
-            intervals = np.array([(frame[1], frame[2]) for frame in event.frames], dtype=np.float64)
-            kept, weights = credited_frames(self.density_of(event.trainer), intervals)
-            steps = frame_steps[kept]
+            kept, weights = credited_frames(self.density_of(event.trainer), _frame_intervals(event))
+            steps = _frame_steps(event)[kept]
         usable = (steps < self.feedback_stop) & self.recent_steps.contains(steps)
         return steps[usable], weights[usable]
 
     def _remember_for_fit(self, event: LabelEvent) -> None:
         """Keep a press's frames to fit the trainer's reaction time to (``fit_reaction_time``)."""
-        steps = np.array([frame[0] for frame in event.frames], dtype=np.int64)
+        steps = _frame_steps(event)
         kept = self.recent_steps.contains(steps)
         if not kept.any():
             return
         observations, taken, _ = self.recent_steps.get(steps[kept])
         actions = np.full(int(kept.sum()), event.action) if event.kind == "advice" else np.asarray(taken)
-        intervals = np.array([(frame[1], frame[2]) for frame in event.frames], dtype=np.float64)[kept]
+        intervals = _frame_intervals(event)[kept]
         presses = self._fit_presses.setdefault(event.trainer, collections.deque(maxlen=FIT_PRESSES))
         presses.append((intervals, flat_rows(observations), actions, steps[kept], event.label))
         count = self._presses_since_fit.get(event.trainer, 0) + 1
