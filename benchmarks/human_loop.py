@@ -30,10 +30,10 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
-from scipy import stats
 
 from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
 from sb3_policy_shaping.experiments.monitoring import RewardCurveCallback, area_under_curve
+from sb3_policy_shaping.experiments.statistics import one_sided_welch
 
 # The tests' headless Chromium (tests/browser.py), from the repository's root
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
@@ -236,10 +236,6 @@ def in_process_run(seed: int, steps: int, feedback_steps: int, meant: list, corr
     return area_under_curve(curve.cumulative_rewards), len(model.feedback_buffer)
 
 
-def welch_greater(a: np.ndarray, b: np.ndarray) -> float:
-    return float(stats.ttest_ind(a, b, equal_var=False, alternative="greater").pvalue) if len(a) > 1 else float("nan")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=5, help="seeds per algorithm (default: 5)")
@@ -310,7 +306,7 @@ def main() -> None:
                 page_over_dqn=float(page_aucs.mean() / baseline.mean()),
                 in_process_over_dqn=float(process_aucs.mean() / baseline.mean()),
                 page_over_in_process=float(page_aucs.mean() / process_aucs.mean()),
-                p_page_over_dqn=welch_greater(page_aucs, baseline),
+                p_page_over_dqn=one_sided_welch(page_aucs, baseline),
                 wall_time=[run["wall_time"] for run in taught],
             )
     print(

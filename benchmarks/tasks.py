@@ -25,19 +25,13 @@ import pathlib
 import time
 
 import numpy as np
-from scipy import stats
 
 from sb3_policy_shaping.common.files import atomic_write
 from sb3_policy_shaping.experiments import RunSpec
+from sb3_policy_shaping.experiments.statistics import one_sided_welch
 from sb3_policy_shaping.experiments.sweep import execute_batch
 
 NAMES = {"dps": "DPS", "tamer": "DQN-TAMER", "dqn": "Boltzmann DQN"}
-
-
-def welch_greater(a: np.ndarray, b: np.ndarray) -> float:
-    if np.allclose(a, a[0]) and np.allclose(b, b[0]):
-        return 0.0 if a[0] > b[0] else 1.0
-    return float(stats.ttest_ind(a, b, equal_var=False, alternative="greater").pvalue)
 
 
 def main() -> None:
@@ -85,7 +79,7 @@ def main() -> None:
             for algorithm in ("dps", "tamer"):
                 returns = np.array([r["mean_episode_return"] for r in runs[(algorithm, p)]])
                 gain = float((returns.mean() - dqn.mean()) / abs(dqn.mean()))
-                p_value = welch_greater(returns, dqn)
+                p_value = one_sided_welch(returns, dqn)
                 row.update(
                     {
                         f"{algorithm}_return": returns.tolist(),

@@ -22,6 +22,19 @@ def anova_and_tukey(groups: dict[str, np.ndarray]) -> dict[str, Any]:
     return {"anova_f": float(anova.statistic), "anova_p": float(anova.pvalue), "tukey": pairs}
 
 
+def one_sided_welch(a: np.ndarray, b: np.ndarray) -> float:
+    """
+    The one-sided Welch t-test's p-value for "``a``'s mean is greater than ``b``'s"; NaN with fewer than two values
+    in ``a``; with no spread in either sample, 0 if ``a``'s value is greater, else 1 (the t statistic is undefined).
+    """
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if len(a) < 2:
+        return float("nan")
+    if np.allclose(a, a[0]) and np.allclose(b, b[0]):
+        return 0.0 if a[0] > b[0] else 1.0
+    return float(stats.ttest_ind(a, b, equal_var=False, alternative="greater").pvalue)
+
+
 def format_p(p: float) -> str:
     """p-values as the paper's Table 1 writes them."""
     if np.isnan(p):

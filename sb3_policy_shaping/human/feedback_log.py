@@ -380,8 +380,9 @@ class FeedbackLog:
         :param skip_bad: skip the bad lines (see ``records``) instead of raising
         """
         records = list(self.records(skip_bad))
-        labels = {key: entry.label for record in records for key, entry in record_keys(record)}  # the last of each
-        given = sum(len(record_entries(record)) for record in records)
+        keyed = [record_keys(record) for record in records]
+        labels = {key: entry.label for pairs in keyed for key, entry in pairs}  # the last of each
+        given = sum(len(pairs) for pairs in keyed)
         pressed = [r["pressed_at"] for r in records if r["pressed_at"] is not None]
         reaction = [
             r["pressed_at"] - r["shown_at"] for r in records if r["pressed_at"] is not None and r["shown_at"] is not None
