@@ -267,6 +267,49 @@ def what_limits_a_budget(bench: Benchmark, budget: int) -> list[list[RunSpec]]:
     return [baseline, every_step, *groups.values()]
 
 
+#: Part 5: each lever of learning from what is not labelled, alone (issue "Labels that generalise")
+LEVERS = {
+    "raw observation (today)": {},
+    'feedback_representation="dynamics"': {"feedback_representation": "dynamics"},
+    'feedback_representation="q_features"': {"feedback_representation": "q_features"},
+    "feedback_pseudo_labels=0.99": {"feedback_pseudo_labels": 0.99},
+    "feedback_gradient_steps=16 (labels reused 4x more)": {"feedback_gradient_steps": 16},
+}
+
+
+def generalisation(bench: Benchmark, budgets: list[int], query: str, combinations: dict[str, dict]) -> list[list[RunSpec]]:
+    """Part 5: each lever alone (and ``combinations``) with each budget, beside every step, at P = C = 0.75."""
+    p = 0.75
+    baseline, every_step = bench.specs("dqn"), bench.specs("dps", p, {"feedback_query": "every_step"})
+    levers = {**LEVERS, **combinations}
+    groups = {
+        (name, budget): bench.specs("dps", p, {"feedback_query": query, "feedback_budget": budget, **hp})
+        for budget in budgets
+        for name, hp in levers.items()
+    }
+    bench.run([baseline, every_step, *groups.values()])
+    reference, full_values = bench.aucs(baseline).mean(), bench.aucs(every_step)
+    full = full_values.mean()
+    print(f"\n5. Learning from what is not labelled ({query} queries, P = C = 0.75, {bench.steps} steps, {bench.seeds} seeds)")
+    print("| setting | labels | AUC ratio (sd) | of every-step AUC | > today's, same budget: Welch p | wall time / today's |")
+    print("|---|---:|---:|---:|---:|---:|")
+    full_sd = full_values.std(ddof=1) / reference
+    print(f"| every step (the paper) | 10000 | {full / reference:.2f} ({full_sd:.2f}) | 100% | | |")
+    for budget in budgets:
+        today = bench.aucs(groups[(next(iter(levers)), budget)])
+        today_time = np.mean([record["wall_time"] for record in bench.records(groups[(next(iter(levers)), budget)])])
+        for index, name in enumerate(levers):
+            group = groups[(name, budget)]
+            values = bench.aucs(group)
+            wall = np.mean([record["wall_time"] for record in bench.records(group)])
+            p_value = "" if index == 0 else f"{welch(values, today):.2g}"
+            print(
+                f"| {name} | {budget} | {values.mean() / reference:.2f} ({values.std(ddof=1) / reference:.2f}) | "
+                f"{values.mean() / full:.0%} | {p_value} | {wall / today_time:.2f} |"
+            )
+    return [baseline, every_step, *groups.values()]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=100_000, help="steps per run (default: 100000)")
@@ -277,8 +320,16 @@ def main() -> None:
         type=int,
         nargs="+",
         default=[1, 2, 3],
-        choices=[1, 2, 3, 4],
-        help="parts to run (default 1 2 3; 4 only when asked)",
+        choices=[1, 2, 3, 4, 5],
+        help="parts to run (default 1 2 3; 4 and 5 only when asked)",
+    )
+    parser.add_argument("--query", default="random", help="the queries of part 5 (default: random)")
+    parser.add_argument(
+        "--combination",
+        action="append",
+        default=[],
+        metavar="NAME=JSON",
+        help='part 5: also a combination of settings, e.g. \'dyn+pseudo={"feedback_representation": "dynamics"}\'',
     )
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes")
     parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("benchmark_runs/learning"), help="run records")
@@ -305,6 +356,9 @@ def main() -> None:
         groups += people_like(bench)
     if 4 in args.parts:
         groups += what_limits_a_budget(bench, max(args.budgets))
+    if 5 in args.parts:
+        combinations = {item.split("=", 1)[0]: json.loads(item.split("=", 1)[1]) for item in args.combination}
+        groups += generalisation(bench, args.budgets, args.query, combinations)
     if args.results is not None:
         seen: set[str] = set()
         lines = []

@@ -58,6 +58,13 @@ def check_rate(value: Any, name: str) -> float:
     return float(value)
 
 
+def check_above_half(value: Any, name: str) -> float:
+    """``value`` as a ``float``, if it lies in the open interval (0.5, 1) (a confidence threshold)."""
+    if not _is_number(value) or not 0.5 < value < 1.0:
+        raise ValueError(f"{name} must be in the open interval (0.5, 1), got {value!r}")
+    return float(value)
+
+
 def check_at_least(value: Any, name: str, minimum: float) -> float:
     """``value`` as a ``float``, if it is a number >= ``minimum``."""
     if not _is_number(value) or not value >= minimum:

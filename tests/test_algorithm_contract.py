@@ -76,10 +76,17 @@ def test_settings_reach_the_algorithm_and_the_policy(algo):
         feedback_train_freq_after_stop=11,
         feedback_query="random",
         feedback_budget=50,
+        feedback_representation="q_features",
     )
     if algo in SHAPING_ALGORITHMS:
         values.update(
-            consistency=0.8, consistency_prior=0.7, n_feedback_heads=3, feedback_head_arch=[4], feedback_bootstrap=0.6
+            consistency=0.8,
+            consistency_prior=0.7,
+            n_feedback_heads=3,
+            feedback_head_arch=[4],
+            feedback_bootstrap=0.6,
+            feedback_pseudo_labels=0.95,
+            feedback_pseudo_label_weight=0.3,
         )
     assert set(values) == {field.name for field in settings_of(algo)}, "a new setting: add it to this test"
     model = algo("MlpPolicy", "CartPole-v1", **values)
@@ -108,12 +115,17 @@ def test_settings_reach_the_algorithm_and_the_policy(algo):
         ("n_feedback_heads", 0, "n_feedback_heads"),
         ("feedback_query", "smart", "feedback_query must be one of 'every_step', 'random', 'uncertainty'"),
         ("feedback_budget", 0, "feedback_budget must be an integer >= 1"),
+        ("feedback_representation", "pixels", "feedback_representation must be one of 'raw', 'dynamics', 'q_features'"),
         ("feedback_budget", 10_001, r"feedback_budget must be at most the feedback period \(feedback_stop = 10000"),
         ("feedback_query", "random", "feedback_budget: feedback_query='random' needs a budget"),
         ("feedback_bootstrap", 0.0, r"feedback_bootstrap must be in \(0, 1\]"),
         ("feedback_bootstrap", 1.5, r"feedback_bootstrap must be in \(0, 1\]"),
         ("consistency", "guess", r"consistency must be in \[0, 1\]"),
         ("consistency_prior", 0.4, r"consistency_prior must be in \[0.5, 1\)"),
+        ("feedback_pseudo_labels", 0.5, r"feedback_pseudo_labels \(the confidence threshold tau\) must be in the open"),
+        ("feedback_pseudo_labels", 1.0, r"feedback_pseudo_labels .* must be in the open interval \(0.5, 1\)"),
+        ("feedback_pseudo_labels", "high", r"feedback_pseudo_labels .* must be in the open interval \(0.5, 1\)"),
+        ("feedback_pseudo_label_weight", 0.0, "feedback_pseudo_label_weight must be > 0"),
     ],
 )
 def test_bad_settings_are_refused_before_anything_is_built(name, value, message, monkeypatch):

@@ -94,7 +94,7 @@ ARGUMENTS = [
     ),
     (BoltzmannDQN, dict(tensorboard_log="tensorboard-runs"), "tensorboard_log"),
     (PolicyShapingDQN, dict(feedback_query="random", feedback_budget=10), "feedback_query"),
-    (TamerDQN, dict(feedback_budget=10), "feedback_budget"),
+    (TamerDQN, dict(feedback_query="every_step", feedback_budget=10), "feedback_budget"),
     (PolicyShapingDQN, dict(consistency="auto"), "consistency"),
     (PolicyShapingDQN, dict(feedback_head_arch=[16]), "feedback_head_arch"),
 ]

@@ -14,7 +14,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file, save_to_pkl
-from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import obs_as_tensor
 
 from sb3_policy_shaping.checks import check_positive_int
@@ -51,6 +51,9 @@ class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
     :param feedback_normalize_observations: whether the feedback network standardises flat observations with the
         statistics of the labelled ones (see ``FeedbackEnsemble``)
     :param feedback_net_arch: layer sizes of the feedback network's base (default [64, 64])
+    :param feedback_representation: what the feedback network reads (``"raw"``, ``"dynamics"`` or ``"q_features"``:
+        see ``FeedbackEnsemble``); with ``"dynamics"`` its ``DynamicsModel`` is a part of it, trained by the same
+        optimizer
     """
 
     feedback_net: FeedbackEnsemble
@@ -63,8 +66,10 @@ class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
         feedback_l2: float = FeedbackSettings.feedback_l2,
         feedback_normalize_observations: bool = FeedbackSettings.feedback_normalize_observations,
         feedback_net_arch: list[int] | None = FeedbackSettings.feedback_net_arch,
+        feedback_representation: str = "raw",
         **kwargs: Any,
     ) -> None:
+        self.feedback_representation = feedback_representation
         self.feedback_learning_rate = feedback_learning_rate
         self.feedback_l2 = feedback_l2
         self.feedback_normalize_observations = feedback_normalize_observations
@@ -89,6 +94,8 @@ class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
             activation_fn=self.activation_fn,
             normalize_images=self.normalize_images,
             normalize_observations=self.feedback_normalize_observations,
+            representation=self.feedback_representation,
+            q_network=self._q_value_network() if self.feedback_representation == "q_features" else None,
         ).to(self.device)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -124,6 +131,7 @@ class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
             feedback_l2=self.feedback_l2,
             feedback_normalize_observations=self.feedback_normalize_observations,
             feedback_net_arch=self.feedback_net_arch,
+            feedback_representation=self.feedback_representation,
         )
         return data
 
@@ -294,6 +302,7 @@ class FeedbackMixin(BoltzmannExplorationMixin):
         self._update_observation_statistics()
         optimizer = policy.feedback_optimizer
         losses: list[float] = []
+        unlabelled_scalars: dict[str, list[float]] = {}
         # (subnormal weights of dead units would slow every product down several times: see subnormals)
         with subnormals_flushed():
             self._before_feedback_training()
@@ -301,10 +310,16 @@ class FeedbackMixin(BoltzmannExplorationMixin):
             for _ in range(gradient_steps):
                 samples = self.feedback_buffer.sample(batch_size, env=self._vec_normalize_env)
                 loss, _ = self._feedback_loss(samples)
+                losses.append(loss.item())
+                transitions = self._unlabelled_batch(batch_size)
+                if transitions is not None:
+                    unlabelled_loss, scalars = self._unlabelled_loss(transitions)
+                    loss = loss + unlabelled_loss
+                    for key, value in scalars.items():
+                        unlabelled_scalars.setdefault(key, []).append(value)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
-                losses.append(loss.item())
             # DQN.train clips the gradient norm over all the policy's parameters: it must find only the Q-network's
             optimizer.zero_grad(set_to_none=True)
             set_training_flags(policy.feedback_net, False)
@@ -318,7 +333,35 @@ class FeedbackMixin(BoltzmannExplorationMixin):
         if logger is not None:
             logger.record("feedback/loss", mean_loss)
             logger.record("feedback/n_updates", round(updates), exclude="tensorboard")
+            for key, values in unlabelled_scalars.items():
+                logger.record(f"feedback/{key}", float(np.mean(values)))
         return mean_loss
+
+    def _learns_from_unlabelled(self) -> bool:
+        """Whether the feedback network's training also reads unlabelled transitions of the replay buffer."""
+        return self.policy.feedback_net.dynamics is not None
+
+    def _unlabelled_batch(self, batch_size: int) -> ReplayBufferSamples | None:
+        """A minibatch of the replay buffer's transitions for the losses without labels (``None``: none needed, or
+        the buffer is empty, e.g. a feedback buffer trained on before any step)."""
+        replay_buffer = getattr(self, "replay_buffer", None)
+        if not self._learns_from_unlabelled() or replay_buffer is None or replay_buffer.size() == 0:
+            return None
+        return replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+
+    def _unlabelled_loss(self, transitions: ReplayBufferSamples) -> tuple[th.Tensor, dict[str, float]]:
+        """
+        The feedback network's loss on transitions without labels (added to the labels' loss at each gradient step)
+        and its diagnostics (logged as ``feedback/<name>``): with ``feedback_representation="dynamics"``, its
+        ``DynamicsModel``'s.
+
+        :param transitions: a minibatch of the replay buffer
+        """
+        feedback_net = self.policy.feedback_net
+        if feedback_net.dynamics is None:
+            return th.zeros((), device=self.device), {}
+        loss = feedback_net.representation_loss(transitions.observations, transitions.next_observations, transitions.actions)
+        return loss, {"representation_loss": loss.item()}
 
     def feedback_diagnostics(self) -> dict[str, float]:
         """

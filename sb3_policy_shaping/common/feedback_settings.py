@@ -11,8 +11,10 @@ from typing import Any, ClassVar, TypeVar
 
 from sb3_policy_shaping import paper
 from sb3_policy_shaping.checks import (
+    check_above_half,
     check_attenuation,
     check_bool,
+    check_choice,
     check_consistency,
     check_consistency_prior,
     check_layer_sizes,
@@ -22,7 +24,10 @@ from sb3_policy_shaping.checks import (
     check_positive_int,
     check_rate,
 )
-from sb3_policy_shaping.common.queries import check_query_settings
+from sb3_policy_shaping.common.queries import budget_choice, check_query_settings
+
+#: What the feedback network can read (``FeedbackSettings.feedback_representation``)
+REPRESENTATIONS = ("raw", "dynamics", "q_features")
 
 SettingsT = TypeVar("SettingsT", bound="Settings")
 
@@ -80,10 +85,17 @@ class FeedbackSettings(Settings):
     :param feedback_train_freq: train the feedback network every this many steps while feedback comes (>= 1)
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop`` (>= 1)
     :param feedback_query: which steps of the feedback period the teacher is asked about: ``"every_step"`` (the
-        paper), ``"random"`` (``feedback_budget`` steps drawn at random) or ``"uncertainty"`` (the steps where the
+        paper), ``"random"`` (``feedback_budget`` steps drawn at random), ``"uncertainty"`` (the steps where the
         feedback ensemble's heads disagree most on the action taken, spread over the period; Deep Policy Shaping only)
+        or ``"auto"`` (every step without a budget, else the measured best way to spend it: ``budget_choice``); kept
+        as the strategy it stands for
     :param feedback_budget: the number of labels to ask for in the feedback period (1 to ``feedback_stop``;
-        ``None``: no limit, only with ``"every_step"``)
+        ``None``: no limit, only with ``"every_step"`` or ``"auto"``)
+    :param feedback_representation: what the feedback network reads: ``"raw"`` (the observation, the paper),
+        ``"dynamics"`` (the observation, through a base also trained without labels on the replay buffer's
+        transitions, to predict the change of observation an action makes and the action between two observations;
+        flat ``Box`` observations only) or ``"q_features"`` (the Q-network's last hidden layer, detached). Default
+        (``None``): ``"raw"``, or the budget's measured choice with ``feedback_query="auto"`` (see ``budget_choice``)
     """
 
     attenuation: float = 0.99999
@@ -97,14 +109,16 @@ class FeedbackSettings(Settings):
     feedback_gradient_steps_after_stop: int | None = 1
     feedback_train_freq: int = paper.FEEDBACK_TRAIN_FREQ
     feedback_train_freq_after_stop: int = paper.FEEDBACK_TRAIN_FREQ_AFTER_STOP
-    feedback_query: str = "every_step"
+    feedback_query: str = "auto"
     feedback_budget: int | None = None
+    feedback_representation: str | None = None
 
     policy_fields: ClassVar[tuple[str, ...]] = (
         "feedback_learning_rate",
         "feedback_l2",
         "feedback_normalize_observations",
         "feedback_net_arch",
+        "feedback_representation",
     )
 
     def __post_init__(self) -> None:
@@ -130,6 +144,11 @@ class FeedbackSettings(Settings):
         checked["feedback_query"], checked["feedback_budget"] = check_query_settings(
             self.feedback_query, self.feedback_budget, checked["feedback_stop"]
         )
+        choice = budget_choice(checked["feedback_budget"]) if self.feedback_query == "auto" else {}
+        representation = self.feedback_representation
+        if representation is None:
+            representation = choice.get("feedback_representation", "raw")
+        checked["feedback_representation"] = check_choice(representation, "feedback_representation", REPRESENTATIONS)
         _set_checked(self, checked)
 
 
@@ -148,6 +167,11 @@ class ShapingSettings(Settings):
         been told. 1: every head trains on every label (the paper, whose heads differ only by their initialisation).
         Default (``None``): 0.5 with ``feedback_query="uncertainty"``, which uses the spread, else 1 (the views cost
         learning speed when every step is labelled: see the docs' queries page)
+    :param feedback_pseudo_labels: the threshold tau in (0.5, 1) above which the ensemble labels unlabelled pairs
+        itself: at each gradient step, a minibatch of the replay buffer's (observation, action taken) on which every
+        head's probability that the action is optimal is above tau (label 1) or below 1 - tau (label 0) is learnt from
+        with those labels, at ``feedback_pseudo_label_weight`` (SURF, Park et al. 2022). ``None``: off (the paper)
+    :param feedback_pseudo_label_weight: the weight of the pseudo-labels' loss beside the labels' (> 0)
     """
 
     consistency: float | str = 1.0
@@ -155,6 +179,8 @@ class ShapingSettings(Settings):
     n_feedback_heads: int = 5
     feedback_head_arch: list[int] | None = None
     feedback_bootstrap: float | None = None
+    feedback_pseudo_labels: float | None = None
+    feedback_pseudo_label_weight: float = 0.5
 
     policy_fields: ClassVar[tuple[str, ...]] = ("n_feedback_heads", "feedback_head_arch")
 
@@ -169,6 +195,12 @@ class ShapingSettings(Settings):
                 "feedback_bootstrap": None
                 if self.feedback_bootstrap is None
                 else check_rate(self.feedback_bootstrap, "feedback_bootstrap"),
+                "feedback_pseudo_labels": None
+                if self.feedback_pseudo_labels is None
+                else check_above_half(self.feedback_pseudo_labels, "feedback_pseudo_labels (the confidence threshold tau)"),
+                "feedback_pseudo_label_weight": check_positive(
+                    self.feedback_pseudo_label_weight, "feedback_pseudo_label_weight"
+                ),
             },
         )
 

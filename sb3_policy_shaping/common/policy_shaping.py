@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.type_aliases import ReplayBufferSamples, Schedule
 
 from sb3_policy_shaping.common.bootstrap import UNCERTAINTY_BOOTSTRAP, bootstrap_weights
 from sb3_policy_shaping.common.consistency import ConsistencyEstimator
@@ -109,6 +109,8 @@ class PolicyShapingMixin(FeedbackMixin):
     consistency: float | str
     consistency_prior: float
     feedback_bootstrap: float
+    feedback_pseudo_labels: float | None
+    feedback_pseudo_label_weight: float
     #: The seed of the heads' views of the labels (``feedback_bootstrap``)
     bootstrap_seed: int
     #: With ``consistency="auto"``: the estimates of each trainer's consistency
@@ -203,6 +205,26 @@ class PolicyShapingMixin(FeedbackMixin):
             weights = label_weights.view(-1, 1) if weights is None else weights * label_weights.view(-1, 1)
         loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), consistency, weights)
         return loss, (self._feedback_scalars(labelled_logits.detach(), samples) if with_scalars else {})
+
+    def _learns_from_unlabelled(self) -> bool:
+        return self.feedback_pseudo_labels is not None or super()._learns_from_unlabelled()
+
+    def _unlabelled_loss(self, transitions: ReplayBufferSamples) -> tuple[th.Tensor, dict[str, float]]:
+        loss, scalars = super()._unlabelled_loss(transitions)
+        threshold = self.feedback_pseudo_labels
+        if threshold is None:
+            return loss, scalars
+        logits = self.policy.feedback_net(transitions.observations)
+        labelled_logits = logits.gather(2, labelled_index(transitions.actions, logits.shape[1])).squeeze(2)
+        with th.no_grad():
+            probabilities = th.sigmoid(labelled_logits)
+            optimal = (probabilities > threshold).all(dim=1, keepdim=True)
+            not_optimal = (probabilities < 1.0 - threshold).all(dim=1, keepdim=True)
+            confident = (optimal | not_optimal).to(labelled_logits.dtype)
+        # Every head learns the pseudo-label on which all of them agree; the others count 0 (a mean over the batch)
+        pseudo_loss = consistency_loss(labelled_logits, optimal.to(labelled_logits.dtype), 1.0, confident)
+        scalars["pseudo_label_rate"] = confident.mean().item()
+        return loss + self.feedback_pseudo_label_weight * pseudo_loss, scalars
 
     def _feedback_scalars(self, labelled_logits: th.Tensor, samples: FeedbackSamples) -> dict[str, float]:
         """The diagnostics of a training: the heads' spread and the ensemble's accuracy on the labelled pairs."""

@@ -21,6 +21,22 @@ from sb3_policy_shaping.checks import check_choice, check_non_negative_int, chec
 from sb3_policy_shaping.common.shaping import head_probabilities
 
 QUERY_STRATEGIES = ("every_step", "random", "uncertainty")
+#: ``feedback_query="auto"``: every step without a budget, else the budget's measured choice (``budget_choice``)
+AUTO = "auto"
+
+
+def budget_choice(budget: int | None) -> dict[str, Any]:
+    """
+    What ``feedback_query="auto"`` does with a budget of labels: the settings of the feedback algorithms that spend
+    it best, as measured by ``benchmarks/feedback_efficiency.py`` (docs: "Feedback efficiency"); without a budget,
+    the paper's every-step protocol and no other change. A setting the user gives keeps the user's value.
+
+    :param budget: the number of labels of the feedback period (``None``: every step)
+    :return: the settings by name (``feedback_query`` always among them)
+    """
+    if budget is None:
+        return {"feedback_query": "every_step"}
+    return {"feedback_query": "random"}
 
 
 def disagreement(outputs: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -50,7 +66,9 @@ def check_query_settings(
     :param budget_name: the name of the budget's parameter in the error messages (a callback's: ``budget``)
     :return: the strategy and the budget (``None``: no limit)
     """
-    strategy = check_choice(strategy, query_name, QUERY_STRATEGIES)
+    strategy = check_choice(strategy, query_name, (*QUERY_STRATEGIES, AUTO))
+    if strategy == AUTO:
+        strategy = budget_choice(budget)["feedback_query"]
     if budget is not None:
         budget = check_positive_int(budget, budget_name)
         if budget > period:

@@ -331,9 +331,9 @@ ENGINE_SUPPORT: dict[str, Support] = {
     ),
     "feedback_query": Support(
         "shared",
-        "'every_step' (the teacher asked about every step until feedback_stop)",
+        "'every_step' (the teacher asked about every step until feedback_stop), or 'auto' without a budget",
         lambda model: model.feedback_query,
-        lambda query: query == "every_step",
+        lambda query: query in ("every_step", "auto"),  # (a model keeps the strategy 'auto' stands for)
         algorithms=FEEDBACK,
     ),
     "feedback_budget": Support(
@@ -341,6 +341,13 @@ ENGINE_SUPPORT: dict[str, Support] = {
         "None (no budget)",
         lambda model: model.feedback_budget,
         lambda budget: budget is None,
+        algorithms=FEEDBACK,
+    ),
+    "feedback_representation": Support(
+        "shared",
+        "'raw' (the observation; None without a budget)",
+        lambda model: model.policy.feedback_representation,
+        lambda representation: representation in (None, "raw"),
         algorithms=FEEDBACK,
     ),
     # Deep Policy Shaping's ensemble and noise model
@@ -369,6 +376,16 @@ ENGINE_SUPPORT: dict[str, Support] = {
     ),
     "feedback_bootstrap": Support(
         "per-run", "any probability", lambda model: model.feedback_bootstrap, algorithms=frozenset({"dps"})
+    ),
+    "feedback_pseudo_labels": Support(
+        "shared",
+        "None (no pseudo-labels)",
+        lambda model: model.feedback_pseudo_labels,
+        lambda threshold: threshold is None,
+        algorithms=frozenset({"dps"}),
+    ),
+    "feedback_pseudo_label_weight": Support(
+        "ignored", "any value (used by feedback_pseudo_labels only)", None, algorithms=frozenset({"dps"})
     ),
     # What changes nothing the engine computes
     "verbose": Support("ignored", "any value (it prints nothing)", None),

@@ -67,6 +67,11 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
         been told. 1: every head trains on every label (the paper, whose heads differ only by their initialisation).
         Default (``None``): 0.5 with ``feedback_query="uncertainty"``, which uses the spread, else 1 (the views cost
         learning speed when every step is labelled: see the docs' queries page)
+    :param feedback_pseudo_labels: the threshold tau in (0.5, 1) above which the ensemble labels unlabelled pairs
+        itself: pairs of the replay buffer (observation, action taken) on which every head's probability that the
+        action is optimal is above tau (label 1) or below 1 - tau (label 0) are learnt from with those labels, at
+        ``feedback_pseudo_label_weight`` (SURF, Park et al. 2022). ``None``: off (the paper)
+    :param feedback_pseudo_label_weight: the weight of the pseudo-labels' loss beside the labels' (> 0)
     :param attenuation: alpha in (0, 1): the feedback's influence decays as ``alpha^t`` (DPS clamps pi_F to
         ``0.5 +- 0.5 alpha^t``, DQN-TAMER weighs its human reward by ``alpha^t``)
     :param feedback_stop: number of steps during which the teacher gives feedback (>= 0)
@@ -83,10 +88,17 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
     :param feedback_train_freq: train the feedback network every this many steps while feedback comes (>= 1)
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop`` (>= 1)
     :param feedback_query: which steps of the feedback period the teacher is asked about: ``"every_step"`` (the
-        paper), ``"random"`` (``feedback_budget`` steps drawn at random) or ``"uncertainty"`` (the steps where the
+        paper), ``"random"`` (``feedback_budget`` steps drawn at random), ``"uncertainty"`` (the steps where the
         feedback ensemble's heads disagree most on the action taken, spread over the period; Deep Policy Shaping only)
+        or ``"auto"`` (the default: every step without a budget, else the package's measured best way to spend the
+        budget, ``queries.budget_choice``)
     :param feedback_budget: the number of labels to ask for in the feedback period (1 to ``feedback_stop``;
-        ``None``: no limit, only with ``"every_step"``)
+        ``None``: no limit, only with ``"every_step"`` or ``"auto"``)
+    :param feedback_representation: what the feedback network reads: ``"raw"`` (the observation, the paper),
+        ``"dynamics"`` (the observation, through a base also trained without labels on the replay buffer's
+        transitions: the change of observation an action makes, and the action between two observations; flat
+        ``Box`` observations only) or ``"q_features"`` (the Q-network's last hidden layer, detached). Default
+        (``None``): ``"raw"``, or the budget's measured choice with ``feedback_query="auto"``
     :param stats_window_size: Window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
@@ -129,6 +141,8 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
         n_feedback_heads: int = 5,
         feedback_head_arch: list[int] | None = None,
         feedback_bootstrap: float | None = None,
+        feedback_pseudo_labels: float | None = None,
+        feedback_pseudo_label_weight: float = 0.5,
         attenuation: float = 0.99999,
         feedback_stop: int = paper.FEEDBACK_STOP,
         feedback_learning_rate: float = 5e-3,
@@ -140,8 +154,9 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
         feedback_gradient_steps_after_stop: int | None = 1,
         feedback_train_freq: int = paper.FEEDBACK_TRAIN_FREQ,
         feedback_train_freq_after_stop: int = paper.FEEDBACK_TRAIN_FREQ_AFTER_STOP,
-        feedback_query: str = "every_step",
+        feedback_query: str = "auto",
         feedback_budget: int | None = None,
+        feedback_representation: str | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,

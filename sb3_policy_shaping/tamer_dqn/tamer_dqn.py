@@ -71,10 +71,17 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
     :param feedback_train_freq: train the feedback network every this many steps while feedback comes (>= 1)
     :param feedback_train_freq_after_stop: train it every this many steps after ``feedback_stop`` (>= 1)
     :param feedback_query: which steps of the feedback period the teacher is asked about: ``"every_step"`` (the
-        paper), ``"random"`` (``feedback_budget`` steps drawn at random) or ``"uncertainty"`` (the steps where the
+        paper), ``"random"`` (``feedback_budget`` steps drawn at random), ``"uncertainty"`` (the steps where the
         feedback ensemble's heads disagree most on the action taken, spread over the period; Deep Policy Shaping only)
+        or ``"auto"`` (the default: every step without a budget, else the package's measured best way to spend the
+        budget, ``queries.budget_choice``)
     :param feedback_budget: the number of labels to ask for in the feedback period (1 to ``feedback_stop``;
-        ``None``: no limit, only with ``"every_step"``)
+        ``None``: no limit, only with ``"every_step"`` or ``"auto"``)
+    :param feedback_representation: what the feedback network reads: ``"raw"`` (the observation, the paper),
+        ``"dynamics"`` (the observation, through a base also trained without labels on the replay buffer's
+        transitions: the change of observation an action makes, and the action between two observations; flat
+        ``Box`` observations only) or ``"q_features"`` (the Q-network's last hidden layer, detached). Default
+        (``None``): ``"raw"``, or the budget's measured choice with ``feedback_query="auto"``
     :param stats_window_size: Window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
@@ -124,8 +131,9 @@ class TamerDQN(FeedbackMixin, BoltzmannDQN):
         feedback_gradient_steps_after_stop: int | None = 1,
         feedback_train_freq: int = paper.FEEDBACK_TRAIN_FREQ,
         feedback_train_freq_after_stop: int = paper.FEEDBACK_TRAIN_FREQ_AFTER_STOP,
-        feedback_query: str = "every_step",
+        feedback_query: str = "auto",
         feedback_budget: int | None = None,
+        feedback_representation: str | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
