@@ -175,7 +175,10 @@ class TeacherFeedbackCallback(LabelingCallback):
     observation and action. A right guess (``credit_delay`` equal to the delay) puts each label on the step it
     judged; a wrong one puts it on another step. Labels keep arriving after ``feedback_stop``; those that would
     arrive after training ends are dropped. A teacher with a ``last_trainers`` attribute (``TeacherPanel``) names
-    the trainer of each label of its last call, and each label is recorded under its trainer.
+    the trainer of each label of its last call, and each label is recorded under its trainer. A teacher with an
+    ``advise(observations)`` method (``AdviceTeacher``, and the wrappers and panels holding one) names an action on
+    some of the steps asked about: it is stored as the label "optimal" of that action (the other actions get no label
+    from it), at once, under the trainer of the step.
 
     Logs ``feedback/labels`` (labels received so far), ``feedback/queries`` (steps asked about so far),
     ``feedback/budget_left`` (queries left in the budget, if there is one), ``feedback/positive_rate`` (fraction
@@ -217,6 +220,9 @@ class TeacherFeedbackCallback(LabelingCallback):
         self.trainer_name = str(getattr(self.teacher, "name", None) or type(self.teacher).__name__)
         # A late teacher's delays
         self._delays = getattr(self.teacher, "delays", None)
+        # A teacher that also names the optimal action (an AdviceTeacher, a wrapper or a panel holding one); its
+        # advice is delivered at once, also from a late teacher
+        self._advise = getattr(self.teacher, "advise", None)
         #: Labels on their way: arrival time step -> [(label, trainer), ...]
         self.pending: dict[int, list[tuple[float, str]]] = {}
 
@@ -253,10 +259,13 @@ class TeacherFeedbackCallback(LabelingCallback):
             if len(asked_steps):
                 observations, actions, _ = self.recent_steps.get(asked_steps)
                 labels = np.asarray(self.teacher.label(observations, actions), dtype=np.float32).reshape(-1)
+                trainers = self._trainers()
                 if self._delays is None:
-                    self.deliver_labels(asked_steps, actions, labels, trainer=self._trainers())
+                    self.deliver_labels(asked_steps, actions, labels, trainer=trainers)
                 else:
                     self._send(asked_steps, labels, n_envs)
+                if self._advise is not None:
+                    self._deliver_advice(asked_steps, self._advise(observations), trainers)
         if self._delays is not None:
             self._arrive(steps, n_envs)
         buffer = model.feedback_buffer
@@ -269,6 +278,22 @@ class TeacherFeedbackCallback(LabelingCallback):
         if self.verbose >= 1 and steps[-1] + 1 >= self.feedback_stop and first_step < self.feedback_stop:
             print(f"Feedback stopped at {self.feedback_stop} steps: {len(model.feedback_buffer)} labels received")
         return True
+
+    def _deliver_advice(self, steps: np.ndarray, advice: Any, trainers: str | Sequence[str]) -> None:
+        """Store a teacher's advice about ``steps`` (an action each, -1: none) as the label "optimal" of that action."""
+        n_actions = int(self.learner.feedback_buffer.action_space.n)
+        named = np.asarray(advice).reshape(-1)
+        integers = np.issubdtype(named.dtype, np.integer)
+        if len(named) != len(steps) or not integers or ((named < -1) | (named >= n_actions)).any():
+            raise ValueError(
+                f"advice: teacher.advise must return one action per step, an integer in [-1, {n_actions}) (-1: no "
+                f"advice), got {named.tolist()[:10]} for {len(steps)} steps"
+            )
+        given = named >= 0
+        if not given.any():
+            return
+        names = trainers if isinstance(trainers, str) else [name for name, kept in zip(trainers, given) if kept]
+        self.deliver_labels(steps[given], named[given], np.ones(int(given.sum()), dtype=np.float32), trainer=names)
 
     def _send(self, steps: np.ndarray, labels: np.ndarray, n_envs: int) -> None:
         """Put a late teacher's labels of ``steps`` on their way (those without a label are dropped at once)."""

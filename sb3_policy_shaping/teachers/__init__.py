@@ -1,6 +1,7 @@
 from sb3_policy_shaping.teachers.base import CallableTeacher, Teacher, as_teacher
 from sb3_policy_shaping.teachers.oracles import (
     REACHER_ORACLE_PATH,
+    AdviceTeacher,
     NoisyTeacher,
     QValueOracle,
     load_reacher_oracle,
@@ -18,6 +19,7 @@ from sb3_policy_shaping.teachers.people import (
 
 __all__ = [
     "REACHER_ORACLE_PATH",
+    "AdviceTeacher",
     "BoltzmannRationalTeacher",
     "CallableTeacher",
     "DelayedTeacher",

@@ -11,7 +11,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from torch import nn
 
 from sb3_policy_shaping import paper
-from sb3_policy_shaping.checks import check_consistency, check_non_negative
+from sb3_policy_shaping.checks import check_bool, check_consistency, check_non_negative, check_rate
 from sb3_policy_shaping.numpy_twin import NumpyTwin, TwinnableNetwork
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher
 
@@ -131,6 +131,77 @@ class NoisyTeacher:
 
     def __repr__(self) -> str:
         return f"NoisyTeacher({self.teacher!r}, correctness={self.correctness}, seed={self.seed})"
+
+
+class AdviceTeacher:
+    """
+    Advice from a simulated teacher: at a step it is asked about, it names an action the oracle calls optimal (as
+    the teaching page's digit keys do), uniformly among them, and with probability ``1 - correctness`` a wrong one
+    instead (uniformly among those the oracle does not call optimal; when every action is optimal, advice is right
+    whatever). ``TeacherFeedbackCallback`` stores each advice as the label "optimal" of the named action in that
+    step's observation; the other actions get no label from it (several may be optimal: the oracle's 2.5% rule).
+
+    :param oracle: a teacher with ``optimal_actions(observations) -> bool mask (batch, n_actions)``, e.g. a
+        ``QValueOracle``
+    :param correctness: P, the probability that an advice is right, in [0, 1]
+    :param rate: the probability that it advises on a step it is asked about, in (0, 1]
+    :param labels: whether it also labels the action taken (the oracle's label, flipped with probability
+        ``1 - correctness``); ``False`` (default): advice only, every label NaN
+    :param seed: seed of its draws
+    :param name: the trainer name of its advice (default: none, the callback's class name)
+    """
+
+    def __init__(
+        self,
+        oracle: Any,
+        correctness: float = 1.0,
+        rate: float = 1.0,
+        labels: bool = False,
+        seed: int | None = None,
+        name: str | None = None,
+    ) -> None:
+        if not callable(getattr(oracle, "optimal_actions", None)):
+            raise TypeError(
+                "oracle: advice needs a teacher with optimal_actions(observations) (a QValueOracle), got "
+                f"{type(oracle).__name__}"
+            )
+        self.oracle = oracle
+        self.correctness = check_consistency(correctness, "correctness")
+        self.rate = check_rate(rate, "rate")
+        self.labels = check_bool(labels, "labels")
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.name = name
+        self.observation_space = getattr(oracle, "observation_space", None)
+        self._noisy = NoisyTeacher(oracle, correctness, seed=None if seed is None else seed + 1)
+
+    def advise(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
+        """
+        The action it names in each observation, ``-1`` where it gives no advice.
+
+        :param observations: a batch of observations
+        :return: integers in [-1, n_actions), shape (batch,)
+        """
+        optimal = np.asarray(self.oracle.optimal_actions(observations), dtype=bool)
+        n, n_actions = optimal.shape
+        gives = self.rng.random(n) < self.rate
+        right = (self.rng.random(n) < self.correctness) | ~(~optimal).any(axis=1)
+        pool = np.where(right[:, None], optimal, ~optimal)
+        # A uniform choice among each row's pool: the first action whose cumulative share passes a uniform draw
+        shares = np.cumsum(pool, axis=1) / pool.sum(axis=1, keepdims=True)
+        named = np.minimum((shares <= self.rng.random((n, 1))).sum(axis=1), n_actions - 1)
+        return np.where(gives, named, -1).astype(np.int64)
+
+    def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        if self.labels:
+            return self._noisy.label(observations, actions)
+        return np.full(len(np.asarray(actions).reshape(-1)), np.nan, dtype=np.float32)
+
+    def __repr__(self) -> str:
+        return (
+            f"AdviceTeacher({self.oracle!r}, correctness={self.correctness}, rate={self.rate}, labels={self.labels}, "
+            f"seed={self.seed})"
+        )
 
 
 def bundled_oracle_path(env_id: str) -> pathlib.Path | None:

@@ -37,6 +37,13 @@ def _labels_of(teacher: Teacher, observations: np.ndarray | dict[str, np.ndarray
     return np.asarray(teacher.label(observations, actions), dtype=np.float32).reshape(-1)
 
 
+def _rows(observations: np.ndarray | dict[str, np.ndarray], mask: np.ndarray) -> np.ndarray | dict[str, np.ndarray]:
+    """The rows of a batch of observations (a ``Dict`` observation's, key by key) where ``mask`` is true."""
+    if isinstance(observations, dict):
+        return {key: np.asarray(obs)[mask] for key, obs in observations.items()}
+    return np.asarray(observations)[mask]
+
+
 class TeacherWrapper:
     """
     The common part of the wrappers: the wrapped teacher, a seeded generator, a ``name`` (the one given, else the
@@ -50,6 +57,29 @@ class TeacherWrapper:
         self.rng = np.random.default_rng(seed)
         self.name = name if name is not None else getattr(self.teacher, "name", None)
         self.observation_space = getattr(self.teacher, "observation_space", None)
+
+    #: Which steps of its last ``label`` call it passed on (``None``: all of them); its advice is kept on those
+    _kept: np.ndarray | None = None
+
+    def advise(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
+        """
+        The wrapped teacher's advice (see ``AdviceTeacher``) on the steps of the last ``label`` call that this wrapper
+        passed on, ``-1`` elsewhere and where the wrapped teacher gives none.
+
+        :param observations: the observations of the last ``label`` call
+        """
+        inner = getattr(self.teacher, "advise", None)
+        n = len(next(iter(observations.values()))) if isinstance(observations, dict) else len(observations)
+        if inner is None:
+            return np.full(n, -1, dtype=np.int64)
+        advice = np.asarray(inner(observations), dtype=np.int64).reshape(-1).copy()
+        if self._kept is not None and len(self._kept) == len(advice):
+            advice[~self._kept] = -1
+        return advice
+
+    def _advises(self) -> bool:
+        """Whether the wrapped teacher gives advice (a step then counts as given even when its label is NaN)."""
+        return callable(getattr(self.teacher, "advise", None))
 
     def __getattr__(self, attribute: str) -> Any:
         # Only reached for attributes the wrapper lacks: a delayed teacher or a panel inside shows through
@@ -79,6 +109,7 @@ class SparseTeacher(TeacherWrapper):
     def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
         labels = _labels_of(self.teacher, observations, actions)
         keep = self.rng.random(len(labels)) < self.rate
+        self._kept = keep
         return np.where(keep, labels, np.nan).astype(np.float32)
 
     def __repr__(self) -> str:
@@ -106,10 +137,12 @@ class PeriodicTeacher(TeacherWrapper):
     def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
         keep = self.steps % self.period == 0
         self.steps += 1
+        n = len(np.asarray(actions).reshape(-1))
+        self._kept = np.full(n, keep)
         # (the wrapped teacher is asked about the kept steps only: its draws and turns are those of its labels)
         if keep:
             return _labels_of(self.teacher, observations, actions)
-        return np.full(len(np.asarray(actions).reshape(-1)), np.nan, dtype=np.float32)
+        return np.full(n, np.nan, dtype=np.float32)
 
     def labelled_steps(self, n: int) -> np.ndarray:
         """
@@ -162,10 +195,16 @@ class RateLimitedTeacher(TeacherWrapper):
 
     def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
         labels = _labels_of(self.teacher, observations, actions)
+        kept = np.zeros(len(labels), dtype=bool)
+        advises = self._advises()  # (a step with advice takes a token too, whether or not it has a label)
         for index in range(len(labels)):
             self.bucket.add(self._fill)
-            if not np.isnan(labels[index]) and not self.bucket.take():
+            if np.isnan(labels[index]) and not advises:
+                continue
+            kept[index] = self.bucket.take()
+            if not kept[index]:
                 labels[index] = np.nan
+        self._kept = kept
         return labels
 
     def __repr__(self) -> str:
@@ -327,6 +366,7 @@ class TeacherPanel:
         self.observation_space = next((space for space in spaces_given if space is not None), None)
         #: The trainer of each label of the last call
         self.last_trainers = np.array([], dtype=object)
+        self._last_chosen = np.zeros(0, dtype=np.int64)
         self._next = 0
 
     def choose(self, n: int) -> np.ndarray:
@@ -343,13 +383,27 @@ class TeacherPanel:
         labels = np.full(len(actions), np.nan, dtype=np.float32)
         for index in np.unique(chosen):
             mask = chosen == index
-            if isinstance(observations, dict):
-                subset: np.ndarray | dict[str, np.ndarray] = {key: np.asarray(obs)[mask] for key, obs in observations.items()}
-            else:
-                subset = np.asarray(observations)[mask]
-            labels[mask] = _labels_of(self.teachers[index], subset, actions[mask])
+            labels[mask] = _labels_of(self.teachers[index], _rows(observations, mask), actions[mask])
         self.last_trainers = np.array(self.trainer_names, dtype=object)[chosen]
+        self._last_chosen = chosen
         return labels
+
+    def advise(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
+        """
+        The advice of the trainer chosen for each step of the last ``label`` call (``-1`` where that trainer gives
+        none): the advice of a step is recorded under the trainer of its label.
+
+        :param observations: the observations of the last ``label`` call
+        """
+        chosen = self._last_chosen
+        advice = np.full(len(chosen), -1, dtype=np.int64)
+        for index in np.unique(chosen):
+            advise = getattr(self.teachers[index], "advise", None)
+            if advise is None:
+                continue
+            mask = chosen == index
+            advice[mask] = np.asarray(advise(_rows(observations, mask)), dtype=np.int64).reshape(-1)
+        return advice
 
     def __repr__(self) -> str:
         return f"TeacherPanel({self.teachers!r}, schedule={self.schedule!r}, seed={self.seed})"
