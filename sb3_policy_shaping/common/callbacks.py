@@ -12,7 +12,7 @@ from sb3_policy_shaping.checks import check_non_negative_int, check_positive_int
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, are_binary
 from sb3_policy_shaping.common.queries import QuerySchedule, check_callback_queries, choose_schedule
 from sb3_policy_shaping.common.recent_steps import RecentSteps
-from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
+from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space, gives_advice
 
 
 @runtime_checkable
@@ -222,7 +222,7 @@ class TeacherFeedbackCallback(LabelingCallback):
         self._delays = getattr(self.teacher, "delays", None)
         # A teacher that also names the optimal action (an AdviceTeacher, a wrapper or a panel holding one); its
         # advice is delivered at once, also from a late teacher
-        self._advise = getattr(self.teacher, "advise", None)
+        self._advise = self.teacher.advise if gives_advice(self.teacher) else None  # type: ignore[attr-defined]
         #: Labels on their way: arrival time step -> [(label, trainer), ...]
         self.pending: dict[int, list[tuple[float, str]]] = {}
 

@@ -53,6 +53,16 @@ def as_teacher(teacher: Any) -> Teacher:
     )
 
 
+def gives_advice(teacher: Any) -> bool:
+    """
+    Whether a teacher names actions (an ``advise(observations)`` method, as ``AdviceTeacher``'s): its
+    ``gives_advice`` attribute where it has one (the wrappers and panels: whether a teacher inside does), else whether
+    it has such a method.
+    """
+    flag = getattr(teacher, "gives_advice", None)
+    return bool(flag) if flag is not None else callable(getattr(teacher, "advise", None))
+
+
 def check_teacher_observation_space(teacher: Teacher, observation_space: spaces.Space) -> None:
     """
     Raise a ``ValueError`` if the teacher declares an observation space whose shape differs from the environment's.

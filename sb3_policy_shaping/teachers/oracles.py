@@ -175,6 +175,9 @@ class AdviceTeacher:
         self.observation_space = getattr(oracle, "observation_space", None)
         self._noisy = NoisyTeacher(oracle, correctness, seed=None if seed is None else seed + 1)
 
+    #: (see ``teachers.base.gives_advice``)
+    gives_advice = True
+
     def advise(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
         """
         The action it names in each observation, ``-1`` where it gives no advice.

@@ -22,7 +22,7 @@ from sb3_policy_shaping.checks import (
     check_positive_int,
     check_rate,
 )
-from sb3_policy_shaping.teachers.base import Teacher, as_teacher
+from sb3_policy_shaping.teachers.base import Teacher, as_teacher, gives_advice
 from sb3_policy_shaping.teachers.oracles import QValueOracle
 from sb3_policy_shaping.token_bucket import TokenBucket
 
@@ -77,9 +77,10 @@ class TeacherWrapper:
             advice[~self._kept] = -1
         return advice
 
-    def _advises(self) -> bool:
-        """Whether the wrapped teacher gives advice (a step then counts as given even when its label is NaN)."""
-        return callable(getattr(self.teacher, "advise", None))
+    @property
+    def gives_advice(self) -> bool:
+        """Whether the wrapped teacher gives advice (see ``teachers.gives_advice``)."""
+        return gives_advice(self.teacher)
 
     def __getattr__(self, attribute: str) -> Any:
         # Only reached for attributes the wrapper lacks: a delayed teacher or a panel inside shows through
@@ -196,7 +197,7 @@ class RateLimitedTeacher(TeacherWrapper):
     def label(self, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
         labels = _labels_of(self.teacher, observations, actions)
         kept = np.zeros(len(labels), dtype=bool)
-        advises = self._advises()  # (a step with advice takes a token too, whether or not it has a label)
+        advises = self.gives_advice  # (a step with advice takes a token too, whether or not it has a label)
         for index in range(len(labels)):
             self.bucket.add(self._fill)
             if np.isnan(labels[index]) and not advises:
@@ -387,6 +388,11 @@ class TeacherPanel:
         self.last_trainers = np.array(self.trainer_names, dtype=object)[chosen]
         self._last_chosen = chosen
         return labels
+
+    @property
+    def gives_advice(self) -> bool:
+        """Whether one of its trainers gives advice."""
+        return any(gives_advice(teacher) for teacher in self.teachers)
 
     def advise(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
         """
