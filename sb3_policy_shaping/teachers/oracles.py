@@ -188,7 +188,7 @@ class AdviceTeacher:
         optimal = np.asarray(self.oracle.optimal_actions(observations), dtype=bool)
         n, n_actions = optimal.shape
         gives = self.rng.random(n) < self.rate
-        right = (self.rng.random(n) < self.correctness) | ~(~optimal).any(axis=1)
+        right = np.asarray((self.rng.random(n) < self.correctness) | ~(~optimal).any(axis=1), dtype=bool)
         pool = np.where(right[:, None], optimal, ~optimal)
         # A uniform choice among each row's pool: the first action whose cumulative share passes a uniform draw
         shares = np.cumsum(pool, axis=1) / pool.sum(axis=1, keepdims=True)
