@@ -88,7 +88,16 @@ CHOICES = [
     Choice("disagreement on the action of highest pi_F, 2,500", "uncertainty", 2500, action="greedy"),
     Choice("random, 2,500, feedback_l2=3e-4", "random", 2500, hyperparameters={"feedback_l2": 3e-4}),
     Choice("every step, 10,000, feedback_l2=3e-4", hyperparameters={"feedback_l2": 3e-4}),
+    # Learning from what is not labelled (issue "Labels that generalise"): the recorded run's transitions fill the
+    # replay buffer as they come (not "q_features": offline there is no trained Q-network to read)
+    Choice("random, 2,500, dynamics", "random", 2500, hyperparameters={"feedback_representation": "dynamics"}),
+    Choice("random, 1,000, dynamics", "random", 1000, hyperparameters={"feedback_representation": "dynamics"}),
+    Choice("random, 2,500, pseudo-labels 0.99", "random", 2500, hyperparameters={"feedback_pseudo_labels": 0.99}),
+    Choice("random, 1,000, pseudo-labels 0.99", "random", 1000, hyperparameters={"feedback_pseudo_labels": 0.99}),
+    Choice("random, 2,500, feedback_gradient_steps=16", "random", 2500, hyperparameters={"feedback_gradient_steps": 16}),
 ]
+#: The steps of a Reacher episode: a recorded step whose index ends an episode has no next observation recorded
+EPISODE_STEPS = 50
 
 
 def record_run(seed: int, path: pathlib.Path) -> None:
@@ -122,6 +131,20 @@ def quality(model, observations: np.ndarray, optimal: np.ndarray, beta: float) -
     return {"optimal_mass": float(mass.mean()), "argmax_optimal": float(argmax.mean())}
 
 
+def add_transitions(model, recorded: dict, steps: np.ndarray) -> None:
+    """Put the recorded run's transitions of ``steps`` in the model's replay buffer (the last step of an episode,
+    whose next observation was not recorded, is left out), as the agent would have stored them."""
+    for step in steps[(steps % EPISODE_STEPS != EPISODE_STEPS - 1) & (steps + 1 < len(recorded["observations"]))]:
+        model.replay_buffer.add(
+            recorded["observations"][step : step + 1],
+            recorded["observations"][step + 1 : step + 2],
+            recorded["actions"][step : step + 1],
+            np.zeros(1, dtype=np.float32),
+            np.zeros(1, dtype=np.float32),
+            [{}],
+        )
+
+
 def train_and_measure(choice: Choice, train: dict, test: dict, seed: int) -> dict[str, float]:
     """
     Train a fresh DPS model's feedback ensemble on ``choice``'s labels of ``train``; its quality on ``test`` at the
@@ -148,6 +171,8 @@ def train_and_measure(choice: Choice, train: dict, test: dict, seed: int) -> dic
                 labels = np.where(right, train["optimal"][steps, actions], ~train["optimal"][steps, actions]).astype(float)
             scores = disagreement(outputs, actions)
         asked = schedule.select(steps, scores)
+        if model._learns_from_unlabelled():
+            add_transitions(model, train, steps)
         if asked.any():
             model.feedback_buffer.add(observations[asked], actions[asked], labels[asked], steps[asked])
         model.train_feedback()
@@ -173,11 +198,25 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes")
     parser.add_argument("--output", type=pathlib.Path, default=pathlib.Path("benchmark_runs/label_curve"), help="recordings")
     parser.add_argument("--results", type=pathlib.Path, default=None, help="also write one JSON line per trained network")
+    parser.add_argument(
+        "--choices",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="only these choices (their names as in the table; the first choice and 'random, 2,500' always run)",
+    )
     args = parser.parse_args()
     if args.runs < 2:
         parser.error("--runs must be at least 2 (one to train on, the others to test on)")
     if args.seeds < 1 or args.workers < 1:
         parser.error("--seeds and --workers must be at least 1")
+    choices = CHOICES
+    if args.choices is not None:
+        unknown = sorted(set(args.choices) - {choice.name for choice in CHOICES})
+        if unknown:
+            parser.error(f"--choices: no such choice {unknown}; the choices are {[choice.name for choice in CHOICES]}")
+        wanted = {CHOICES[0].name, "random, 2,500", *args.choices}
+        choices = [choice for choice in CHOICES if choice.name in wanted]
     args.output.mkdir(parents=True, exist_ok=True)
     paths = [args.output / f"every_step_P{CORRECTNESS}_seed{seed}.npz" for seed in range(args.runs)]
     with concurrent.futures.ProcessPoolExecutor(args.workers) as pool:
@@ -191,28 +230,30 @@ def main() -> None:
         ]
         jobs = {
             (choice.name, run, seed): pool.submit(train_and_measure, choice, recorded[run], tests[run], 100 * run + seed)
-            for choice in CHOICES
+            for choice in choices
             for run in range(args.runs)
             for seed in range(args.seeds)
         }
         results = {key: job.result() for key, job in jobs.items()}
     if args.results is not None:
-        by_name = {choice.name: choice for choice in CHOICES}
+        by_name = {choice.name: choice for choice in choices}
         lines = [
             json.dumps({**dataclasses.asdict(by_name[name]), "recorded_run": run, "seed": seed, **measured}) + "\n"
             for (name, run, seed), measured in results.items()
         ]
         atomic_write(args.results, lambda file: file.write("".join(lines).encode()))
-    report(results, float(np.mean([test["optimal"].mean() for test in tests])), args.runs, args.seeds)
+    report(results, float(np.mean([test["optimal"].mean() for test in tests])), args.runs, args.seeds, choices)
 
 
 COLUMNS = ("stop/optimal_mass", "end/optimal_mass", "end/argmax_optimal")
 
 
-def report(results: dict[tuple[str, int, int], dict[str, float]], uniform: float, runs: int, seeds: int) -> None:
+def report(
+    results: dict[tuple[str, int, int], dict[str, float]], uniform: float, runs: int, seeds: int, choices: list[Choice]
+) -> None:
     """The table: each choice's mean (sd) per column, its share of every step's gain, and its paired difference
     with 2,500 random labels (the same recorded run and seed: the same first weights)."""
-    names = [choice.name for choice in CHOICES]
+    names = [choice.name for choice in choices]
     keys = sorted({key[1:] for key in results})
     values = {
         name: {column: np.array([results[(name, *key)][column] for key in keys]) for column in COLUMNS} for name in names
