@@ -267,21 +267,21 @@ def what_limits_a_budget(bench: Benchmark, budget: int) -> list[list[RunSpec]]:
     return [baseline, every_step, *groups.values()]
 
 
-#: Part 5: each lever of learning from what is not labelled, alone (issue "Labels that generalise")
+#: Part 5: each lever of learning from what is not labelled, alone (issue "Labels that generalise"), by short name
 LEVERS = {
-    "raw observation (today)": {},
-    'feedback_representation="dynamics"': {"feedback_representation": "dynamics"},
-    'feedback_representation="q_features"': {"feedback_representation": "q_features"},
-    "feedback_pseudo_labels=0.99": {"feedback_pseudo_labels": 0.99},
-    "feedback_gradient_steps=16 (labels reused 4x more)": {"feedback_gradient_steps": 16},
+    "raw": ("raw observation (today)", {}),
+    "dynamics": ('feedback_representation="dynamics"', {"feedback_representation": "dynamics"}),
+    "q_features": ('feedback_representation="q_features"', {"feedback_representation": "q_features"}),
+    "pseudo": ("feedback_pseudo_labels=0.99", {"feedback_pseudo_labels": 0.99}),
+    "steps16": ("feedback_gradient_steps=16 (labels reused 4x more)", {"feedback_gradient_steps": 16}),
 }
 
 
-def generalisation(bench: Benchmark, budgets: list[int], query: str, combinations: dict[str, dict]) -> list[list[RunSpec]]:
-    """Part 5: each lever alone (and ``combinations``) with each budget, beside every step, at P = C = 0.75."""
-    p = 0.75
+def generalisation(
+    bench: Benchmark, budgets: list[int], query: str, levers: dict[str, dict], p: float = 0.75
+) -> list[list[RunSpec]]:
+    """Part 5: each of ``levers`` (name: settings; the first is the reference) with each budget, beside every step."""
     baseline, every_step = bench.specs("dqn"), bench.specs("dps", p, {"feedback_query": "every_step"})
-    levers = {**LEVERS, **combinations}
     groups = {
         (name, budget): bench.specs("dps", p, {"feedback_query": query, "feedback_budget": budget, **hp})
         for budget in budgets
@@ -290,19 +290,22 @@ def generalisation(bench: Benchmark, budgets: list[int], query: str, combination
     bench.run([baseline, every_step, *groups.values()])
     reference, full_values = bench.aucs(baseline).mean(), bench.aucs(every_step)
     full = full_values.mean()
-    print(f"\n5. Learning from what is not labelled ({query} queries, P = C = 0.75, {bench.steps} steps, {bench.seeds} seeds)")
-    print("| setting | labels | AUC ratio (sd) | of every-step AUC | > today's, same budget: Welch p | wall time / today's |")
+    print(f"\n5. Learning from what is not labelled ({query} queries, P = C = {p}, {bench.steps} steps, {bench.seeds} seeds)")
+    print(
+        "| setting | labels | AUC ratio (sd) | of every-step AUC | > first row's, same budget: Welch p | time / first row's |"
+    )
     print("|---|---:|---:|---:|---:|---:|")
     full_sd = full_values.std(ddof=1) / reference
     print(f"| every step (the paper) | 10000 | {full / reference:.2f} ({full_sd:.2f}) | 100% | | |")
+    first = next(iter(levers))
     for budget in budgets:
-        today = bench.aucs(groups[(next(iter(levers)), budget)])
-        today_time = np.mean([record["wall_time"] for record in bench.records(groups[(next(iter(levers)), budget)])])
-        for index, name in enumerate(levers):
+        today = bench.aucs(groups[(first, budget)])
+        today_time = np.mean([record["wall_time"] for record in bench.records(groups[(first, budget)])])
+        for name in levers:
             group = groups[(name, budget)]
             values = bench.aucs(group)
             wall = np.mean([record["wall_time"] for record in bench.records(group)])
-            p_value = "" if index == 0 else f"{welch(values, today):.2g}"
+            p_value = "" if name == first else f"{welch(values, today):.2g}"
             print(
                 f"| {name} | {budget} | {values.mean() / reference:.2f} ({values.std(ddof=1) / reference:.2f}) | "
                 f"{values.mean() / full:.0%} | {p_value} | {wall / today_time:.2f} |"
@@ -324,6 +327,10 @@ def main() -> None:
         help="parts to run (default 1 2 3; 4 and 5 only when asked)",
     )
     parser.add_argument("--query", default="random", help="the queries of part 5 (default: random)")
+    parser.add_argument(
+        "--levers", nargs="+", default=list(LEVERS), choices=list(LEVERS), help="part 5: the levers (default: all)"
+    )
+    parser.add_argument("--correctness", type=float, default=0.75, help="part 5: P = C (default 0.75)")
     parser.add_argument(
         "--combination",
         action="append",
@@ -357,8 +364,9 @@ def main() -> None:
     if 4 in args.parts:
         groups += what_limits_a_budget(bench, max(args.budgets))
     if 5 in args.parts:
-        combinations = {item.split("=", 1)[0]: json.loads(item.split("=", 1)[1]) for item in args.combination}
-        groups += generalisation(bench, args.budgets, args.query, combinations)
+        levers = {LEVERS[name][0]: LEVERS[name][1] for name in args.levers}
+        levers.update({item.split("=", 1)[0]: json.loads(item.split("=", 1)[1]) for item in args.combination})
+        groups += generalisation(bench, args.budgets, args.query, levers, args.correctness)
     if args.results is not None:
         seen: set[str] = set()
         lines = []
