@@ -118,6 +118,8 @@ def test_a_budget_alone_takes_the_measured_choice():
         assert model.feedback_query == choice["feedback_query"]
         assert model.policy.feedback_representation == choice.get("feedback_representation", "raw")
         assert model.query_schedule.budget == budget
+    assert PolicyShapingDQN("MlpPolicy", "CartPole-v1", feedback_budget=10).feedback_query == "uncertainty"
+    assert TamerDQN("MlpPolicy", "CartPole-v1", feedback_budget=10).feedback_query == "random"  # (no ensemble)
     paper = PolicyShapingDQN("MlpPolicy", "CartPole-v1")
     assert (paper.feedback_query, paper.feedback_budget, paper.policy.feedback_representation) == ("every_step", None, "raw")
     # A setting the user gives is kept

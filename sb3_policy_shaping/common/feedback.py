@@ -29,7 +29,7 @@ from sb3_policy_shaping.common.callbacks import (
 )
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, FeedbackSamples
 from sb3_policy_shaping.common.feedback_ensemble import FeedbackEnsemble
-from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, Settings, merge_policy_kwargs
+from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, Settings, merge_policy_kwargs, resolve_auto
 from sb3_policy_shaping.common.files import atomic_write
 from sb3_policy_shaping.common.policies import ActingObs, make_adam, set_training_flags
 from sb3_policy_shaping.common.queries import QuerySchedule
@@ -184,7 +184,9 @@ class FeedbackMixin(BoltzmannExplorationMixin):
         :return: the ``policy_kwargs`` to give the parent: the user's, with the settings the policy takes
         """
         self.teacher = None if teacher is None else as_teacher(teacher)
-        feedback = next(group for group in settings if isinstance(group, FeedbackSettings))
+        given = next(group for group in settings if isinstance(group, FeedbackSettings))
+        feedback = resolve_auto(given, self.uncertainty_queries)
+        settings = tuple(feedback if group is given else group for group in settings)
         if feedback.feedback_query == "uncertainty" and not self.uncertainty_queries:
             raise ValueError(
                 f"feedback_query: {type(self).__name__} has no feedback ensemble to be uncertain with: "

@@ -24,7 +24,7 @@ from sb3_policy_shaping.checks import (
     check_positive_int,
     check_rate,
 )
-from sb3_policy_shaping.common.queries import budget_choice, check_query_settings
+from sb3_policy_shaping.common.queries import AUTO, budget_choice, check_query_settings
 
 #: What the feedback network can read (``FeedbackSettings.feedback_representation``)
 REPRESENTATIONS = ("raw", "dynamics", "q_features")
@@ -142,13 +142,12 @@ class FeedbackSettings(Settings):
             ),
         }
         checked["feedback_query"], checked["feedback_budget"] = check_query_settings(
-            self.feedback_query, self.feedback_budget, checked["feedback_stop"]
+            self.feedback_query, self.feedback_budget, checked["feedback_stop"], allow_auto=True
         )
-        choice = budget_choice(checked["feedback_budget"]) if self.feedback_query == "auto" else {}
-        representation = self.feedback_representation
-        if representation is None:
-            representation = choice.get("feedback_representation", "raw")
-        checked["feedback_representation"] = check_choice(representation, "feedback_representation", REPRESENTATIONS)
+        if self.feedback_representation is not None:
+            checked["feedback_representation"] = check_choice(
+                self.feedback_representation, "feedback_representation", REPRESENTATIONS
+            )
         _set_checked(self, checked)
 
 
@@ -203,6 +202,22 @@ class ShapingSettings(Settings):
                 ),
             },
         )
+
+
+def resolve_auto(feedback: FeedbackSettings, uncertainty: bool) -> FeedbackSettings:
+    """
+    The settings with ``feedback_query="auto"`` and an unset ``feedback_representation`` replaced by what they stand
+    for (``budget_choice``; ``"raw"`` where the query was given).
+
+    :param feedback: the checked settings
+    :param uncertainty: whether the algorithm can ask by uncertainty
+    """
+    choice = budget_choice(feedback.feedback_budget, uncertainty) if feedback.feedback_query == AUTO else {}
+    return dataclasses.replace(
+        feedback,
+        feedback_query=choice.get("feedback_query", feedback.feedback_query),
+        feedback_representation=feedback.feedback_representation or choice.get("feedback_representation", "raw"),
+    )
 
 
 def _set_checked(settings: Settings, values: dict[str, Any]) -> None:

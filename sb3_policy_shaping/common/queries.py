@@ -25,18 +25,21 @@ QUERY_STRATEGIES = ("every_step", "random", "uncertainty")
 AUTO = "auto"
 
 
-def budget_choice(budget: int | None) -> dict[str, Any]:
+def budget_choice(budget: int | None, uncertainty: bool = True) -> dict[str, Any]:
     """
-    What ``feedback_query="auto"`` does with a budget of labels: the settings of the feedback algorithms that spend
-    it best, as measured by ``benchmarks/feedback_efficiency.py`` (docs: "Feedback efficiency"); without a budget,
-    the paper's every-step protocol and no other change. A setting the user gives keeps the user's value.
+    What ``feedback_query="auto"`` does: without a budget, the paper's every-step protocol; with one, the way to
+    spend it that ``benchmarks/feedback_efficiency.py`` measured best (docs: "Feedback efficiency"): the steps where
+    the ensemble's heads disagree most (``"uncertainty"``, with its bootstrap views) where the algorithm has an
+    ensemble, else steps drawn at random. None of the settings that learn from unlabelled data
+    (``feedback_representation``, ``feedback_pseudo_labels``) is among them: none was measured to help.
 
     :param budget: the number of labels of the feedback period (``None``: every step)
+    :param uncertainty: whether the algorithm can ask by uncertainty (Deep Policy Shaping can, DQN-TAMER cannot)
     :return: the settings by name (``feedback_query`` always among them)
     """
     if budget is None:
         return {"feedback_query": "every_step"}
-    return {"feedback_query": "random"}
+    return {"feedback_query": "uncertainty" if uncertainty else "random"}
 
 
 def disagreement(outputs: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -58,24 +61,24 @@ def check_query_settings(
     period: int,
     query_name: str = "feedback_query",
     budget_name: str = "feedback_budget",
+    allow_auto: bool = False,
 ) -> tuple[str, int | None]:
     """
     A query strategy and a budget of labels for a feedback period of ``period`` steps, checked.
 
     :param query_name: the name of the strategy's parameter in the error messages (a callback's: ``query``)
     :param budget_name: the name of the budget's parameter in the error messages (a callback's: ``budget``)
+    :param allow_auto: whether ``"auto"`` is accepted (an algorithm's ``feedback_query``, resolved by ``budget_choice``)
     :return: the strategy and the budget (``None``: no limit)
     """
-    strategy = check_choice(strategy, query_name, (*QUERY_STRATEGIES, AUTO))
-    if strategy == AUTO:
-        strategy = budget_choice(budget)["feedback_query"]
+    strategy = check_choice(strategy, query_name, (*QUERY_STRATEGIES, AUTO) if allow_auto else QUERY_STRATEGIES)
     if budget is not None:
         budget = check_positive_int(budget, budget_name)
         if budget > period:
             raise ValueError(
                 f"{budget_name} must be at most the feedback period (feedback_stop = {period} steps), got {budget}"
             )
-    elif strategy != "every_step":
+    elif strategy not in ("every_step", AUTO):
         raise ValueError(f"{budget_name}: {query_name}={strategy!r} needs a budget of queries (1 to feedback_stop = {period})")
     return strategy, budget
 
