@@ -4,13 +4,17 @@ DiscreteSparseReacher-v0, and PolicyShapingDQN with ``feedback_gradient_steps_af
 steps per training once feedback has stopped as while it comes, 4: the default until the after-stop default became 1;
 see the README).
 
-    python benchmarks/speed.py [--steps 100000] [--rounds 3] [--algorithms NAME ...] [--human]
+    python benchmarks/speed.py [--steps 100000] [--rounds 3] [--algorithms NAME ...] [--human] [--feedback]
 
 The default budget is the paper's protocol: 100,000 steps, feedback during the first 10,000. Every algorithm gets
 the same settings (learning rate 1e-4, target update every 2,500 steps, SB3's defaults otherwise) and one torch
 thread. The algorithms are interleaved: each round runs every one of them once, in an order that rotates from round
 to round, and each round gives its own time ratios to DQN; the table shows their median, so that a load that comes
 and goes on the machine flatters none of them.
+
+``--feedback`` times a feedback period instead (``--steps``, default 10,000: the paper's) of PolicyShapingDQN taught
+by the bundled oracle at P = 0.75, every step labelled, with each setting of learning from what is not labelled
+(``FEEDBACK_SETTINGS``), against the paper's settings.
 """
 
 import argparse
@@ -21,12 +25,22 @@ import torch as th
 from stable_baselines3 import DQN
 
 from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN, paper
-from sb3_policy_shaping.teachers import load_reacher_oracle
+from sb3_policy_shaping.teachers import NoisyTeacher, load_reacher_oracle
 
 NAMES = ["DQN", "BoltzmannDQN", "PolicyShapingDQN", "PolicyShapingDQN (4 steps after stop)"]
 #: The cost of the teaching page's callback when no page is connected (``--human``): the same agent without a teacher,
 #: without and with a ``HumanFeedbackCallback(wait_for_viewer=False)`` on an env that can render
 HUMAN_NAMES = ["PolicyShapingDQN (no teacher)", "PolicyShapingDQN + HumanFeedbackCallback (no page)"]
+
+
+#: ``--feedback``: the settings timed over a feedback period, by name (the first is the reference)
+FEEDBACK_SETTINGS: dict[str, dict] = {
+    "the paper's (raw observation)": {},
+    'feedback_representation="dynamics"': {"feedback_representation": "dynamics"},
+    'feedback_representation="q_features"': {"feedback_representation": "q_features"},
+    "feedback_pseudo_labels=0.99": {"feedback_pseudo_labels": 0.99},
+    "feedback_gradient_steps=16": {"feedback_gradient_steps": 16},
+}
 
 
 def time_run(name: str, steps: int, seed: int) -> float:
@@ -38,6 +52,11 @@ def time_run(name: str, steps: int, seed: int) -> float:
         model = BoltzmannDQN("MlpPolicy", SPARSE_REACHER_ID, **common)
     elif name == "PolicyShapingDQN":
         model = PolicyShapingDQN("MlpPolicy", SPARSE_REACHER_ID, teacher=load_reacher_oracle(), **common)
+    elif name in FEEDBACK_SETTINGS:
+        teacher = NoisyTeacher(load_reacher_oracle(), 0.75, seed=seed)
+        model = PolicyShapingDQN(
+            "MlpPolicy", SPARSE_REACHER_ID, teacher=teacher, consistency=0.75, **FEEDBACK_SETTINGS[name], **common
+        )
     elif name in HUMAN_NAMES:
         from stable_baselines3.common.env_util import make_vec_env
 
@@ -58,10 +77,13 @@ def time_run(name: str, steps: int, seed: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=100_000, help="steps per run (default: 100000)")
+    parser.add_argument("--steps", type=int, default=None, help="steps per run (default: 100000; 10000 with --feedback)")
     parser.add_argument("--rounds", type=int, default=3, help="rounds of the runs (default: 3)")
     parser.add_argument(
         "--human", action="store_true", help="measure the teaching page's callback with no page connected instead"
+    )
+    parser.add_argument(
+        "--feedback", action="store_true", help="time a feedback period with each setting of FEEDBACK_SETTINGS instead"
     )
     parser.add_argument(
         "--algorithms",
@@ -72,10 +94,17 @@ def main() -> None:
         help=f"the runs to time, among {NAMES} (default: all; DQN and BoltzmannDQN are always timed, as references)",
     )
     args = parser.parse_args()
+    if args.steps is None:
+        args.steps = 10_000 if args.feedback else 100_000
     if args.steps < 1 or args.rounds < 1:
         parser.error("--steps and --rounds must be >= 1")
     th.set_num_threads(1)
-    names = HUMAN_NAMES if args.human else [name for name in NAMES if name in {*args.algorithms, *NAMES[:2]}]
+    if args.feedback:
+        names = list(FEEDBACK_SETTINGS)
+    elif args.human:
+        names = HUMAN_NAMES
+    else:
+        names = [name for name in NAMES if name in {*args.algorithms, *NAMES[:2]}]
     reference = names[0]
     times: dict[str, list[float]] = {name: [] for name in names}
     for round_index in range(args.rounds):
@@ -89,7 +118,7 @@ def main() -> None:
 
     setup = f"{args.steps} steps x {args.rounds} interleaved round(s) on {SPARSE_REACHER_ID}, torch {th.__version__}"
     print(f"\n{setup}, 1 thread")
-    if args.human:
+    if args.human or args.feedback:
         print(f"| run | steps/s (median) | time / {reference} time (median of rounds) |")
         print("|---|---:|---:|")
         for name in names:
