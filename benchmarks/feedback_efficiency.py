@@ -278,19 +278,23 @@ LEVERS = {
 
 
 def generalisation(
-    bench: Benchmark, budgets: list[int], query: str, levers: dict[str, dict], p: float = 0.75
+    bench: Benchmark, budgets: list[int], query: str, levers: dict[str, dict], p: float = 0.75, advice: bool = False
 ) -> list[list[RunSpec]]:
-    """Part 5: each of ``levers`` (name: settings; the first is the reference) with each budget, beside every step."""
+    """Part 5: each of ``levers`` (name: settings; the first is the reference) with each budget, beside every step
+    (labels of the noisy oracle); with ``advice``, the budgets are spent on an ``AdviceTeacher``'s advice instead."""
+    teacher = {"advice": True} if advice else None
     baseline, every_step = bench.specs("dqn"), bench.specs("dps", p, {"feedback_query": "every_step"})
     groups = {
-        (name, budget): bench.specs("dps", p, {"feedback_query": query, "feedback_budget": budget, **hp})
+        (name, budget): bench.specs("dps", p, {"feedback_query": query, "feedback_budget": budget, **hp}, teacher)
         for budget in budgets
         for name, hp in levers.items()
     }
     bench.run([baseline, every_step, *groups.values()])
     reference, full_values = bench.aucs(baseline).mean(), bench.aucs(every_step)
     full = full_values.mean()
-    print(f"\n5. Learning from what is not labelled ({query} queries, P = C = {p}, {bench.steps} steps, {bench.seeds} seeds)")
+    asked = "advice" if advice else "labels"
+    setup = f"{query} queries for {asked}, P = C = {p}, {bench.steps} steps, {bench.seeds} seeds"
+    print(f"\n5. Learning from what is not labelled ({setup})")
     print(
         "| setting | labels | AUC ratio (sd) | of every-step AUC | > first row's, same budget: Welch p | time / first row's |"
     )
@@ -331,6 +335,7 @@ def main() -> None:
         "--levers", nargs="+", default=list(LEVERS), choices=list(LEVERS), help="part 5: the levers (default: all)"
     )
     parser.add_argument("--correctness", type=float, default=0.75, help="part 5: P = C (default 0.75)")
+    parser.add_argument("--advice", action="store_true", help="part 5: the budgets asked for advice (AdviceTeacher)")
     parser.add_argument(
         "--combination",
         action="append",
@@ -366,7 +371,7 @@ def main() -> None:
     if 5 in args.parts:
         levers = {LEVERS[name][0]: LEVERS[name][1] for name in args.levers}
         levers.update({item.split("=", 1)[0]: json.loads(item.split("=", 1)[1]) for item in args.combination})
-        groups += generalisation(bench, args.budgets, args.query, levers, args.correctness)
+        groups += generalisation(bench, args.budgets, args.query, levers, args.correctness, args.advice)
     if args.results is not None:
         seen: set[str] = set()
         lines = []

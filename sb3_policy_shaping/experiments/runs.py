@@ -37,7 +37,8 @@ class RunSpec:
         ``delay_steps`` and ``jitter_steps`` (``DelayedTeacher``), ``credit_delay`` (the agent's guess of the
         delay, ``TeacherFeedbackCallback``), ``oracle`` (the path of a saved SB3 model with Q-values to use as the
         oracle instead of the bundled one, see ``load_oracle``), ``oracle_tolerance`` (the oracle's relative
-        tolerance: 0.025 by default, the paper's; 0: its greedy actions only)
+        tolerance: 0.025 by default, the paper's; 0: its greedy actions only), ``advice`` (``True``: an
+        ``AdviceTeacher`` instead of the flips, naming an optimal action with probability P at each step asked about)
     :param env_kwargs: keyword arguments of ``gym.make(env_id, ...)``
     """
 
@@ -148,6 +149,7 @@ TEACHER_OPTIONS = (
     "credit_delay",
     "oracle",
     "oracle_tolerance",
+    "advice",
 )
 
 
@@ -251,6 +253,7 @@ def build_teacher(spec: RunSpec, oracle: Any) -> Any:
         gives it)
     """
     from sb3_policy_shaping.teachers import (
+        AdviceTeacher,
         BoltzmannRationalTeacher,
         DelayedTeacher,
         NoisyTeacher,
@@ -270,6 +273,8 @@ def build_teacher(spec: RunSpec, oracle: Any) -> Any:
         )
     elif "rationality" in options:
         teacher = BoltzmannRationalTeacher(oracle, options["rationality"], seed=spec.seed)
+    elif options.get("advice"):
+        teacher = AdviceTeacher(oracle, correctness=spec.correctness, seed=spec.seed)
     else:
         teacher = NoisyTeacher(oracle, correctness=spec.correctness, seed=spec.seed)
     if "sparse_rate" in options:
