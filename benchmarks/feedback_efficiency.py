@@ -274,6 +274,7 @@ LEVERS = {
     "q_features": ('feedback_representation="q_features"', {"feedback_representation": "q_features"}),
     "pseudo": ("feedback_pseudo_labels=0.99", {"feedback_pseudo_labels": 0.99}),
     "steps16": ("feedback_gradient_steps=16 (labels reused 4x more)", {"feedback_gradient_steps": 16}),
+    "l2": ("feedback_l2=3e-4 (3x the L2)", {"feedback_l2": 3e-4}),
 }
 
 
