@@ -104,9 +104,10 @@ def query_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 def add_query_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--query",
-        choices=QUERY_STRATEGIES,
+        choices=(*QUERY_STRATEGIES, "auto"),
         default=None,
-        help="which steps are asked about: every_step (default), random or uncertainty (DPS), within --budget",
+        help="which steps are asked about: every_step, random or uncertainty (DPS), within --budget; auto (default): "
+        "every step without a budget, else the measured best way to spend it (uncertainty for DPS, random for TAMER)",
     )
     parser.add_argument(
         "--budget", type=integer_in(1), default=None, help="labels asked for in the feedback period (default: no limit)"
