@@ -279,11 +279,12 @@ LEVERS = {
 
 
 def generalisation(
-    bench: Benchmark, budgets: list[int], query: str, levers: dict[str, dict], p: float = 0.75, advice: bool = False
+    bench: Benchmark, budgets: list[int], query: str, levers: dict[str, dict], p: float = 0.75, advice: str | None = None
 ) -> list[list[RunSpec]]:
     """Part 5: each of ``levers`` (name: settings; the first is the reference) with each budget, beside every step
-    (labels of the noisy oracle); with ``advice``, the budgets are spent on an ``AdviceTeacher``'s advice instead."""
-    teacher = {"advice": True} if advice else None
+    (labels of the noisy oracle); with ``advice`` ("alone" or "with_labels"), the budgets are spent on an
+    ``AdviceTeacher``'s advice instead, alone or beside its label of the action taken."""
+    teacher = {"advice": True if advice == "alone" else advice} if advice else None
     baseline, every_step = bench.specs("dqn"), bench.specs("dps", p, {"feedback_query": "every_step"})
     groups = {
         (name, budget): bench.specs("dps", p, {"feedback_query": query, "feedback_budget": budget, **hp}, teacher)
@@ -293,7 +294,7 @@ def generalisation(
     bench.run([baseline, every_step, *groups.values()])
     reference, full_values = bench.aucs(baseline).mean(), bench.aucs(every_step)
     full = full_values.mean()
-    asked = "advice" if advice else "labels"
+    asked = {None: "labels", "alone": "advice", "with_labels": "advice and labels"}[advice]
     setup = f"{query} queries for {asked}, P = C = {p}, {bench.steps} steps, {bench.seeds} seeds"
     print(f"\n5. Learning from what is not labelled ({setup})")
     print(
@@ -336,7 +337,12 @@ def main() -> None:
         "--levers", nargs="+", default=list(LEVERS), choices=list(LEVERS), help="part 5: the levers (default: all)"
     )
     parser.add_argument("--correctness", type=float, default=0.75, help="part 5: P = C (default 0.75)")
-    parser.add_argument("--advice", action="store_true", help="part 5: the budgets asked for advice (AdviceTeacher)")
+    parser.add_argument(
+        "--advice",
+        choices=["alone", "with_labels"],
+        default=None,
+        help="part 5: the budgets asked for advice (AdviceTeacher), alone or with the label of the action taken",
+    )
     parser.add_argument(
         "--combination",
         action="append",

@@ -38,7 +38,8 @@ class RunSpec:
         delay, ``TeacherFeedbackCallback``), ``oracle`` (the path of a saved SB3 model with Q-values to use as the
         oracle instead of the bundled one, see ``load_oracle``), ``oracle_tolerance`` (the oracle's relative
         tolerance: 0.025 by default, the paper's; 0: its greedy actions only), ``advice`` (``True``: an
-        ``AdviceTeacher`` instead of the flips, naming an optimal action with probability P at each step asked about)
+        ``AdviceTeacher`` instead of the flips, naming an optimal action with probability P at each step asked about;
+        ``"with_labels"``: one that also labels the action taken, flipped with probability 1 - P)
     :param env_kwargs: keyword arguments of ``gym.make(env_id, ...)``
     """
 
@@ -274,7 +275,8 @@ def build_teacher(spec: RunSpec, oracle: Any) -> Any:
     elif "rationality" in options:
         teacher = BoltzmannRationalTeacher(oracle, options["rationality"], seed=spec.seed)
     elif options.get("advice"):
-        teacher = AdviceTeacher(oracle, correctness=spec.correctness, seed=spec.seed)
+        labels = options["advice"] == "with_labels"
+        teacher = AdviceTeacher(oracle, correctness=spec.correctness, labels=labels, seed=spec.seed)
     else:
         teacher = NoisyTeacher(oracle, correctness=spec.correctness, seed=spec.seed)
     if "sparse_rate" in options:
