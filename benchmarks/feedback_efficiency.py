@@ -279,12 +279,20 @@ LEVERS = {
 
 
 def generalisation(
-    bench: Benchmark, budgets: list[int], query: str, levers: dict[str, dict], p: float = 0.75, advice: str | None = None
+    bench: Benchmark,
+    budgets: list[int],
+    query: str,
+    levers: dict[str, dict],
+    p: float = 0.75,
+    advice: str | None = None,
+    others_weight: float = 0.0,
 ) -> list[list[RunSpec]]:
     """Part 5: each of ``levers`` (name: settings; the first is the reference) with each budget, beside every step
     (labels of the noisy oracle); with ``advice`` ("alone" or "with_labels"), the budgets are spent on an
     ``AdviceTeacher``'s advice instead, alone or beside its label of the action taken."""
     teacher = {"advice": True if advice == "alone" else advice} if advice else None
+    if teacher is not None and others_weight > 0:
+        teacher["advice_others_weight"] = others_weight
     baseline, every_step = bench.specs("dqn"), bench.specs("dps", p, {"feedback_query": "every_step"})
     groups = {
         (name, budget): bench.specs("dps", p, {"feedback_query": query, "feedback_budget": budget, **hp}, teacher)
@@ -295,6 +303,8 @@ def generalisation(
     reference, full_values = bench.aucs(baseline).mean(), bench.aucs(every_step)
     full = full_values.mean()
     asked = {None: "labels", "alone": "advice", "with_labels": "advice and labels"}[advice]
+    if others_weight > 0:
+        asked += f", the actions not named labelled not optimal at weight {others_weight}"
     setup = f"{query} queries for {asked}, P = C = {p}, {bench.steps} steps, {bench.seeds} seeds"
     print(f"\n5. Learning from what is not labelled ({setup})")
     print(
@@ -344,6 +354,9 @@ def main() -> None:
         help="part 5: the budgets asked for advice (AdviceTeacher), alone or with the label of the action taken",
     )
     parser.add_argument(
+        "--advice-others-weight", type=float, default=0.0, help="part 5, with --advice: AdviceTeacher's others_weight"
+    )
+    parser.add_argument(
         "--combination",
         action="append",
         default=[],
@@ -378,7 +391,9 @@ def main() -> None:
     if 5 in args.parts:
         levers = {LEVERS[name][0]: LEVERS[name][1] for name in args.levers}
         levers.update({item.split("=", 1)[0]: json.loads(item.split("=", 1)[1]) for item in args.combination})
-        groups += generalisation(bench, args.budgets, args.query, levers, args.correctness, args.advice)
+        groups += generalisation(
+            bench, args.budgets, args.query, levers, args.correctness, args.advice, args.advice_others_weight
+        )
     if args.results is not None:
         seen: set[str] = set()
         lines = []

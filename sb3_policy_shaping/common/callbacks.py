@@ -294,6 +294,20 @@ class TeacherFeedbackCallback(LabelingCallback):
             return
         names = trainers if isinstance(trainers, str) else [name for name, kept in zip(trainers, given) if kept]
         self.deliver_labels(steps[given], named[given], np.ones(int(given.sum()), dtype=np.float32), trainer=names)
+        others_weight = float(getattr(self.teacher, "advice_others_weight", 0.0) or 0.0)
+        if others_weight > 0.0:
+            # Each action not named, labelled "not optimal" at that weight (one label per action, in the step's order)
+            steps_given, named_given = steps[given], named[given]
+            others = np.array([[a for a in range(n_actions) if a != action] for action in named_given]).reshape(-1)
+            repeated = np.repeat(steps_given, n_actions - 1)
+            other_names = names if isinstance(names, str) else list(np.repeat(np.asarray(names, dtype=object), n_actions - 1))
+            self.deliver_labels(
+                repeated,
+                others,
+                np.zeros(len(others), dtype=np.float32),
+                trainer=other_names,
+                weights=np.full(len(others), others_weight, dtype=np.float32),
+            )
 
     def _send(self, steps: np.ndarray, labels: np.ndarray, n_envs: int) -> None:
         """Put a late teacher's labels of ``steps`` on their way (those without a label are dropped at once)."""

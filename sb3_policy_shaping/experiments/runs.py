@@ -39,7 +39,9 @@ class RunSpec:
         oracle instead of the bundled one, see ``load_oracle``), ``oracle_tolerance`` (the oracle's relative
         tolerance: 0.025 by default, the paper's; 0: its greedy actions only), ``advice`` (``True``: an
         ``AdviceTeacher`` instead of the flips, naming an optimal action with probability P at each step asked about;
-        ``"with_labels"``: one that also labels the action taken, flipped with probability 1 - P)
+        ``"with_labels"``: one that also labels the action taken, flipped with probability 1 - P),
+        ``advice_others_weight`` (its ``others_weight``: the actions it did not name labelled "not optimal" at that
+        weight)
     :param env_kwargs: keyword arguments of ``gym.make(env_id, ...)``
     """
 
@@ -151,6 +153,7 @@ TEACHER_OPTIONS = (
     "oracle",
     "oracle_tolerance",
     "advice",
+    "advice_others_weight",
 )
 
 
@@ -276,7 +279,10 @@ def build_teacher(spec: RunSpec, oracle: Any) -> Any:
         teacher = BoltzmannRationalTeacher(oracle, options["rationality"], seed=spec.seed)
     elif options.get("advice"):
         labels = options["advice"] == "with_labels"
-        teacher = AdviceTeacher(oracle, correctness=spec.correctness, labels=labels, seed=spec.seed)
+        others_weight = options.get("advice_others_weight", 0.0)
+        teacher = AdviceTeacher(
+            oracle, correctness=spec.correctness, labels=labels, others_weight=others_weight, seed=spec.seed
+        )
     else:
         teacher = NoisyTeacher(oracle, correctness=spec.correctness, seed=spec.seed)
     if "sparse_rate" in options:

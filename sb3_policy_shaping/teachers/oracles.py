@@ -147,6 +147,9 @@ class AdviceTeacher:
     :param rate: the probability that it advises on a step it is asked about, in (0, 1]
     :param labels: whether it also labels the action taken (the oracle's label, flipped with probability
         ``1 - correctness``); ``False`` (default): advice only, every label NaN
+    :param others_weight: how the actions it did not name enter the loss: 0 (default) gives them no label (several
+        actions may be optimal); a weight in (0, 1] labels each of them "not optimal" with that weight (a guess, which
+        is wrong for the other optimal actions)
     :param seed: seed of its draws
     :param name: the trainer name of its advice (default: none, the callback's class name)
     """
@@ -157,6 +160,7 @@ class AdviceTeacher:
         correctness: float = 1.0,
         rate: float = 1.0,
         labels: bool = False,
+        others_weight: float = 0.0,
         seed: int | None = None,
         name: str | None = None,
     ) -> None:
@@ -169,6 +173,7 @@ class AdviceTeacher:
         self.correctness = check_consistency(correctness, "correctness")
         self.rate = check_rate(rate, "rate")
         self.labels = check_bool(labels, "labels")
+        self.advice_others_weight = 0.0 if others_weight == 0 else check_rate(others_weight, "others_weight")
         self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.name = name
@@ -203,7 +208,7 @@ class AdviceTeacher:
     def __repr__(self) -> str:
         return (
             f"AdviceTeacher({self.oracle!r}, correctness={self.correctness}, rate={self.rate}, labels={self.labels}, "
-            f"seed={self.seed})"
+            f"others_weight={self.advice_others_weight}, seed={self.seed})"
         )
 
 

@@ -27,7 +27,7 @@ from sb3_policy_shaping.teachers.oracles import QValueOracle
 from sb3_policy_shaping.token_bucket import TokenBucket
 
 #: The attributes a wrapper answers with the wrapped teacher's, if it has them (a delayed or a panel teacher inside)
-PASSED_THROUGH = ("delays", "last_trainers")
+PASSED_THROUGH = ("delays", "last_trainers", "advice_others_weight")
 
 #: How ``TeacherPanel`` picks the trainer of each step
 PANEL_SCHEDULES = ("round_robin", "random")
