@@ -151,3 +151,22 @@ def test_advice_teacher_bad_input():
         AdviceTeacher(TwoOptimal(), 1.5)
     with pytest.raises(ValueError, match=r"rate must be in \(0, 1\]"):
         AdviceTeacher(TwoOptimal(), 1.0, rate=0.0)
+
+
+def test_others_weight_labels_the_actions_not_named_not_optimal():
+    teacher = AdviceTeacher(TwoOptimal(), 1.0, others_weight=0.4, seed=0)
+    model = PolicyShapingDQN(
+        "MlpPolicy", "DiscreteSparseReacher-v0", teacher=teacher, feedback_stop=30, learning_starts=1000, seed=0
+    )
+    model.learn(40)
+    buffer = model.feedback_buffer
+    size = len(buffer)
+    assert size == 30 * 5  # per step: the named action, and the 4 others
+    labels, weights = buffer.labels[:size].reshape(-1), buffer.weights[:size].reshape(-1)
+    assert (labels == 1).sum() == 30 and np.all(weights[labels == 1] == 1.0) and np.allclose(weights[labels == 0], 0.4)
+    steps = buffer.timesteps[:size].reshape(-1)
+    for step in range(30):
+        actions = buffer.actions[:size].reshape(-1)[steps == step]
+        assert sorted(actions.tolist()) == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match=r"others_weight must be in \(0, 1\]"):
+        AdviceTeacher(TwoOptimal(), 1.0, others_weight=1.5)
