@@ -39,6 +39,7 @@ from sb3_policy_shaping.common.files import atomic_write
 from sb3_policy_shaping.experiments import RunSpec
 from sb3_policy_shaping.experiments.store import ResultStore
 from sb3_policy_shaping.experiments.sweep import run_sweep
+from sb3_policy_shaping.teachers.oracles import ADVICE_OTHERS_WEIGHT
 
 PEOPLE_LIKE = {"rationality": 1.0, "sparse_rate": 0.3, "delay_steps": 2, "jitter_steps": 1}
 PANEL = [0.9, 0.7, 0.55]
@@ -285,14 +286,12 @@ def generalisation(
     levers: dict[str, dict],
     p: float = 0.75,
     advice: str | None = None,
-    others_weight: float = 0.0,
+    others_weight: float = ADVICE_OTHERS_WEIGHT,
 ) -> list[list[RunSpec]]:
     """Part 5: each of ``levers`` (name: settings; the first is the reference) with each budget, beside every step
     (labels of the noisy oracle); with ``advice`` ("alone" or "with_labels"), the budgets are spent on an
     ``AdviceTeacher``'s advice instead, alone or beside its label of the action taken."""
-    teacher = {"advice": True if advice == "alone" else advice} if advice else None
-    if teacher is not None and others_weight > 0:
-        teacher["advice_others_weight"] = others_weight
+    teacher = {"advice": True if advice == "alone" else advice, "advice_others_weight": others_weight} if advice else None
     baseline, every_step = bench.specs("dqn"), bench.specs("dps", p, {"feedback_query": "every_step"})
     groups = {
         (name, budget): bench.specs("dps", p, {"feedback_query": query, "feedback_budget": budget, **hp}, teacher)
@@ -303,7 +302,7 @@ def generalisation(
     reference, full_values = bench.aucs(baseline).mean(), bench.aucs(every_step)
     full = full_values.mean()
     asked = {None: "labels", "alone": "advice", "with_labels": "advice and labels"}[advice]
-    if others_weight > 0:
+    if advice:
         asked += f", the actions not named labelled not optimal at weight {others_weight}"
     setup = f"{query} queries for {asked}, P = C = {p}, {bench.steps} steps, {bench.seeds} seeds"
     print(f"\n5. Learning from what is not labelled ({setup})")
@@ -354,7 +353,10 @@ def main() -> None:
         help="part 5: the budgets asked for advice (AdviceTeacher), alone or with the label of the action taken",
     )
     parser.add_argument(
-        "--advice-others-weight", type=float, default=0.0, help="part 5, with --advice: AdviceTeacher's others_weight"
+        "--advice-others-weight",
+        type=float,
+        default=ADVICE_OTHERS_WEIGHT,
+        help=f"part 5, with --advice: AdviceTeacher's others_weight (default {ADVICE_OTHERS_WEIGHT})",
     )
     parser.add_argument(
         "--combination",

@@ -117,6 +117,7 @@ def summary_line(record: dict) -> dict:
         "seed": spec["seed"],
         "steps": spec["steps"],
         "hyperparameters": spec["hyperparameters"],
+        "teacher": spec.get("teacher") or {},
         "defaults": constructor_defaults(spec["algorithm"]),
         "versions": record.get("versions"),
         "status": record["status"],

@@ -113,18 +113,29 @@ def test_panel_advice_comes_from_the_trainer_of_each_step():
 
 @pytest.mark.parametrize("algorithm", [PolicyShapingDQN, TamerDQN])
 def test_advice_is_stored_as_the_named_action_labelled_optimal(algorithm):
-    teacher = TeacherPanel([AdviceTeacher(CartPoleOracle(), 1.0, seed=0, name="adviser"), NoisyTeacher(CartPoleOracle(), 1.0)])
+    adviser = AdviceTeacher(CartPoleOracle(), 1.0, others_weight=0.0, seed=0, name="adviser")
+    teacher = TeacherPanel([adviser, NoisyTeacher(CartPoleOracle(), 1.0)])
     model = algorithm("MlpPolicy", "CartPole-v1", teacher=teacher, feedback_stop=40, learning_starts=1000, seed=0)
     model.learn(60)
     buffer = model.feedback_buffer
     size = len(buffer)
     trainers = np.array(buffer.trainer_names)[buffer.trainers[:size]]
     advised = trainers == "adviser"
-    # 20 advised steps (every other one of 40), 20 labels of the other trainer
+    # 20 advised steps (every other one of 40), 20 labels of the other trainer; others_weight=0: nothing else
     assert advised.sum() == 20 and (~advised).sum() == 20
     assert (buffer.labels[:size][advised] == 1).all()
     optimal = CartPoleOracle().optimal_actions(buffer.observations[:size])
     assert optimal[np.arange(size), buffer.actions[:size].reshape(-1)][advised].all()
+
+
+def test_by_default_the_actions_not_named_are_labelled_not_optimal_at_half_weight():
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", teacher=AdviceTeacher(CartPoleOracle(), 1.0, seed=0), feedback_stop=40)
+    model.learn(50)
+    buffer = model.feedback_buffer
+    size = len(buffer)
+    labels, weights = buffer.labels[:size].reshape(-1), buffer.weights[:size].reshape(-1)
+    assert size == 80 and (labels == 1).sum() == 40
+    assert np.all(weights[labels == 0] == 0.5) and np.all(weights[labels == 1] == 1.0)
 
 
 class BadAdviser(AdviceTeacher):

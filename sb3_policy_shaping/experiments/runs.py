@@ -40,8 +40,8 @@ class RunSpec:
         tolerance: 0.025 by default, the paper's; 0: its greedy actions only), ``advice`` (``True``: an
         ``AdviceTeacher`` instead of the flips, naming an optimal action with probability P at each step asked about;
         ``"with_labels"``: one that also labels the action taken, flipped with probability 1 - P),
-        ``advice_others_weight`` (its ``others_weight``: the actions it did not name labelled "not optimal" at that
-        weight)
+        ``advice_others_weight`` (its ``others_weight``: the weight of the label "not optimal" of each action it
+        did not name; default 0.5)
     :param env_kwargs: keyword arguments of ``gym.make(env_id, ...)``
     """
 
@@ -279,10 +279,8 @@ def build_teacher(spec: RunSpec, oracle: Any) -> Any:
         teacher = BoltzmannRationalTeacher(oracle, options["rationality"], seed=spec.seed)
     elif options.get("advice"):
         labels = options["advice"] == "with_labels"
-        others_weight = options.get("advice_others_weight", 0.0)
-        teacher = AdviceTeacher(
-            oracle, correctness=spec.correctness, labels=labels, others_weight=others_weight, seed=spec.seed
-        )
+        others = {"others_weight": options["advice_others_weight"]} if "advice_others_weight" in options else {}
+        teacher = AdviceTeacher(oracle, correctness=spec.correctness, labels=labels, seed=spec.seed, **others)
     else:
         teacher = NoisyTeacher(oracle, correctness=spec.correctness, seed=spec.seed)
     if "sparse_rate" in options:

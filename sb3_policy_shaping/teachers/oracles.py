@@ -133,13 +133,20 @@ class NoisyTeacher:
         return f"NoisyTeacher({self.teacher!r}, correctness={self.correctness}, seed={self.seed})"
 
 
+#: ``AdviceTeacher``'s weight of the label "not optimal" of each action it did not name: at P = 0.75 with 2,500
+#: advice, 0 gives DPS 1.09x the Boltzmann DQN's AUC, 0.25 8.0x, 0.5 8.7x, 1 3.3x (docs: "Labels that generalise")
+ADVICE_OTHERS_WEIGHT = 0.5
+
+
 class AdviceTeacher:
     """
     Advice from a simulated teacher: at a step it is asked about, it names an action the oracle calls optimal (as
     the teaching page's digit keys do), uniformly among them, and with probability ``1 - correctness`` a wrong one
     instead (uniformly among those the oracle does not call optimal; when every action is optimal, advice is right
     whatever). ``TeacherFeedbackCallback`` stores each advice as the label "optimal" of the named action in that
-    step's observation; the other actions get no label from it (several may be optimal: the oracle's 2.5% rule).
+    step's observation, and the label "not optimal" of each other action at the weight ``others_weight`` (several
+    actions may be optimal: the oracle's 2.5% rule; without those labels advice teaches the ensemble only that every
+    action it hears about is optimal).
 
     :param oracle: a teacher with ``optimal_actions(observations) -> bool mask (batch, n_actions)``, e.g. a
         ``QValueOracle``
@@ -147,9 +154,9 @@ class AdviceTeacher:
     :param rate: the probability that it advises on a step it is asked about, in (0, 1]
     :param labels: whether it also labels the action taken (the oracle's label, flipped with probability
         ``1 - correctness``); ``False`` (default): advice only, every label NaN
-    :param others_weight: how the actions it did not name enter the loss: 0 (default) gives them no label (several
-        actions may be optimal); a weight in (0, 1] labels each of them "not optimal" with that weight (a guess, which
-        is wrong for the other optimal actions)
+    :param others_weight: how the actions it did not name enter the loss: each is labelled "not optimal" with this
+        weight in (0, 1] (a guess, wrong for the other optimal actions: several may be optimal); 0 gives them no
+        label. Default ``ADVICE_OTHERS_WEIGHT`` (0.5), measured best (docs: "Labels that generalise")
     :param seed: seed of its draws
     :param name: the trainer name of its advice (default: none, the callback's class name)
     """
@@ -160,7 +167,7 @@ class AdviceTeacher:
         correctness: float = 1.0,
         rate: float = 1.0,
         labels: bool = False,
-        others_weight: float = 0.0,
+        others_weight: float = ADVICE_OTHERS_WEIGHT,
         seed: int | None = None,
         name: str | None = None,
     ) -> None:
