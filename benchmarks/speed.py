@@ -40,6 +40,7 @@ FEEDBACK_SETTINGS: dict[str, dict] = {
     'feedback_representation="q_features"': {"feedback_representation": "q_features"},
     "feedback_pseudo_labels=0.99": {"feedback_pseudo_labels": 0.99},
     "feedback_gradient_steps=16": {"feedback_gradient_steps": 16},
+    'feedback_budget=2500 (feedback_query="auto": uncertainty)': {"feedback_budget": 2500},
 }
 
 
