@@ -129,7 +129,8 @@ def test_advice_is_stored_as_the_named_action_labelled_optimal(algorithm):
 
 
 def test_by_default_the_actions_not_named_are_labelled_not_optimal_at_half_weight():
-    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", teacher=AdviceTeacher(CartPoleOracle(), 1.0, seed=0), feedback_stop=40)
+    teacher = AdviceTeacher(CartPoleOracle(), 1.0, seed=0)
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", teacher=teacher, feedback_stop=40)
     model.learn(50)
     buffer = model.feedback_buffer
     size = len(buffer)
