@@ -276,6 +276,10 @@ LEVERS = {
     "pseudo": ("feedback_pseudo_labels=0.99", {"feedback_pseudo_labels": 0.99}),
     "steps16": ("feedback_gradient_steps=16 (labels reused 4x more)", {"feedback_gradient_steps": 16}),
     "l2": ("feedback_l2=3e-4 (3x the L2)", {"feedback_l2": 3e-4}),
+    "positive_others": (
+        "feedback_positive_others_weight=0.5 (a label 1 also labels the other actions 0, at half weight)",
+        {"feedback_positive_others_weight": 0.5},
+    ),
 }
 
 

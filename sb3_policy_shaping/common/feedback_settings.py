@@ -22,6 +22,7 @@ from sb3_policy_shaping.checks import (
     check_non_negative_int,
     check_positive,
     check_positive_int,
+    check_probability,
     check_rate,
 )
 from sb3_policy_shaping.common.queries import AUTO, budget_choice, check_query_settings
@@ -171,6 +172,8 @@ class ShapingSettings(Settings):
         head's probability that the action is optimal is above tau (label 1) or below 1 - tau (label 0) is learnt from
         with those labels, at ``feedback_pseudo_label_weight`` (SURF, Park et al. 2022). ``None``: off (the paper)
     :param feedback_pseudo_label_weight: the weight of the pseudo-labels' loss beside the labels' (> 0)
+    :param feedback_positive_others_weight: in [0, 1]: each label "optimal" also labels every other action of its
+        observation "not optimal" at this weight (as advice does, see ``AdviceTeacher``); 0: not (the paper)
     """
 
     consistency: float | str = 1.0
@@ -180,6 +183,7 @@ class ShapingSettings(Settings):
     feedback_bootstrap: float | None = None
     feedback_pseudo_labels: float | None = None
     feedback_pseudo_label_weight: float = 0.5
+    feedback_positive_others_weight: float = 0.0
 
     policy_fields: ClassVar[tuple[str, ...]] = ("n_feedback_heads", "feedback_head_arch")
 
@@ -199,6 +203,11 @@ class ShapingSettings(Settings):
                 else check_above_half(self.feedback_pseudo_labels, "feedback_pseudo_labels (the confidence threshold tau)"),
                 "feedback_pseudo_label_weight": check_positive(
                     self.feedback_pseudo_label_weight, "feedback_pseudo_label_weight"
+                ),
+                "feedback_positive_others_weight": check_probability(
+                    self.feedback_positive_others_weight,
+                    "feedback_positive_others_weight",
+                    "the weight of the other actions' label 'not optimal'",
                 ),
             },
         )

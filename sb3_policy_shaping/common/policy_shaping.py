@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+import torch.nn.functional as F
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import ReplayBufferSamples, Schedule
 
@@ -21,6 +22,7 @@ from sb3_policy_shaping.common.feedback_settings import FeedbackSettings, Shapin
 from sb3_policy_shaping.common.policies import ActingObs
 from sb3_policy_shaping.common.queries import disagreement
 from sb3_policy_shaping.common.shaping import (
+    consistency_log_likelihood,
     consistency_loss,
     ensemble_mean,
     feedback_log_probs,
@@ -110,6 +112,7 @@ class PolicyShapingMixin(FeedbackMixin):
     consistency_prior: float
     feedback_bootstrap: float
     feedback_pseudo_labels: float | None
+    feedback_positive_others_weight: float
     feedback_pseudo_label_weight: float
     #: The seed of the heads' views of the labels (``feedback_bootstrap``)
     bootstrap_seed: int
@@ -204,7 +207,32 @@ class PolicyShapingMixin(FeedbackMixin):
         if label_weights is not None:
             weights = label_weights.view(-1, 1) if weights is None else weights * label_weights.view(-1, 1)
         loss = consistency_loss(labelled_logits, samples.labels.view(-1, 1), consistency, weights)
+        if self.feedback_positive_others_weight > 0.0:
+            loss = loss + self._positive_others_loss(logits, samples, consistency, weights)
         return loss, (self._feedback_scalars(labelled_logits.detach(), samples) if with_scalars else {})
+
+    def _positive_others_loss(
+        self, logits: th.Tensor, samples: FeedbackSamples, consistency: float | th.Tensor, weights: th.Tensor | None
+    ) -> th.Tensor:
+        """
+        ``feedback_positive_others_weight``: each label "optimal" also labels every other action of its observation
+        "not optimal", at that weight (summed over the actions, averaged over the batch as the labels' loss is).
+
+        :param logits: the ensemble's logits on the batch, (batch, n_heads, n_actions)
+        :param samples: the batch
+        :param consistency: the labels' consistency (one value, or one per label: shape (batch, 1))
+        :param weights: the labels' weights in the labels' loss, (batch, n_heads) or (batch, 1), or ``None``
+        """
+        n_actions = logits.shape[2]
+        positive = (samples.labels.view(-1) > 0.5).to(logits.dtype)
+        others = 1.0 - F.one_hot(samples.actions.long().view(-1), n_actions).to(logits.dtype)
+        mask = (positive.view(-1, 1) * others).unsqueeze(1)  # (batch, 1, n_actions)
+        if weights is not None:
+            mask = mask * weights.unsqueeze(2)
+        if isinstance(consistency, th.Tensor):
+            consistency = consistency.unsqueeze(2)
+        log_likelihood = consistency_log_likelihood(logits, th.zeros((), dtype=logits.dtype), consistency)
+        return -self.feedback_positive_others_weight * (log_likelihood * mask).sum(dim=2).mean()
 
     def _learns_from_unlabelled(self) -> bool:
         return self.feedback_pseudo_labels is not None or super()._learns_from_unlabelled()

@@ -384,6 +384,13 @@ ENGINE_SUPPORT: dict[str, Support] = {
         lambda threshold: threshold is None,
         algorithms=frozenset({"dps"}),
     ),
+    "feedback_positive_others_weight": Support(
+        "shared",
+        "0 (a label is about its action only)",
+        lambda model: model.feedback_positive_others_weight,
+        lambda weight: weight == 0,
+        algorithms=frozenset({"dps"}),
+    ),
     "feedback_pseudo_label_weight": Support(
         "ignored", "any value (used by feedback_pseudo_labels only)", None, algorithms=frozenset({"dps"})
     ),

@@ -63,6 +63,8 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannQRDQN):
         action is optimal is above tau (label 1) or below 1 - tau (label 0) are learnt from with those labels, at
         ``feedback_pseudo_label_weight`` (SURF, Park et al. 2022). ``None``: off (the paper)
     :param feedback_pseudo_label_weight: the weight of the pseudo-labels' loss beside the labels' (> 0)
+    :param feedback_positive_others_weight: in [0, 1]: each label "optimal" also labels every other action of its
+        observation "not optimal" at this weight (as advice does, see ``AdviceTeacher``); 0: not (the paper)
     :param attenuation: alpha in (0, 1): the feedback's influence decays as ``alpha^t`` (DPS clamps pi_F to
         ``0.5 +- 0.5 alpha^t``, DQN-TAMER weighs its human reward by ``alpha^t``)
     :param feedback_stop: number of steps during which the teacher gives feedback (>= 0)
@@ -133,6 +135,7 @@ class PolicyShapingQRDQN(PolicyShapingMixin, BoltzmannQRDQN):
         feedback_bootstrap: float | None = None,
         feedback_pseudo_labels: float | None = None,
         feedback_pseudo_label_weight: float = 0.5,
+        feedback_positive_others_weight: float = 0.0,
         attenuation: float = 0.99999,
         feedback_stop: int = paper.FEEDBACK_STOP,
         feedback_learning_rate: float = 5e-3,
