@@ -87,6 +87,7 @@ def test_settings_reach_the_algorithm_and_the_policy(algo):
             feedback_bootstrap=0.6,
             feedback_pseudo_labels=0.95,
             feedback_pseudo_label_weight=0.3,
+            feedback_positive_others_weight=0.4,
         )
     assert set(values) == {field.name for field in settings_of(algo)}, "a new setting: add it to this test"
     model = algo("MlpPolicy", "CartPole-v1", **values)
@@ -126,6 +127,7 @@ def test_settings_reach_the_algorithm_and_the_policy(algo):
         ("feedback_pseudo_labels", 1.0, r"feedback_pseudo_labels .* must be in the open interval \(0.5, 1\)"),
         ("feedback_pseudo_labels", "high", r"feedback_pseudo_labels .* must be in the open interval \(0.5, 1\)"),
         ("feedback_pseudo_label_weight", 0.0, "feedback_pseudo_label_weight must be > 0"),
+        ("feedback_positive_others_weight", 1.5, r"feedback_positive_others_weight must be in \[0, 1\]"),
     ],
 )
 def test_bad_settings_are_refused_before_anything_is_built(name, value, message, monkeypatch):

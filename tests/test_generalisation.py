@@ -131,3 +131,25 @@ def test_a_budget_alone_takes_the_measured_choice():
         name = next(iter(setting))
         with pytest.raises(ValueError, match=f"^{name}: the batched engine implements"):
             check_batchable_arguments(PolicyShapingDQN, {"policy": "MlpPolicy", "env": "CartPole-v1", **setting})
+
+
+def test_a_positive_label_also_labels_the_other_actions_not_optimal():
+    from sb3_policy_shaping.common.feedback_buffer import FeedbackSamples
+    from sb3_policy_shaping.common.shaping import consistency_log_likelihood
+
+    plain = trained(steps=200, consistency=0.8)
+    weighted = trained(steps=200, consistency=0.8, feedback_positive_others_weight=0.3)
+    weighted.policy.feedback_net.load_state_dict(plain.policy.feedback_net.state_dict())
+    obs = th.as_tensor(np.random.default_rng(0).normal(size=(6, 4)), dtype=th.float32)
+    actions = th.tensor([0, 1, 0, 1, 1, 0])
+    labels = th.tensor([1.0, 1.0, 0.0, 0.0, 1.0, 0.0])
+    samples = FeedbackSamples(obs, actions, labels, indices=np.arange(6), trainers=np.zeros(6, dtype=np.int64))
+    base, _ = plain._feedback_loss(samples)
+    loss, _ = weighted._feedback_loss(samples)
+    with th.no_grad():
+        logits = plain.policy.feedback_net(obs)
+    # CartPole has two actions: a label 1 about action a adds the label 0 of action 1 - a, at weight 0.3
+    others = logits[th.arange(6), :, 1 - actions]  # (batch, heads)
+    extra = -(consistency_log_likelihood(others, th.zeros(()), 0.8) * (labels.view(-1, 1) > 0.5)).mean()
+    assert loss.item() == pytest.approx(base.item() + 0.3 * extra.item(), rel=1e-5)
+    assert loss.item() > base.item()
