@@ -182,3 +182,18 @@ def test_others_weight_labels_the_actions_not_named_not_optimal():
         assert sorted(actions.tolist()) == [0, 1, 2, 3, 4]
     with pytest.raises(ValueError, match=r"others_weight must be in \(0, 1\]"):
         AdviceTeacher(TwoOptimal(), 1.0, others_weight=1.5)
+
+
+def test_a_panel_applies_its_advisers_others_weight():
+    adviser = AdviceTeacher(CartPoleOracle(), 1.0, others_weight=0.3, seed=0, name="adviser")
+    panel = TeacherPanel([adviser, NoisyTeacher(CartPoleOracle(), 1.0)])
+    assert panel.advice_others_weight == 0.3
+    model = PolicyShapingDQN("MlpPolicy", "CartPole-v1", teacher=panel, feedback_stop=20, learning_starts=1000, seed=0)
+    model.learn(30)
+    buffer = model.feedback_buffer
+    size = len(buffer)
+    advised = np.array(buffer.trainer_names)[buffer.trainers[:size]] == "adviser"
+    # 10 advised steps: the named action (weight 1) and the other one (label 0, weight 0.3)
+    assert advised.sum() == 20 and np.allclose(np.sort(buffer.weights[:size][advised].reshape(-1)), [0.3] * 10 + [1.0] * 10)
+    with pytest.raises(ValueError, match="the advising trainers of a panel must have the same others_weight"):
+        TeacherPanel([adviser, AdviceTeacher(CartPoleOracle(), 1.0, others_weight=0.5)])

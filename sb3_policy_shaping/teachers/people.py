@@ -365,6 +365,12 @@ class TeacherPanel:
         self.name = "panel"
         spaces_given = [getattr(teacher, "observation_space", None) for teacher in self.teachers]
         self.observation_space = next((space for space in spaces_given if space is not None), None)
+        weights = {float(getattr(teacher, "advice_others_weight", 0.0)) for teacher in self.teachers if gives_advice(teacher)}
+        if len(weights) > 1:
+            raise ValueError(
+                f"teachers: the advising trainers of a panel must have the same others_weight, got {sorted(weights)}"
+            )
+        self._advice_others_weight = weights.pop() if weights else 0.0
         #: The trainer of each label of the last call
         self.last_trainers = np.array([], dtype=object)
         self._last_chosen = np.zeros(0, dtype=np.int64)
@@ -393,6 +399,12 @@ class TeacherPanel:
     def gives_advice(self) -> bool:
         """Whether one of its trainers gives advice."""
         return any(gives_advice(teacher) for teacher in self.teachers)
+
+    @property
+    def advice_others_weight(self) -> float:
+        """The weight of the label "not optimal" of the actions its trainers' advice does not name (the same for all
+        of them: checked when the panel is made)."""
+        return self._advice_others_weight
 
     def advise(self, observations: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
         """
