@@ -177,8 +177,8 @@ class TeacherFeedbackCallback(LabelingCallback):
     arrive after training ends are dropped. A teacher with a ``last_trainers`` attribute (``TeacherPanel``) names
     the trainer of each label of its last call, and each label is recorded under its trainer. A teacher with an
     ``advise(observations)`` method (``AdviceTeacher``, and the wrappers and panels holding one) names an action on
-    some of the steps asked about: it is stored as the label "optimal" of that action (the other actions get no label
-    from it), at once, under the trainer of the step.
+    some of the steps asked about: it is stored as the label "optimal" of that action, and the label "not optimal" of
+    each other action at the teacher's ``advice_others_weight`` (none at 0), at once, under the trainer of the step.
 
     Logs ``feedback/labels`` (labels received so far), ``feedback/queries`` (steps asked about so far),
     ``feedback/budget_left`` (queries left in the budget, if there is one), ``feedback/positive_rate`` (fraction
