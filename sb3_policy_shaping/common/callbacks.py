@@ -280,7 +280,8 @@ class TeacherFeedbackCallback(LabelingCallback):
         return True
 
     def _deliver_advice(self, steps: np.ndarray, advice: Any, trainers: str | Sequence[str]) -> None:
-        """Store a teacher's advice about ``steps`` (an action each, -1: none) as the label "optimal" of that action."""
+        """Store a teacher's advice about ``steps`` (an action each, -1: none) as the label "optimal" of that action and,
+        at the teacher's ``advice_others_weight``, the label "not optimal" of each other action."""
         n_actions = int(self.learner.feedback_buffer.action_space.n)
         named = np.asarray(advice).reshape(-1)
         integers = np.issubdtype(named.dtype, np.integer)
@@ -289,25 +290,18 @@ class TeacherFeedbackCallback(LabelingCallback):
                 f"advice: teacher.advise must return one action per step, an integer in [-1, {n_actions}) (-1: no "
                 f"advice), got {named.tolist()[:10]} for {len(steps)} steps"
             )
-        given = named >= 0
-        if not given.any():
+        given = np.flatnonzero(named >= 0)
+        if not len(given):
             return
-        names = trainers if isinstance(trainers, str) else [name for name, kept in zip(trainers, given) if kept]
-        self.deliver_labels(steps[given], named[given], np.ones(int(given.sum()), dtype=np.float32), trainer=names)
-        others_weight = float(getattr(self.teacher, "advice_others_weight", 0.0) or 0.0)
-        if others_weight > 0.0:
-            # Each action not named, labelled "not optimal" at that weight (one label per action, in the step's order)
-            steps_given, named_given = steps[given], named[given]
-            others = np.array([[a for a in range(n_actions) if a != action] for action in named_given]).reshape(-1)
-            repeated = np.repeat(steps_given, n_actions - 1)
-            other_names = names if isinstance(names, str) else list(np.repeat(np.asarray(names, dtype=object), n_actions - 1))
-            self.deliver_labels(
-                repeated,
-                others,
-                np.zeros(len(others), dtype=np.float32),
-                trainer=other_names,
-                weights=np.full(len(others), others_weight, dtype=np.float32),
-            )
+        # The named actions labelled 1, then (at others_weight) each other action of those steps labelled 0
+        others_weight = float(getattr(self.teacher, "advice_others_weight", 0.0))
+        rows, others = np.nonzero((np.arange(n_actions) != named[given, None]) & (others_weight > 0.0))
+        labelled = np.concatenate([given, given[rows]])
+        actions = np.concatenate([named[given], others])
+        labels = np.concatenate([np.ones(len(given)), np.zeros(len(rows))])
+        weights = np.concatenate([np.ones(len(given)), np.full(len(rows), others_weight)]) if len(rows) else None
+        names = trainers if isinstance(trainers, str) else [trainers[index] for index in labelled]
+        self.deliver_labels(steps[labelled], actions, labels, trainer=names, weights=weights)
 
     def _send(self, steps: np.ndarray, labels: np.ndarray, n_envs: int) -> None:
         """Put a late teacher's labels of ``steps`` on their way (those without a label are dropped at once)."""
