@@ -153,3 +153,13 @@ def test_a_positive_label_also_labels_the_other_actions_not_optimal():
     extra = -(consistency_log_likelihood(others, th.zeros(()), 0.8) * (labels.view(-1, 1) > 0.5)).mean()
     assert loss.item() == pytest.approx(base.item() + 0.3 * extra.item(), rel=1e-5)
     assert loss.item() > base.item()
+
+
+def test_dynamics_needs_a_flat_observation():
+    from stable_baselines3.common.envs import SimpleMultiObsEnv
+
+    with pytest.raises(ValueError, match=r"^feedback_representation: 'dynamics' predicts the change of a flat observation"):
+        PolicyShapingDQN("MultiInputPolicy", SimpleMultiObsEnv(), feedback_representation="dynamics", buffer_size=100)
+    # The other representations read any observation
+    model = PolicyShapingDQN("MultiInputPolicy", SimpleMultiObsEnv(), feedback_representation="q_features", buffer_size=100)
+    assert model.policy.feedback_net.dynamics is None

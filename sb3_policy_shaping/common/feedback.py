@@ -13,7 +13,6 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
-from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file, save_to_pkl
 from stable_baselines3.common.type_aliases import MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import obs_as_tensor
@@ -36,10 +35,6 @@ from sb3_policy_shaping.common.queries import QuerySchedule
 from sb3_policy_shaping.common.running_moments import RunningMoments
 from sb3_policy_shaping.subnormals import subnormals_flushed
 from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space
-
-
-def _is_flat_box(space: spaces.Space | None) -> bool:
-    return isinstance(space, spaces.Box) and not is_image_space(space, check_channels=False)
 
 
 class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
@@ -71,7 +66,7 @@ class FeedbackNetPolicyMixin(BoltzmannPolicyMixin):
         feedback_l2: float = FeedbackSettings.feedback_l2,
         feedback_normalize_observations: bool = FeedbackSettings.feedback_normalize_observations,
         feedback_net_arch: list[int] | None = FeedbackSettings.feedback_net_arch,
-        feedback_representation: str = "raw",
+        feedback_representation: str = FeedbackSettings.feedback_representation,
         **kwargs: Any,
     ) -> None:
         self.feedback_representation = feedback_representation
@@ -208,12 +203,6 @@ class FeedbackMixin(BoltzmannExplorationMixin):
         return merge_policy_kwargs(policy_kwargs, type(self).__name__, **policy_values)
 
     def _setup_model(self) -> None:
-        representation = self.policy_kwargs.get("feedback_representation")
-        if representation == "dynamics" and not _is_flat_box(self.observation_space):
-            raise ValueError(
-                "feedback_representation: 'dynamics' predicts the change of a flat observation, which needs a Box "
-                f"observation space that is not an image, got {self.observation_space}; use 'raw' or 'q_features'"
-            )
         super()._setup_model()
         # A buffer may already be there: loaded with save(include=["feedback_buffer"])
         if not isinstance(getattr(self, "feedback_buffer", None), FeedbackBuffer):

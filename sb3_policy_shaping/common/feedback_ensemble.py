@@ -134,8 +134,9 @@ class FeedbackEnsemble(BaseModel):
             flat = False  # (learnt features: nothing to standardise)
         elif representation == "dynamics" and not flat:
             raise ValueError(
-                f"feedback_representation: 'dynamics' predicts the next observation, which needs a flat Box observation "
-                f"and the default features extractor, got {observation_space} and {type(features_extractor).__name__}"
+                "feedback_representation: 'dynamics' predicts the change of a flat observation, which needs a Box "
+                f"observation space that is not an image and the default features extractor, got {observation_space} "
+                f"and {type(features_extractor).__name__}; use 'raw' or 'q_features'"
             )
         elif representation not in ("raw", "dynamics"):
             raise ValueError(f"representation must be 'raw', 'dynamics' or 'q_features', got {representation!r}")

@@ -95,8 +95,7 @@ class FeedbackSettings(Settings):
     :param feedback_representation: what the feedback network reads: ``"raw"`` (the observation, the paper),
         ``"dynamics"`` (the observation, through a base also trained without labels on the replay buffer's
         transitions, to predict the change of observation an action makes and the action between two observations;
-        flat ``Box`` observations only) or ``"q_features"`` (the Q-network's last hidden layer, detached). Default
-        (``None``): ``"raw"``, or the budget's measured choice with ``feedback_query="auto"`` (see ``budget_choice``)
+        flat ``Box`` observations only) or ``"q_features"`` (the Q-network's last hidden layer, detached)
     """
 
     attenuation: float = 0.99999
@@ -112,7 +111,7 @@ class FeedbackSettings(Settings):
     feedback_train_freq_after_stop: int = paper.FEEDBACK_TRAIN_FREQ_AFTER_STOP
     feedback_query: str = "auto"
     feedback_budget: int | None = None
-    feedback_representation: str | None = None
+    feedback_representation: str = "raw"
 
     policy_fields: ClassVar[tuple[str, ...]] = (
         "feedback_learning_rate",
@@ -145,10 +144,9 @@ class FeedbackSettings(Settings):
         checked["feedback_query"], checked["feedback_budget"] = check_query_settings(
             self.feedback_query, self.feedback_budget, checked["feedback_stop"], allow_auto=True
         )
-        if self.feedback_representation is not None:
-            checked["feedback_representation"] = check_choice(
-                self.feedback_representation, "feedback_representation", REPRESENTATIONS
-            )
+        checked["feedback_representation"] = check_choice(
+            self.feedback_representation, "feedback_representation", REPRESENTATIONS
+        )
         _set_checked(self, checked)
 
 
@@ -215,18 +213,14 @@ class ShapingSettings(Settings):
 
 def resolve_auto(feedback: FeedbackSettings, uncertainty: bool) -> FeedbackSettings:
     """
-    The settings with ``feedback_query="auto"`` and an unset ``feedback_representation`` replaced by what they stand
-    for (``budget_choice``; ``"raw"`` where the query was given).
+    The settings with ``feedback_query="auto"`` replaced by the strategy it stands for (``budget_choice``).
 
     :param feedback: the checked settings
     :param uncertainty: whether the algorithm can ask by uncertainty
     """
-    choice = budget_choice(feedback.feedback_budget, uncertainty) if feedback.feedback_query == AUTO else {}
-    return dataclasses.replace(
-        feedback,
-        feedback_query=choice.get("feedback_query", feedback.feedback_query),
-        feedback_representation=feedback.feedback_representation or choice.get("feedback_representation", "raw"),
-    )
+    if feedback.feedback_query != AUTO:
+        return feedback
+    return dataclasses.replace(feedback, **budget_choice(feedback.feedback_budget, uncertainty))
 
 
 def _set_checked(settings: Settings, values: dict[str, Any]) -> None:

@@ -345,9 +345,9 @@ ENGINE_SUPPORT: dict[str, Support] = {
     ),
     "feedback_representation": Support(
         "shared",
-        "'raw' (the observation; None without a budget)",
+        "'raw' (the observation)",
         lambda model: model.policy.feedback_representation,
-        lambda representation: representation in (None, "raw"),
+        lambda representation: representation == "raw",
         algorithms=FEEDBACK,
     ),
     # Deep Policy Shaping's ensemble and noise model

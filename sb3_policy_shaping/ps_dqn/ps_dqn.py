@@ -99,8 +99,7 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
     :param feedback_representation: what the feedback network reads: ``"raw"`` (the observation, the paper),
         ``"dynamics"`` (the observation, through a base also trained without labels on the replay buffer's
         transitions: the change of observation an action makes, and the action between two observations; flat
-        ``Box`` observations only) or ``"q_features"`` (the Q-network's last hidden layer, detached). Default
-        (``None``): ``"raw"``, or the budget's measured choice with ``feedback_query="auto"``
+        ``Box`` observations only) or ``"q_features"`` (the Q-network's last hidden layer, detached)
     :param stats_window_size: Window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
@@ -159,7 +158,7 @@ class PolicyShapingDQN(PolicyShapingMixin, BoltzmannDQN):
         feedback_train_freq_after_stop: int = paper.FEEDBACK_TRAIN_FREQ_AFTER_STOP,
         feedback_query: str = "auto",
         feedback_budget: int | None = None,
-        feedback_representation: str | None = None,
+        feedback_representation: str = "raw",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
