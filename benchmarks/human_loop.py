@@ -56,8 +56,9 @@ class ScriptedPerson:
     ``reaction_time``, sd ``reaction_sd``), misses ``miss_rate`` of the frames it meant to judge, and gives advice
     (the digit of an action the oracle calls optimal) instead of a critique on ``advice_rate`` of them.
 
-    ``meant`` records, for each press, the step judged, the action shown there, the verdict on it and whether it was
-    a mistake (what an in-process teacher with no credit error gives on the same steps).
+    ``meant`` records, for each press, the step judged, the action shown there, the verdict on it, whether it was
+    a mistake and the action advised (-1: a critique): what an in-process teacher with no credit error gives on the
+    same steps.
     """
 
     def __init__(self, page, oracle, args: argparse.Namespace, trainer: str, seed: int) -> None:
@@ -67,7 +68,7 @@ class ScriptedPerson:
         self.judge_interval, self.miss_rate, self.advice_rate = args.judge_interval, args.miss_rate, args.advice_rate
         self.rng = np.random.default_rng(seed)
         self.presses = 0
-        self.meant: list[tuple[int, int, int, bool]] = []
+        self.meant: list[tuple[int, int, int, bool, int]] = []
 
     def delay(self) -> float:
         if self.trainer == "every_frame":
@@ -108,14 +109,14 @@ class ScriptedPerson:
                     right = bool(self.oracle.label_given(q_values, np.array([action]))[0])
                     mistake = self.rng.random() >= self.correctness
                     right = right != mistake
-                    key = "g" if right else "b"
+                    key, advised = ("g" if right else "b"), -1
                     if self.trainer == "person_like" and self.rng.random() < self.advice_rate:
-                        optimal = np.flatnonzero(self.oracle.optimal_given(q_values)[0])
-                        advised = int(self.rng.choice(optimal))
-                        if mistake:  # (wrong advice: another action)
-                            advised = int(self.rng.choice([a for a in range(q_values.shape[1]) if a != advised]))
+                        # As AdviceTeacher: an optimal action, or when mistaken one that is not (if there is one)
+                        optimal = self.oracle.optimal_given(q_values)[0]
+                        pool = np.flatnonzero(~optimal if mistake and not optimal.all() else optimal)
+                        advised = int(self.rng.choice(pool))
                         key = str(advised)
-                    self.meant.append((step, action, int(right), bool(mistake)))
+                    self.meant.append((step, action, int(right), bool(mistake), advised))
                     pending.append((now + self.delay(), key))
                     pending.sort()
             time.sleep(0.005)
@@ -197,25 +198,35 @@ def taught_through_the_page(seed: int, args: argparse.Namespace, trainer: str, f
 class MeantStepsTeacher:
     """
     The scripted person's verdicts, in-process and with no credit error: at the ``k``-th step it is asked about
-    (one environment: step ``k``), the oracle's label of the action taken on the steps the person judged,
-    flipped where the person's verdict was (``flips``), and no label (NaN) on the others.
+    (one environment, every step asked: step ``k``), the oracle's label of the action taken on the steps the person
+    critiqued, flipped where the person's verdict was (``flip_steps``), no label (NaN) on the others; and on the
+    steps the person gave advice, that advice (stored as the page stores it: ``advice_others_weight``).
     """
 
-    def __init__(self, meant: list[tuple[int, int, int, bool]], flip_steps: set[int]) -> None:
+    gives_advice = True
+
+    def __init__(self, meant: list[tuple[int, int, int, bool, int]], flip_steps: set[int]) -> None:
         from sb3_policy_shaping.teachers import load_reacher_oracle
+        from sb3_policy_shaping.teachers.oracles import ADVICE_OTHERS_WEIGHT
 
         self.oracle = load_reacher_oracle()
         self.observation_space = self.oracle.observation_space
-        self.steps = {step for step, *_ in meant}
+        self.critiqued = {step for step, _, _, _, advised in meant if advised < 0}
+        self.advised = {step: advised for step, _, _, _, advised in meant if advised >= 0}
         self.flip_steps = flip_steps
+        self.advice_others_weight = ADVICE_OTHERS_WEIGHT
         self.calls = 0
 
     def label(self, observations, actions):
         step, self.calls = self.calls, self.calls + 1
-        if step not in self.steps:
+        if step not in self.critiqued:
             return np.full(len(actions), np.nan, dtype=np.float32)
         labels = self.oracle.label(observations, actions)
         return (1.0 - labels if step in self.flip_steps else labels).astype(np.float32)
+
+    def advise(self, observations):
+        """The advice given about the step just labelled (``label`` is asked first, about the same step)."""
+        return np.full(len(observations), self.advised.get(self.calls - 1, -1), dtype=np.int64)
 
 
 def baseline_run(seed: int, steps: int) -> float:
@@ -226,7 +237,7 @@ def baseline_run(seed: int, steps: int) -> float:
 
 def in_process_run(seed: int, steps: int, feedback_steps: int, meant: list, correctness: float) -> tuple[float, int]:
     """DPS taught in-process on the steps the person judged, with their verdicts (their mistakes kept)."""
-    flips = {step for step, _, _, mistake in meant if mistake}
+    flips = {step for step, _, _, mistake, _ in meant if mistake}
     curve = RewardCurveCallback()
     teacher = MeantStepsTeacher(meant, flips)
     model = PolicyShapingDQN(
@@ -282,7 +293,13 @@ def main() -> None:
                             flush=True,
                         )
                     rows.append(
-                        {"trainer": trainer, "fps": fps, "credit": credit, "correctness": run_args.correctness},
+                        {
+                            "trainer": trainer,
+                            "fps": fps,
+                            "credit": credit,
+                            "correctness": run_args.correctness,
+                            "advice_rate": args.advice_rate if trainer == "person_like" else 0.0,
+                        },
                     )
                     rows[-1]["taught"], rows[-1]["in_process_futures"] = taught, in_process
         baseline = np.array([future.result() for future in baseline_futures])
@@ -298,6 +315,7 @@ def main() -> None:
                 labels=[run["labels"] for run in taught],
                 presses=[run["presses"] for run in taught],
                 judged=[len(run["meant"]) for run in taught],
+                advice=[sum(advised >= 0 for *_, advised in run["meant"]) for run in taught],
                 in_process_labels=[n for _, n in in_process],
                 reaction_time=[run["reaction_time"] for run in taught],
                 page_auc=page_aucs.tolist(),
@@ -313,11 +331,11 @@ def main() -> None:
         f"\n{args.steps} steps, {args.seeds} seeds, {args.feedback_steps} steps taught through the page; AUC over the "
         f"Boltzmann DQN's (mean AUC {baseline.mean():.4g})"
     )
-    print("| trainer | fps | credit | P | presses | labels | page / DQN | in-process / DQN | page / in-process | p |")
-    print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| trainer | fps | credit | P | advice | presses | labels | page / DQN | in-process / DQN | page / in-process | p |")
+    print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         print(
-            f"| {row['trainer']} | {row['fps']:g} | {row['credit']} | {row['correctness']:g} | "
+            f"| {row['trainer']} | {row['fps']:g} | {row['credit']} | {row['correctness']:g} | {row['advice_rate']:g} | "
             f"{np.mean(row['presses']):.0f} | "
             f"{np.mean(row['labels']):.0f} | {row['page_over_dqn']:.2f} | {row['in_process_over_dqn']:.2f} | "
             f"{row['page_over_in_process']:.0%} | {row['p_page_over_dqn']:.2g} |"

@@ -27,6 +27,7 @@ from sb3_policy_shaping.envs import SPARSE_REACHER_ID
 from sb3_policy_shaping.experiments.protocol import EXPERIMENTS, SCALES, Protocol
 from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_parameters, algorithm_registry, parse_hyperparameters
 from sb3_policy_shaping.paper import FEEDBACK_STOP, SEARCH_RANGES, STEPS
+from sb3_policy_shaping.teachers.oracles import ADVICE_OTHERS_WEIGHT
 
 
 class CommandLineParser(argparse.ArgumentParser):
@@ -369,6 +370,7 @@ def _teach(args: argparse.Namespace) -> int:
             verbose=1,
             credit=args.credit,
             fit_reaction_time=args.fit_reaction_time,
+            advice_others_weight=args.advice_others_weight,
             task=args.task,
             model_path=args.save,
         )
@@ -595,6 +597,13 @@ def build_parser() -> argparse.ArgumentParser:
         "(TAMER's Gamma(2, 0.28) s) or uniform ([0.2, 0.6] s), the frames weighted by the density",
     )
     teach.add_argument("--fit-reaction-time", action="store_true", help="fit your reaction time to your labels as you teach")
+    teach.add_argument(
+        "--advice-others-weight",
+        type=float,
+        default=ADVICE_OTHERS_WEIGHT,
+        help=f"advice (a digit) also labels each other action not optimal at this weight in [0, 1] (default: "
+        f"{ADVICE_OTHERS_WEIGHT})",
+    )
     teach.add_argument("--task", default=None, help="the task's goal as the page states it (default: the known task's)")
     teach.add_argument("--trainer", default="anonymous", help="your name in the recorded labels")
     teach.add_argument("--seed", type=int, default=0, help="seed of the agent (default: 0)")

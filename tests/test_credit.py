@@ -191,12 +191,13 @@ def test_a_press_is_credited_to_the_frames_before_it_live_and_replayed(tmp_path)
     for step in (frames[-3]["step"], frames[-4]["step"]):
         taken, advised = shown[step]["action"], (frames[-3]["action"] + 1) % 5
         expected.append((step, taken, 1.0, 0.5))  # the critique: the action taken was right
-        entries = {(step, advised, 1.0, 0.5)} | ({(step, taken, 0.0, 0.5)} if taken != advised else set())
-        expected.extend(entries)
-    # The advice's "the action taken was wrong" about a step the critique called right replaces it (the last wins)
-    last = {}
+        # The advice: the named action right, each other action wrong at half the frame's weight (AdviceTeacher's rule)
+        expected.extend((step, action, float(action == advised), 0.5 if action == advised else 0.25) for action in range(5))
+    # The advice's "the action taken was wrong" about a step the critique called right replaces its label (the last
+    # wins); the label keeps the weight it was stored with
+    last: dict = {}
     for step, action, label, weight in expected:
-        last[(step, action)] = (step, action, label, weight)
+        last[(step, action)] = (step, action, label, last.get((step, action), (0, 0, 0, weight))[3])
     assert live == sorted(last.values())
     for index in range(n):
         np.testing.assert_allclose(buffer.observations[index], shown[int(buffer.timesteps[index])]["observation"], rtol=1e-6)

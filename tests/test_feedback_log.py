@@ -78,10 +78,40 @@ def test_a_line_cut_short_by_a_crash_is_skipped_other_bad_lines_are_errors(tmp_p
         ("trainer", 7, "trainer must be a string, got 7"),
         ("pressed_at", "soon", "pressed_at must be a number of seconds or null"),
         ("observation", 3, "observation must be a list or an object, got 3"),
+        ("others_weight", 1.5, "others_weight must be in [0, 1], got 1.5"),
+        ("others_weight", 0.5, "n_actions must be an integer above the action (0), got null"),
     ]:
         path.write_text(json.dumps({**record, field: value}) + "\n")
         with pytest.raises(ValueError, match=f":1: {re.escape(problem)}"):
             list(FeedbackLog(path).records())
+
+
+def advice_record(timestep, action, taken, **fields):
+    record = make_record(timestep, action, 1, np.zeros(3, dtype=np.float32), kind="advice")
+    record["credit"] = [{"timestep": timestep, "taken": taken, "weight": 0.8, "observation": [0.0, 0.0, 0.0]}]
+    return {**record, **fields}
+
+
+def test_advice_is_rebuilt_as_it_was_stored(tmp_path):
+    """A digit press's record says how its other actions were labelled; a log from before that keeps its old rule."""
+    path = tmp_path / "log.jsonl"
+    with FeedbackLogWriter(path) as writer:
+        writer.write(advice_record(1, 2, taken=0, others_weight=0.5, n_actions=4))  # (AdviceTeacher's rule)
+        writer.write(advice_record(2, 2, taken=0))  # (an older log: the action taken labelled 0 at the frame's weight)
+        writer.write(advice_record(3, 1, taken=0, others_weight=0.0, n_actions=4))  # (0: only the named action)
+    buffer = FeedbackLog(path).to_buffer(BOX, spaces.Discrete(4), device="cpu")
+    rows = [
+        (int(t), int(a), float(y), round(float(w), 6))
+        for t, a, y, w in zip(buffer.timesteps, buffer.actions, buffer.labels, buffer.weights)
+    ]
+    assert rows[: len(buffer)] == [
+        (1, 2, 1.0, 0.8), (1, 0, 0.0, 0.4), (1, 1, 0.0, 0.4), (1, 3, 0.0, 0.4),
+        (2, 2, 1.0, 0.8), (2, 0, 0.0, 0.8),
+        (3, 1, 1.0, 0.8),
+    ]  # fmt: skip
+    assert FeedbackLog(path).summary()["labels"] == 7
+    with pytest.raises(ValueError, match="action_space"):  # (the named actions of 4 do not fit 3)
+        FeedbackLog(path).to_buffer(BOX, spaces.Discrete(3))
 
 
 def test_a_log_becomes_a_feedback_buffer(tmp_path):

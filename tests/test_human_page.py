@@ -101,11 +101,12 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
     presses = [
         (lambda: page.keyboard.press("ArrowRight"), "right recorded", 1),
         (lambda: page.keyboard.press("b"), "wrong recorded" + again, 1),
-        (lambda: page.keyboard.press(str(other)), "advice recorded" + again, 2),  # `other` right, `taken` wrong again
-        (lambda: page.click("#button-wrong"), "wrong recorded" + again, 2),
-        (lambda: page.click(f"#button-advice-{taken}"), "advice recorded" + again, 2),  # advice for the action taken
-        (lambda: page.keyboard.press("ArrowLeft"), "wrong recorded" + again, 2),
-        (lambda: page.keyboard.press("g"), "right recorded" + again, 2),
+        # Advice: `other` right, each other action wrong (at half weight), `taken` among them again
+        (lambda: page.keyboard.press(str(other)), "advice recorded" + again, 5),
+        (lambda: page.click("#button-wrong"), "wrong recorded" + again, 5),
+        (lambda: page.click(f"#button-advice-{taken}"), "advice recorded" + again, 5),  # advice for the action taken
+        (lambda: page.keyboard.press("ArrowLeft"), "wrong recorded" + again, 5),
+        (lambda: page.keyboard.press("g"), "right recorded" + again, 5),
     ]
     for press, said, labels in presses:
         press()
@@ -116,12 +117,14 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
     if os.environ.get("SB3PS_SCREENSHOT"):
         shutil.copy(tmp_path / "teach_page.png", os.environ["SB3PS_SCREENSHOT"])
     buffer = model.feedback_buffer
-    assert len(buffer) == 2 and buffer.relabelled == 6
-    assert buffer.timesteps[:2].tolist() == [step] * 2
-    assert buffer.actions[:2].tolist() == [taken, other]
-    assert buffer.labels[:2].ravel().tolist() == [1, 1]  # the last presses: "g" about `taken`, the advice for `other`
-    assert {buffer.trainer_of(index) for index in range(2)} == {"carol"}
-    np.testing.assert_allclose(buffer.observations[:2], np.tile(observation, (2, 1)), rtol=1e-6)  # the step shown
+    rest = [action for action in range(5) if action not in (taken, other)]
+    assert len(buffer) == 5 and buffer.relabelled == 10
+    assert buffer.timesteps[:5].tolist() == [step] * 5
+    assert buffer.actions[:5].tolist() == [taken, other, *rest]
+    assert buffer.labels[:5].ravel().tolist() == [1, 0, 0, 0, 0]  # the last presses: "g" about `taken`, advice for it
+    assert buffer.weights[:5].tolist() == [1, 1, 0.5, 0.5, 0.5]  # (a label replaced keeps the weight it came with)
+    assert {buffer.trainer_of(index) for index in range(5)} == {"carol"}
+    np.testing.assert_allclose(buffer.observations[:5], np.tile(observation, (5, 1)), rtol=1e-6)  # the step shown
     records = list(FeedbackLog(log).records())  # every press is recorded, and whether it replaced an earlier label
     assert [r["kind"] for r in records] == ["critique"] * 2 + ["advice", "critique", "advice", "critique", "critique"]
     assert [r.get("repeat", False) for r in records] == [False] + [True] * 6
@@ -138,7 +141,7 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
     )
     assert "step must be an integer" in reply
     assert training.server.rejected_messages == 1
-    assert len(model.feedback_buffer) == 2
+    assert len(model.feedback_buffer) == 5
 
     # The pause button resumes; "+" makes it faster
     page.click("#button-pause")

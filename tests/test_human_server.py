@@ -306,6 +306,9 @@ def test_the_host_warning_and_bad_parameters():
     for kwargs in ({"fps": 0}, {"reaction_time": -0.1}, {"feedback_stop": -1}, {"port": -5}, {"jpeg_quality": 0}):
         with pytest.raises(ValueError):
             HumanFeedbackCallback(**kwargs)
+    for weight in (-0.1, 1.5, "half"):
+        with pytest.raises(ValueError, match=r"advice_others_weight must be in \[0, 1\]"):
+            HumanFeedbackCallback(advice_others_weight=weight)
     # The ring keeps at least 10 seconds of frames at the fastest pace
     assert HumanFeedbackCallback(fps=10).history >= 100
     assert HumanFeedbackCallback(fps=10, history=5000).history == 5000
@@ -411,8 +414,10 @@ def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
         websocket.send(json.dumps({"type": "label", "step": step, "label": 0, "action": action, "pressed_at": 3.0}))
         assert receive(websocket, "ack")["step"] == step
         advice = (action + 1) % 5
+        others = [other for other in range(5) if other != advice]
         websocket.send(json.dumps({"type": "advice", "step": step, "action": advice}))
-        assert receive(websocket, "ack")["actions"] == [advice, action]
+        ack = receive(websocket, "ack")  # advice labels the named action 1 and each other one 0 (AdviceTeacher's rule)
+        assert ack["actions"] == [advice, *others] and ack["labels_given"] == [1, 0, 0, 0, 0]
         websocket.send(json.dumps({"type": "label", "step": old["step"], "label": 1, "action": old["action"]}))
         assert "label refused" in receive(websocket, "error")["message"]  # (by the ring, or by the server if older)
         websocket.send(json.dumps({"type": "label", "step": 10**6, "label": 1, "action": 0}))
@@ -430,18 +435,23 @@ def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
     assert [message["type"] for message in messages][-1] == "end"
     training.join()
     buffer = model.feedback_buffer
-    assert len(buffer) == 2  # (the advice's "the action taken was wrong" was given already: it counts once)
-    assert buffer.timesteps[:2].tolist() == [step] * 2
-    assert buffer.actions[:2].tolist() == [action, advice]
-    assert buffer.labels[:2].ravel().tolist() == [0.0, 1.0]
-    assert {buffer.trainer_of(index) for index in range(2)} == {"bob"}
+    assert len(buffer) == 5  # (the advice's "the action taken was wrong" was given already: it counts once)
+    assert buffer.timesteps[:5].tolist() == [step] * 5
+    assert buffer.actions[:5].tolist() == [action, advice, *[other for other in others if other != action]]
+    assert buffer.labels[:5].ravel().tolist() == [0.0, 1.0, 0.0, 0.0, 0.0]
+    assert buffer.weights[:5].tolist() == [1.0, 1.0, 0.5, 0.5, 0.5]  # (the critique's label keeps its weight)
+    assert {buffer.trainer_of(index) for index in range(5)} == {"bob"}
     records = list(FeedbackLog(tmp_path / "log.jsonl").records())
     assert [(r["timestep"], r["action"], r["label"], r["kind"], r["trainer"], r.get("repeat", False)) for r in records] == [
         (step, action, 0, "critique", "bob", False),
         (step, advice, 1, "advice", "bob", True),  # (its "the action taken was wrong" was given already)
     ]
     assert [[frame["timestep"], frame["taken"], frame["weight"]] for frame in records[1]["credit"]] == [[step, action, 1.0]]
-    assert len(FeedbackLog(tmp_path / "log.jsonl").to_buffer(model.observation_space, model.action_space)) == 2
+    assert (records[1]["others_weight"], records[1]["n_actions"]) == (0.5, 5)  # (how to rebuild its labels)
+    rebuilt = FeedbackLog(tmp_path / "log.jsonl").to_buffer(model.observation_space, model.action_space)
+    assert len(rebuilt) == 5 and rebuilt.actions[:5].tolist() == buffer.actions[:5].tolist()
+    assert rebuilt.labels[:5].tolist() == buffer.labels[:5].tolist()
+    assert rebuilt.weights[:5].tolist() == buffer.weights[:5].tolist()
     assert records[0]["pressed_at"] == 3.0 and records[0]["connection"] == 1
     np.testing.assert_allclose(records[0]["observation"], buffer.observations[0], rtol=1e-6)
     np.testing.assert_allclose(labelled["observation"], buffer.observations[0], rtol=1e-6)  # the step shown
@@ -497,22 +507,23 @@ def test_the_same_step_and_action_labelled_again_counts_once_and_the_last_label_
             websocket.send(json.dumps({"type": "label", "step": step, "label": label, "action": action}))
             assert receive(websocket, "ack")["replaced"] == replaced
         websocket.send(json.dumps({"type": "advice", "step": step, "action": (action + 1) % 5}))
-        ack = receive(websocket, "ack")  # advice: the other action is new, "the taken one was wrong" is given again
-        assert ack["actions"] == [(action + 1) % 5, action] and ack["replaced"] == 1
+        ack = receive(websocket, "ack")  # advice: the named action and three others are new, the taken one given again
+        assert ack["actions"][:1] == [(action + 1) % 5] and sorted(ack["actions"]) == list(range(5))
+        assert ack["replaced"] == 1
         websocket.send(json.dumps({"type": "resume"}))
         for _ in websocket:  # until the end of learn()
             pass
     training.join()
     buffer = model.feedback_buffer
-    assert len(buffer) == 2 and callback.labels_given == 2 and buffer.relabelled == 3
-    assert buffer.actions[:2].tolist() == [action, (action + 1) % 5] and buffer.labels[:2].tolist() == [0.0, 1.0]
-    assert len(model.consistency_estimator) == 2  # estimated afresh from the labels as they now are
+    assert len(buffer) == 5 and callback.labels_given == 5 and buffer.relabelled == 3
+    assert buffer.actions[:2].tolist() == [action, (action + 1) % 5] and buffer.labels[:5].tolist() == [0.0, 1.0, 0, 0, 0]
+    assert len(model.consistency_estimator) == 5  # estimated afresh from the labels as they now are
     records = list(FeedbackLog(log).records())
     assert [r.get("repeat", False) for r in records] == [False, True, True, True]  # every press, and what it was
     rebuilt = FeedbackLog(log).to_buffer(model.observation_space, model.action_space)
-    assert len(rebuilt) == 2 and rebuilt.labels[:2].tolist() == [0.0, 1.0]
+    assert len(rebuilt) == 5 and rebuilt.labels[:5].tolist() == [0.0, 1.0, 0, 0, 0]
     summary = FeedbackLog(log).summary()
-    assert summary["labels"] == 2 and summary["replaced"] == 3
+    assert summary["labels"] == 5 and summary["replaced"] == 3
 
 
 # --- review findings: shutdown, floods, names, origins, frames, ports, a dead server ---------------------------------

@@ -12,7 +12,13 @@ from sb3_policy_shaping.checks import check_non_negative_int, check_positive_int
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer, are_binary
 from sb3_policy_shaping.common.queries import QuerySchedule, check_callback_queries, choose_schedule
 from sb3_policy_shaping.common.recent_steps import RecentSteps
-from sb3_policy_shaping.teachers.base import Teacher, as_teacher, check_teacher_observation_space, gives_advice
+from sb3_policy_shaping.teachers.base import (
+    Teacher,
+    advice_labels,
+    as_teacher,
+    check_teacher_observation_space,
+    gives_advice,
+)
 
 
 @runtime_checkable
@@ -293,15 +299,12 @@ class TeacherFeedbackCallback(LabelingCallback):
         given = np.flatnonzero(named >= 0)
         if not len(given):
             return
-        # The named actions labelled 1, then (at others_weight) each other action of those steps labelled 0
         others_weight = float(getattr(self.teacher, "advice_others_weight", 0.0))
-        rows, others = np.nonzero((np.arange(n_actions) != named[given, None]) & (others_weight > 0.0))
-        labelled = np.concatenate([given, given[rows]])
-        actions = np.concatenate([named[given], others])
-        labels = np.concatenate([np.ones(len(given)), np.zeros(len(rows))])
-        weights = np.concatenate([np.ones(len(given)), np.full(len(rows), others_weight)]) if len(rows) else None
+        stored = advice_labels(named[given], n_actions, others_weight)
+        labelled = given[stored.rows]
+        weights = stored.weights if others_weight > 0.0 else None
         names = trainers if isinstance(trainers, str) else [trainers[index] for index in labelled]
-        self.deliver_labels(steps[labelled], actions, labels, trainer=names, weights=weights)
+        self.deliver_labels(steps[labelled], stored.actions, stored.labels, trainer=names, weights=weights)
 
     def _send(self, steps: np.ndarray, labels: np.ndarray, n_envs: int) -> None:
         """Put a late teacher's labels of ``steps`` on their way (those without a label are dropped at once)."""

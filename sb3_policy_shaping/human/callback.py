@@ -18,6 +18,7 @@ from sb3_policy_shaping.checks import (
     check_non_negative_int,
     check_positive,
     check_positive_int,
+    check_probability,
 )
 from sb3_policy_shaping.common.callbacks import LabelingCallback
 from sb3_policy_shaping.common.feedback_buffer import flat_rows
@@ -45,6 +46,7 @@ from sb3_policy_shaping.human.feedback_log import (
 from sb3_policy_shaping.human.rendering import check_frame, jpeg_data_url
 from sb3_policy_shaping.human.server import FRAME, ControlEvent, FeedbackServer, LabelEvent, action_labels, check_trainer
 from sb3_policy_shaping.human.tasks import TaskDescription, describe_task
+from sb3_policy_shaping.teachers.oracles import ADVICE_OTHERS_WEIGHT
 
 #: Hosts that only this machine reaches
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -101,10 +103,11 @@ class HumanFeedbackCallback(LabelingCallback):
     server stops when training ends or fails.
 
     On the page: ``g``/``ArrowRight``: the action shown was right (label 1); ``b``/``ArrowLeft``: it was wrong
-    (label 0); digit ``k``: advice, action ``k`` was the right one (label 1 for action ``k``, and label 0 for the
-    action taken if it differs); ``Space``: pause/resume training; ``+``/``-``: faster/slower. The page states the
-    task and names the actions (``task``, ``action_names``). A key press is credited to the frames shown before it
-    (``credit``; by default the one on screen ``reaction_time`` seconds before it, by the page's clock).
+    (label 0); digit ``k``: advice, action ``k`` was the right one (label 1 for action ``k``, and label 0 for each
+    other action at ``advice_others_weight``, as ``AdviceTeacher``'s advice); ``Space``: pause/resume training;
+    ``+``/``-``: faster/slower. The page states the task and names the actions (``task``, ``action_names``). A key
+    press is credited to the frames shown before it (``credit``; by default the one on screen ``reaction_time``
+    seconds before it, by the page's clock).
 
     Each frame shows the state right after the step's action; the labels are about (the observation the action was
     taken in, the action). When the step ended an episode, the vectorized environment has already reset: its frame
@@ -171,6 +174,9 @@ class HumanFeedbackCallback(LabelingCallback):
         ``action_names``, else ``action k``)
     :param observation_names: a name per entry of a flat observation for the page's observation panel
     :param model_path: where the model is saved at the end (said on the page when training ends)
+    :param advice_others_weight: the weight, in [0, 1], of the label "not optimal" that advice (a digit key) gives
+        each action it does not name (0: none); default ``ADVICE_OTHERS_WEIGHT`` (0.5), measured best for
+        ``AdviceTeacher``
     """
 
     def __init__(
@@ -197,6 +203,7 @@ class HumanFeedbackCallback(LabelingCallback):
         action_names: Sequence[str] | None = None,
         observation_names: Sequence[str] | None = None,
         model_path: str | os.PathLike | None = None,
+        advice_others_weight: float = ADVICE_OTHERS_WEIGHT,
     ) -> None:
         fps = check_positive(fps, "fps")
         history = max(check_positive_int(history, "history"), math.ceil(HISTORY_SECONDS * fps * MAX_SPEEDUP))
@@ -215,6 +222,7 @@ class HumanFeedbackCallback(LabelingCallback):
         self.given_action_names = None if action_names is None else [str(name) for name in action_names]
         self.given_observation_names = None if observation_names is None else [str(name) for name in observation_names]
         self.model_path = None if model_path is None else os.fspath(model_path)
+        self.advice_others_weight = check_probability(advice_others_weight, "advice_others_weight", "a weight")
         #: What the page says of the task (set when training starts)
         self.description: TaskDescription | None = None
         self.wait_for_viewer = bool(wait_for_viewer)
@@ -620,7 +628,8 @@ class HumanFeedbackCallback(LabelingCallback):
         top = int(np.argmax(weights))
         top_step, env_index = int(steps[top]), int(env_indices[top])
         press_action = event.action if event.kind == "advice" else int(taken[top])
-        entries = press_entries(event.kind, event.action, event.label, frames)
+        n_actions = int(self.learner.feedback_buffer.action_space.n)
+        entries = press_entries(event.kind, event.action, event.label, frames, n_actions, self.advice_others_weight)
         keys = [label_key(entry.timestep, env_index, entry.action, event.trainer, top_step) for entry in entries]
         earlier = [self._labelled.get(key) for key in keys]  # the trainer labelled it before: the last label counts
         # The log first: a press whose record could not be written is not stored either (the page hears of it)
@@ -641,6 +650,8 @@ class HumanFeedbackCallback(LabelingCallback):
                 pressed_at=event.pressed_at,
             )
             record["credit"] = credit_record(frames)
+            if event.kind == "advice":  # (how its other actions were labelled: to_buffer rebuilds the same labels)
+                record["others_weight"], record["n_actions"] = self.advice_others_weight, n_actions
             record["on_screen"] = int(step)
             record["connection"] = event.connection
             if any(index is not None for index in earlier):

@@ -16,6 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_policy_shaping.common.feedback_buffer import FeedbackBuffer
+from sb3_policy_shaping.teachers.base import advice_labels
 
 #: What a label is about (see ``label_key``): the step its press was credited to most, step, env, action, trainer
 LabelKey = tuple[int, int, int, int, str]
@@ -100,24 +101,42 @@ class PressEntry(NamedTuple):
     observation: Any
 
 
-def press_entries(kind: str, action: int, label: int, frames: list[CreditedFrame]) -> list[PressEntry]:
+def press_entries(
+    kind: str,
+    action: int,
+    label: int,
+    frames: list[CreditedFrame],
+    n_actions: int | None = None,
+    others_weight: float | None = None,
+) -> list[PressEntry]:
     """
-    The labels one key press gives, for each frame it was credited to: a critique labels the action taken at the
-    frame; advice (action ``action`` was the right one) labels ``action`` 1, and the action taken 0 where it differs.
+    The labels one key press gives, for each frame it was credited to (each at the frame's weight): a critique labels
+    the action taken at the frame; advice (action ``action`` was the right one) labels ``action`` 1 and, as
+    ``AdviceTeacher``'s advice (``teachers.base.advice_labels``), each other action 0 at ``others_weight``. Without
+    ``others_weight`` (logs written before it was recorded), advice labels the action taken 0 where it differs.
 
     :param kind: "critique" or "advice"
     :param action: the advised action (advice; ignored for a critique)
     :param label: the critique's label, 0 or 1 (advice: 1)
     :param frames: the frames the press was credited to
+    :param n_actions: the number of actions (advice with ``others_weight``)
+    :param others_weight: the weight of each other action's label 0 (advice), in [0, 1]
     """
     entries = []
     for frame in frames:
         if kind == "critique":
             entries.append(PressEntry(frame.timestep, frame.taken, label, frame.weight, frame.observation))
-        else:
+        elif others_weight is None:
             entries.append(PressEntry(frame.timestep, action, 1, frame.weight, frame.observation))
             if frame.taken != action:
                 entries.append(PressEntry(frame.timestep, frame.taken, 0, frame.weight, frame.observation))
+        else:
+            assert n_actions is not None, "advice with others_weight needs n_actions"
+            advice = advice_labels(np.array([action]), n_actions, others_weight)
+            entries.extend(
+                PressEntry(frame.timestep, int(a), int(y), frame.weight * float(w), frame.observation)
+                for a, y, w in zip(advice.actions, advice.labels, advice.weights)
+            )
     return entries
 
 
@@ -187,6 +206,12 @@ def record_problem(record: Any) -> str | None:
             return f"{field} must be a number of seconds or null, got {json.dumps(record[field])}"
     if not isinstance(record["observation"], (list, dict)):
         return f"observation must be a list or an object, got {json.dumps(record['observation'])}"
+    others_weight, n_actions = record.get("others_weight"), record.get("n_actions")
+    if others_weight is not None:
+        if isinstance(others_weight, bool) or not isinstance(others_weight, (int, float)) or not 0 <= others_weight <= 1:
+            return f"others_weight must be in [0, 1], got {json.dumps(others_weight)}"
+        if not _is_integer(n_actions) or not 0 <= record["action"] < n_actions:
+            return f"n_actions must be an integer above the action ({record['action']}), got {json.dumps(n_actions)}"
     credit = record.get("credit")
     if credit is not None:
         if not isinstance(credit, list) or not credit:
@@ -210,7 +235,9 @@ def record_entries(record: dict[str, Any]) -> list[PressEntry]:
     if credit is None:
         return [PressEntry(record["timestep"], record["action"], record["label"], 1.0, record["observation"])]
     frames = [CreditedFrame(f["timestep"], f["taken"], float(f["weight"]), f["observation"]) for f in credit]
-    return press_entries(record["kind"], record["action"], record["label"], frames)
+    return press_entries(
+        record["kind"], record["action"], record["label"], frames, record.get("n_actions"), record.get("others_weight")
+    )
 
 
 class FeedbackLogWriter:

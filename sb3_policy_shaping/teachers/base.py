@@ -1,7 +1,7 @@
 """What a teacher is: anything that labels (observation, action) pairs as optimal (1) or not (0)."""
 
 from collections.abc import Callable
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from gymnasium import spaces
@@ -61,6 +61,37 @@ def gives_advice(teacher: Any) -> bool:
     """
     flag = getattr(teacher, "gives_advice", None)
     return bool(flag) if flag is not None else callable(getattr(teacher, "advise", None))
+
+
+class AdviceLabels(NamedTuple):
+    """The labels a batch of advice gives (``advice_labels``): for each, the row of the advice it comes from, the
+    action, the label (1: the named action, 0: another one) and its weight."""
+
+    rows: np.ndarray
+    actions: np.ndarray
+    labels: np.ndarray
+    weights: np.ndarray
+
+
+def advice_labels(named: np.ndarray, n_actions: int, others_weight: float) -> AdviceLabels:
+    """
+    How advice enters the loss, wherever it comes from (``AdviceTeacher``, the teaching page's digit keys): the
+    named action labelled "optimal" at weight 1, then each other action of the same rows labelled "not optimal" at
+    ``others_weight`` (none at 0; several actions may be optimal, so those labels are down-weighted guesses).
+
+    :param named: the action named by each advice, integers in [0, n_actions), shape (n,)
+    :param n_actions: the number of actions
+    :param others_weight: the weight of each other action's label 0, in [0, 1]
+    """
+    named = np.asarray(named, dtype=np.int64).reshape(-1)
+    n = len(named)
+    rows, others = np.nonzero((np.arange(n_actions) != named[:, None]) & (others_weight > 0.0))
+    return AdviceLabels(
+        rows=np.concatenate([np.arange(n), rows]),
+        actions=np.concatenate([named, others]),
+        labels=np.concatenate([np.ones(n), np.zeros(len(rows))]).astype(np.float32),
+        weights=np.concatenate([np.ones(n), np.full(len(rows), float(others_weight))]),
+    )
 
 
 def check_teacher_observation_space(teacher: Teacher, observation_space: spaces.Space) -> None:
