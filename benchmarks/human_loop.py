@@ -2,15 +2,18 @@
 The whole loop with a person's part played by a script in a real browser: DPS taught through the teaching page.
 
     python benchmarks/human_loop.py [--seeds 5] [--steps 30000] [--feedback-steps 2000] [--fps 20 10]
-        [--trainer every_frame person_like] [--credit point gamma_fit ...] [--json PATH]
+        [--trainer every_frame person_like] [--credit point gamma_fit ...] [--advice-rate 0.1]
+        [--page-consistency auto] [--json PATH]
 
 For each trainer, fps, credit and seed, ``PolicyShapingDQN`` trains on DiscreteSparseReacher-v0 with a
 ``HumanFeedbackCallback``; a scripted "person" in Chromium (Playwright) opens the page, shows the observation panel,
 reads the observation and the action shown, decides with the bundled oracle and presses a key after a reaction time
 (see ``ScriptedPerson``: ``every_frame`` judges every frame, always right by default; ``person_like`` judges at most
-twice a second, is right with probability 0.9 by default, and gives some advice). The page names the frames shown
-before each press and the callback credits the press to them by ``--credit`` (``CREDITS``). After
-``--feedback-steps`` training runs at full speed.
+twice a second, is right with probability 0.9 by default, and names the right action, a digit, on ``--advice-rate``
+of its judgements). The page names the frames shown before each press and the callback credits the press to them by
+``--credit`` (``CREDITS``); advice labels the named action 1 and each other one 0 at half weight. The page-taught
+DPS has C = P unless ``--page-consistency`` says otherwise (a number, or "auto": estimated from the labels, credit
+errors included). After ``--feedback-steps`` training runs at full speed.
 
 Beside each: the Boltzmann DQN (no feedback), and DPS taught in-process on the very steps the script judged, with its
 verdicts (its mistakes kept): the labels without the credit's errors. Printed: a table with each row's mean AUCs as
@@ -148,7 +151,8 @@ def taught_through_the_page(seed: int, args: argparse.Namespace, trainer: str, f
     from tests.browser import launch_chromium
 
     env = make_vec_env(SPARSE_REACHER_ID, n_envs=1, seed=seed, env_kwargs={"render_mode": "rgb_array"})
-    model = PolicyShapingDQN("MlpPolicy", env, consistency=args.correctness, feedback_stop=args.feedback_steps, seed=seed)
+    consistency = args.correctness if args.page_consistency is None else args.page_consistency
+    model = PolicyShapingDQN("MlpPolicy", env, consistency=consistency, feedback_stop=args.feedback_steps, seed=seed)
     callback = HumanFeedbackCallback(
         fps=fps,
         feedback_stop=args.feedback_steps,
@@ -263,6 +267,12 @@ def main() -> None:
     parser.add_argument("--judge-interval", type=float, default=0.5, help="person_like: seconds between judgements")
     parser.add_argument("--miss-rate", type=float, default=0.1, help="person_like: frames meant to judge but missed")
     parser.add_argument("--advice-rate", type=float, default=0.1, help="person_like: judgements given as advice")
+    parser.add_argument(
+        "--page-consistency",
+        type=lambda value: value if value == "auto" else float(value),
+        default=None,
+        help="C of the runs taught through the page: a number or 'auto' (default: P, as the in-process runs)",
+    )
     parser.add_argument("--chromium", default="/usr/bin/chromium", help="the browser Playwright drives")
     parser.add_argument("--json", type=pathlib.Path, default=None, help="append one row per trainer, fps and credit")
     args = parser.parse_args()
@@ -299,6 +309,9 @@ def main() -> None:
                             "credit": credit,
                             "correctness": run_args.correctness,
                             "advice_rate": args.advice_rate if trainer == "person_like" else 0.0,
+                            "page_consistency": run_args.correctness
+                            if args.page_consistency is None
+                            else args.page_consistency,
                         },
                     )
                     rows[-1]["taught"], rows[-1]["in_process_futures"] = taught, in_process
@@ -331,11 +344,15 @@ def main() -> None:
         f"\n{args.steps} steps, {args.seeds} seeds, {args.feedback_steps} steps taught through the page; AUC over the "
         f"Boltzmann DQN's (mean AUC {baseline.mean():.4g})"
     )
-    print("| trainer | fps | credit | P | advice | presses | labels | page / DQN | in-process / DQN | page / in-process | p |")
-    print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print(
+        "| trainer | fps | credit | P | C through the page | advice | presses | labels | page / DQN | in-process / DQN "
+        "| page / in-process | p |"
+    )
+    print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         print(
-            f"| {row['trainer']} | {row['fps']:g} | {row['credit']} | {row['correctness']:g} | {row['advice_rate']:g} | "
+            f"| {row['trainer']} | {row['fps']:g} | {row['credit']} | {row['correctness']:g} | {row['page_consistency']} | "
+            f"{row['advice_rate']:g} | "
             f"{np.mean(row['presses']):.0f} | "
             f"{np.mean(row['labels']):.0f} | {row['page_over_dqn']:.2f} | {row['in_process_over_dqn']:.2f} | "
             f"{row['page_over_in_process']:.0%} | {row['p_page_over_dqn']:.2g} |"
