@@ -399,10 +399,10 @@ class FeedbackLog:
     def summary(self, skip_bad: bool = False) -> dict[str, Any]:
         """
         Key presses, the labels they give (a press credited to several frames gives one label per frame, advice
-        two; a label given again counts once, its last value: ``replaced`` counts those given again), the frames
-        credited, the positive rate, presses per minute (``labels_per_minute``), reaction times (pressed_at minus
-        when the frame credited most was shown, seconds), labels per trainer; with ``skip_bad``, also the bad lines
-        skipped (``skipped``, ``first_bad``).
+        one per action, see ``press_entries``; a label given again counts once, its last value: ``replaced`` counts
+        those given again), the frames credited, the positive rate, presses per minute (``labels_per_minute``),
+        reaction times (pressed_at minus when the frame credited most was shown, seconds), labels per trainer; with
+        ``skip_bad``, also the bad lines skipped (``skipped``, ``first_bad``).
 
         :param skip_bad: skip the bad lines (see ``records``) instead of raising
         """
