@@ -204,7 +204,9 @@ class MeantStepsTeacher:
     The scripted person's verdicts, in-process and with no credit error: at the ``k``-th step it is asked about
     (one environment, every step asked: step ``k``), the oracle's label of the action taken on the steps the person
     critiqued, flipped where the person's verdict was (``flip_steps``), no label (NaN) on the others; and on the
-    steps the person gave advice, that advice (stored as the page stores it: ``advice_others_weight``).
+    steps the person gave advice, the oracle's advice about this run's observation (an optimal action, a wrong one
+    where the person's advice was), stored as the page stores it (``advice_others_weight``). (This run's states are
+    not the page run's: the person's own advised action would be about another state.)
     """
 
     gives_advice = True
@@ -216,7 +218,8 @@ class MeantStepsTeacher:
         self.oracle = load_reacher_oracle()
         self.observation_space = self.oracle.observation_space
         self.critiqued = {step for step, _, _, _, advised in meant if advised < 0}
-        self.advised = {step: advised for step, _, _, _, advised in meant if advised >= 0}
+        self.advised = {step for step, _, _, _, advised in meant if advised >= 0}
+        self.rng = np.random.default_rng(0)
         self.flip_steps = flip_steps
         self.advice_others_weight = ADVICE_OTHERS_WEIGHT
         self.calls = 0
@@ -229,8 +232,13 @@ class MeantStepsTeacher:
         return (1.0 - labels if step in self.flip_steps else labels).astype(np.float32)
 
     def advise(self, observations):
-        """The advice given about the step just labelled (``label`` is asked first, about the same step)."""
-        return np.full(len(observations), self.advised.get(self.calls - 1, -1), dtype=np.int64)
+        """Advice about the step just labelled (``label`` is asked first, about the same step), -1: none."""
+        step = self.calls - 1
+        if step not in self.advised:
+            return np.full(len(observations), -1, dtype=np.int64)
+        optimal = np.asarray(self.oracle.optimal_actions(observations), dtype=bool)[0]
+        pool = np.flatnonzero(~optimal if step in self.flip_steps and not optimal.all() else optimal)
+        return np.array([self.rng.choice(pool)], dtype=np.int64)
 
 
 def baseline_run(seed: int, steps: int) -> float:
@@ -328,6 +336,7 @@ def main() -> None:
                 labels=[run["labels"] for run in taught],
                 presses=[run["presses"] for run in taught],
                 judged=[len(run["meant"]) for run in taught],
+                meant=[run["meant"] for run in taught],  # (to run the in-process comparison again)
                 advice=[sum(advised >= 0 for *_, advised in run["meant"]) for run in taught],
                 in_process_labels=[n for _, n in in_process],
                 reaction_time=[run["reaction_time"] for run in taught],
