@@ -82,6 +82,22 @@ def check_hyperparameter_names(parser: argparse.ArgumentParser, names: list[str]
             parser.error(f"--hp: {algorithm_class.__name__} has no parameter {name!r}{hint}")
 
 
+def number_in(low: float, high: float) -> Callable[[str], float]:
+    """An option's type: a number in [low, high]."""
+    accepted = f"a number in [{low:g}, {high:g}]"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected {accepted}, got {text}")
+        return value
+
+    return parse
+
+
 def consistency_argument(text: str) -> float | str:
     """``--consistency``: a number in [0, 1], or ``auto`` (estimated from the labels)."""
     if text == "auto":
@@ -599,7 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
     teach.add_argument("--fit-reaction-time", action="store_true", help="fit your reaction time to your labels as you teach")
     teach.add_argument(
         "--advice-others-weight",
-        type=float,
+        type=number_in(0.0, 1.0),
         default=ADVICE_OTHERS_WEIGHT,
         help=f"advice (a digit) also labels each other action not optimal at this weight in [0, 1] (default: "
         f"{ADVICE_OTHERS_WEIGHT})",

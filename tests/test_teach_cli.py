@@ -117,6 +117,9 @@ def test_teach_bad_input_is_one_line_naming_the_option(capsys):
     assert "argument --fps: expected a number > 0, got 0" in cli_error(capsys, ["teach", "--fps", "0"])
     assert "argument --port: expected an integer in [0, 65535], got 70000" in cli_error(capsys, ["teach", "--port", "70000"])
     assert "argument --steps: expected an integer >= 1, got -5" in cli_error(capsys, ["teach", "--steps", "-5"])
+    for weight in ("1.5", "-0.1", "nan", "half"):
+        error = cli_error(capsys, ["teach", "--advice-others-weight", weight])
+        assert "argument --advice-others-weight: expected a number in [0, 1], got" in error
     assert "--feedback-steps: expected at most --steps (100), got 3000" in cli_error(capsys, ["teach", "--steps", "100"])
     assert "--env: 'CannotRender-v0' cannot render an rgb_array frame (RuntimeError: no display" in cli_error(
         capsys, ["teach", "--env", "CannotRender-v0", "--steps", "10", "--feedback-steps", "5", "--no-wait"]
