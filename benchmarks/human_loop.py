@@ -114,15 +114,18 @@ class ScriptedPerson:
                     right = right != mistake
                     key, advised = ("g" if right else "b"), -1
                     if self.trainer == "person_like" and self.rng.random() < self.advice_rate:
-                        # As AdviceTeacher: an optimal action, or when mistaken one that is not (if there is one)
-                        optimal = self.oracle.optimal_given(q_values)[0]
-                        pool = np.flatnonzero(~optimal if mistake and not optimal.all() else optimal)
-                        advised = int(self.rng.choice(pool))
+                        advised = advice_of(self.oracle.optimal_given(q_values)[0], mistake, self.rng)
                         key = str(advised)
                     self.meant.append((step, action, int(right), bool(mistake), advised))
                     pending.append((now + self.delay(), key))
                     pending.sort()
             time.sleep(0.005)
+
+
+def advice_of(optimal: np.ndarray, mistaken: bool, rng: np.random.Generator) -> int:
+    """The action a person names, as ``AdviceTeacher`` does: one the oracle calls optimal (``optimal``, a mask over
+    the actions) or, when mistaken, one it does not (if there is one)."""
+    return int(rng.choice(np.flatnonzero(~optimal if mistaken and not optimal.all() else optimal)))
 
 
 def reaction_time_of(args: argparse.Namespace, trainer: str) -> tuple[float, float]:
@@ -151,8 +154,7 @@ def taught_through_the_page(seed: int, args: argparse.Namespace, trainer: str, f
     from tests.browser import launch_chromium
 
     env = make_vec_env(SPARSE_REACHER_ID, n_envs=1, seed=seed, env_kwargs={"render_mode": "rgb_array"})
-    consistency = args.correctness if args.page_consistency is None else args.page_consistency
-    model = PolicyShapingDQN("MlpPolicy", env, consistency=consistency, feedback_stop=args.feedback_steps, seed=seed)
+    model = PolicyShapingDQN("MlpPolicy", env, consistency=args.page_consistency, feedback_stop=args.feedback_steps, seed=seed)
     callback = HumanFeedbackCallback(
         fps=fps,
         feedback_stop=args.feedback_steps,
@@ -237,8 +239,7 @@ class MeantStepsTeacher:
         if step not in self.advised:
             return np.full(len(observations), -1, dtype=np.int64)
         optimal = np.asarray(self.oracle.optimal_actions(observations), dtype=bool)[0]
-        pool = np.flatnonzero(~optimal if step in self.flip_steps and not optimal.all() else optimal)
-        return np.array([self.rng.choice(pool)], dtype=np.int64)
+        return np.array([advice_of(optimal, step in self.flip_steps, self.rng)], dtype=np.int64)
 
 
 def baseline_run(seed: int, steps: int) -> float:
@@ -293,6 +294,8 @@ def main() -> None:
             run_args = argparse.Namespace(**vars(args))
             if run_args.correctness is None:
                 run_args.correctness = 1.0 if trainer == "every_frame" else 0.9
+            if run_args.page_consistency is None:
+                run_args.page_consistency = run_args.correctness
             for fps in args.fps:
                 for credit in args.credit:
                     taught, in_process = [], []
@@ -317,9 +320,7 @@ def main() -> None:
                             "credit": credit,
                             "correctness": run_args.correctness,
                             "advice_rate": args.advice_rate if trainer == "person_like" else 0.0,
-                            "page_consistency": run_args.correctness
-                            if args.page_consistency is None
-                            else args.page_consistency,
+                            "page_consistency": run_args.page_consistency,
                         },
                     )
                     rows[-1]["taught"], rows[-1]["in_process_futures"] = taught, in_process

@@ -53,20 +53,27 @@ def integer_in(low: int, high: int | None = None) -> Callable[[str], int]:
     return parse
 
 
-def number_above(low: float, inclusive: bool = False) -> Callable[[str], float]:
-    """An option's type: a finite number > low (>= low with ``inclusive``)."""
-    accepted = f"a number {'>=' if inclusive else '>'} {low:g}"
+def number_option(accepted: str, accepts: Callable[[float], bool]) -> Callable[[str], float]:
+    """An option's type: a number that ``accepts`` takes, else an error saying it expected ``accepted``."""
 
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
-        if not (value >= low if inclusive else value > low) or value == float("inf"):
+        if not accepts(value):
             raise argparse.ArgumentTypeError(f"expected {accepted}, got {text}")
         return value
 
     return parse
+
+
+def number_above(low: float, inclusive: bool = False) -> Callable[[str], float]:
+    """An option's type: a finite number > low (>= low with ``inclusive``)."""
+    return number_option(
+        f"a number {'>=' if inclusive else '>'} {low:g}",
+        lambda value: (value >= low if inclusive else value > low) and value != float("inf"),
+    )
 
 
 def check_hyperparameter_names(parser: argparse.ArgumentParser, names: list[str], algorithm: str) -> None:
@@ -84,18 +91,7 @@ def check_hyperparameter_names(parser: argparse.ArgumentParser, names: list[str]
 
 def number_in(low: float, high: float) -> Callable[[str], float]:
     """An option's type: a number in [low, high]."""
-    accepted = f"a number in [{low:g}, {high:g}]"
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"expected {accepted}, got {text}")
-        return value
-
-    return parse
+    return number_option(f"a number in [{low:g}, {high:g}]", lambda value: low <= value <= high)
 
 
 def consistency_argument(text: str) -> float | str:

@@ -122,21 +122,21 @@ def press_entries(
     :param n_actions: the number of actions (advice with ``others_weight``)
     :param others_weight: the weight of each other action's label 0 (advice), in [0, 1]
     """
+    advice = None
+    if kind == "advice" and others_weight is not None:
+        assert n_actions is not None, "advice with others_weight needs n_actions"
+        stored = advice_labels(np.array([action]), n_actions, others_weight)  # (the same for every frame)
+        advice = [(int(a), int(y), float(w)) for a, y, w in zip(stored.actions, stored.labels, stored.weights)]
     entries = []
     for frame in frames:
         if kind == "critique":
             entries.append(PressEntry(frame.timestep, frame.taken, label, frame.weight, frame.observation))
-        elif others_weight is None:
+        elif advice is None:
             entries.append(PressEntry(frame.timestep, action, 1, frame.weight, frame.observation))
             if frame.taken != action:
                 entries.append(PressEntry(frame.timestep, frame.taken, 0, frame.weight, frame.observation))
         else:
-            assert n_actions is not None, "advice with others_weight needs n_actions"
-            advice = advice_labels(np.array([action]), n_actions, others_weight)
-            entries.extend(
-                PressEntry(frame.timestep, int(a), int(y), frame.weight * float(w), frame.observation)
-                for a, y, w in zip(advice.actions, advice.labels, advice.weights)
-            )
+            entries.extend(PressEntry(frame.timestep, a, y, frame.weight * w, frame.observation) for a, y, w in advice)
     return entries
 
 
@@ -163,8 +163,12 @@ def _is_integer(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _is_time(value: Any) -> bool:
-    return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value))
+    return value is None or (_is_number(value) and math.isfinite(value))
 
 
 def label_key(timestep: int, env_index: int, action: int, trainer: str, about: int | None = None) -> LabelKey:
@@ -208,7 +212,7 @@ def record_problem(record: Any) -> str | None:
         return f"observation must be a list or an object, got {json.dumps(record['observation'])}"
     others_weight, n_actions = record.get("others_weight"), record.get("n_actions")
     if others_weight is not None:
-        if isinstance(others_weight, bool) or not isinstance(others_weight, (int, float)) or not 0 <= others_weight <= 1:
+        if not _is_number(others_weight) or not 0 <= others_weight <= 1:
             return f"others_weight must be in [0, 1], got {json.dumps(others_weight)}"
         if not _is_integer(n_actions) or not 0 <= record["action"] < n_actions:
             return f"n_actions must be an integer above the action ({record['action']}), got {json.dumps(n_actions)}"
@@ -222,7 +226,7 @@ def record_problem(record: Any) -> str | None:
             if not _is_integer(frame["timestep"]) or frame["timestep"] < 0 or not _is_integer(frame["taken"]):
                 return "credit: a frame's timestep and taken must be integers >= 0"
             weight = frame["weight"]
-            if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not 0 < weight <= 1:
+            if not _is_number(weight) or not 0 < weight <= 1:
                 return f"credit: a frame's weight must be in (0, 1], got {json.dumps(weight)}"
             if not isinstance(frame["observation"], (list, dict)):
                 return "credit: a frame's observation must be a list or an object"
