@@ -109,6 +109,17 @@ def test_the_buffer_keeps_weights_and_the_losses_weigh_the_labels(tmp_path):
         buffer.add(observations[:1], np.array([0]), np.array([1]), 7, weights=np.array([0.5, 0.5]))
     samples = buffer._get_samples(np.array([0, 1, 2]))
     assert samples.weights.tolist() == [0.5, 0.25, 1.0]
+    # A label given again takes its new weight (or keeps its own when none is given)
+    buffer.relabel(0, 0, weight=1.0)
+    buffer.relabel(2, 1, weight=0.75)
+    buffer.relabel(1, 1)
+    assert buffer.weights[:3].tolist() == [1.0, 0.25, 0.75] and buffer.labels[:3].tolist() == [0, 1, 1]
+    for weight in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match=r"weight must be in \(0, 1\]"):
+            buffer.relabel(0, 1, weight=weight)
+    buffer.relabel(0, 1, weight=0.5)
+    buffer.relabel(1, 0, weight=0.25)
+    buffer.relabel(2, 1, weight=1.0)
     # The weighted loss is the weighted mean of the labels' losses: a label of weight w counts as w of a label
     loss, _ = model._feedback_loss(samples)
     single = [model._feedback_loss(buffer._get_samples(np.array([index])))[0].item() for index in range(3)]
@@ -128,6 +139,10 @@ def test_the_buffer_keeps_weights_and_the_losses_weigh_the_labels(tmp_path):
     plain = FeedbackBuffer(model.observation_space, model.action_space)
     plain.add(observations, np.array([1, 2, 3]), np.array([1, 0, 1]), 5)
     assert plain.sample(4).weights is None and relative_weights(None) is None
+    relabelled = FeedbackBuffer(model.observation_space, model.action_space)
+    relabelled.add(observations, np.array([1, 2, 3]), np.array([1, 0, 1]), 5)
+    relabelled.relabel(1, 1, weight=0.5)  # (a weight below 1 given again: the samples carry weights from then on)
+    assert relabelled.sample(64).weights is not None
     state = plain.__dict__.copy()
     del state["weights"], state["_all_weights_one"]  # (a buffer saved before labels had weights)
     old = FeedbackBuffer.__new__(FeedbackBuffer)

@@ -517,11 +517,14 @@ def test_the_same_step_and_action_labelled_again_counts_once_and_the_last_label_
     buffer = model.feedback_buffer
     assert len(buffer) == 5 and callback.labels_given == 5 and buffer.relabelled == 3
     assert buffer.actions[:2].tolist() == [action, (action + 1) % 5] and buffer.labels[:5].tolist() == [0.0, 1.0, 0, 0, 0]
+    # The last label counts with its weight: the advice's half-weight 0 replaced the taken action's full-weight one
+    assert buffer.weights[:5].tolist() == [0.5, 1.0, 0.5, 0.5, 0.5]
     assert len(model.consistency_estimator) == 5  # estimated afresh from the labels as they now are
     records = list(FeedbackLog(log).records())
     assert [r.get("repeat", False) for r in records] == [False, True, True, True]  # every press, and what it was
     rebuilt = FeedbackLog(log).to_buffer(model.observation_space, model.action_space)
     assert len(rebuilt) == 5 and rebuilt.labels[:5].tolist() == [0.0, 1.0, 0, 0, 0]
+    assert rebuilt.weights[:5].tolist() == [0.5, 1.0, 0.5, 0.5, 0.5]
     summary = FeedbackLog(log).summary()
     assert summary["labels"] == 5 and summary["replaced"] == 3
 

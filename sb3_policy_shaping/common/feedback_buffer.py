@@ -1,5 +1,6 @@
 """Storage for the binary feedback a teacher gave on (observation, action) pairs."""
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -216,19 +217,26 @@ class FeedbackBuffer:
         self.size = end
         self._n_positive += int(labels.sum())
 
-    def relabel(self, index: int, label: float) -> None:
+    def relabel(self, index: int, label: float, weight: float | None = None) -> None:
         """
-        Replace label ``index``: the same step and action labelled again by the same trainer (the last label counts).
+        Replace label ``index``: the same step and action labelled again by the same trainer (the last label counts,
+        with its weight).
 
         :param index: the label to replace
         :param label: its new value, 0 or 1
+        :param weight: its new weight, in (0, 1] (``None``: the weight it had)
         """
         if not 0 <= index < self.size:
             raise IndexError(f"index must be in [0, {self.size - 1}], got {index}")
         if label not in (0, 1):
             raise ValueError(f"label must be 0 or 1, got {label!r}")
+        if weight is not None and not (math.isfinite(weight) and 0 < weight <= 1):
+            raise ValueError(f"weight must be in (0, 1], got {weight!r}")
         self._n_positive += int(label) - int(self.labels[index])
         self.labels[index] = label
+        if weight is not None:
+            self.weights[index] = weight
+            self._all_weights_one = self._all_weights_one and weight == 1.0
         self.relabelled += 1
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> FeedbackSamples:

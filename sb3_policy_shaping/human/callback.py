@@ -674,7 +674,7 @@ class HumanFeedbackCallback(LabelingCallback):
                 self._labelled[keys[position]] = start + offset
         for index, entry in zip(earlier, entries):
             if index is not None:
-                self.learner.feedback_buffer.relabel(index, entry.label)
+                self.learner.feedback_buffer.relabel(index, entry.label, entry.weight)
         self.labels_given += len(new)
         self.presses += 1
         self.logger.record("feedback/human_labels", self.labels_given)

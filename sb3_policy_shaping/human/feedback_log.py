@@ -385,7 +385,7 @@ class FeedbackLog:
         for record in self.records():
             for key, entry in record_keys(record):
                 if key in stored:
-                    buffer.relabel(stored[key], entry.label)
+                    buffer.relabel(stored[key], entry.label, entry.weight)
                     continue
                 if not 0 <= entry.action < action_space.n:
                     raise ValueError(f"action_space: the log has action {entry.action}, outside {action_space}")
