@@ -122,7 +122,8 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
     assert buffer.timesteps[:5].tolist() == [step] * 5
     assert buffer.actions[:5].tolist() == [taken, other, *rest]
     assert buffer.labels[:5].ravel().tolist() == [1, 0, 0, 0, 0]  # the last presses: "g" about `taken`, advice for it
-    assert buffer.weights[:5].tolist() == [1, 1, 0.5, 0.5, 0.5]  # (a label replaced keeps the weight it came with)
+    # (a label given again takes the weight of the press that gave it: `other`'s 0 from the advice for `taken`)
+    assert buffer.weights[:5].tolist() == [1, 0.5, 0.5, 0.5, 0.5]
     assert {buffer.trainer_of(index) for index in range(5)} == {"carol"}
     np.testing.assert_allclose(buffer.observations[:5], np.tile(observation, (5, 1)), rtol=1e-6)  # the step shown
     records = list(FeedbackLog(log).records())  # every press is recorded, and whether it replaced an earlier label
@@ -205,7 +206,7 @@ def test_advice_buttons_for_any_action_and_the_end_of_an_episode(page):
     """A page from a bare server with 12 actions: the button of action 11 advises it (only 0..9 have keys), and a
     frame of a step that ended an episode says that the new episode is shown."""
     names = [f"move {index}" for index in range(12)]
-    server = FeedbackServer(n_actions=12, trainer="eve", hello={"action_names": names, "reaction_time": 0})
+    server = FeedbackServer(n_actions=12, trainer="eve", hello={"action_names": names, "reaction_time": 0, "advice_others_weight": 0})
     server.start()
     try:
         page.goto(server.url)
@@ -220,6 +221,7 @@ def test_advice_buttons_for_any_action_and_the_end_of_an_episode(page):
         frame = {"type": "frame", "image": image, "step": 7, "action": 3, "action_name": names[3], "observation": [0.0]}
         server.publish_frame({**frame, "done": True, **state}, sent=(7, 3))
         wait_for_text(page, "step", "7")
+        assert text(page, "advice-note") == "the right action was that one (the other actions are not labelled)"
         assert page.is_visible("#episode-end") and "episode ended: new episode shown" in text(page, "episode-end")
         assert page.locator("#button-advice-11 kbd").count() == 0 and page.locator("#button-advice-9 kbd").count() == 1
         page.click("#button-advice-11")
@@ -251,6 +253,8 @@ def test_the_page_explains_the_task_and_ends_with_where_things_were_saved(page, 
     names = [page.inner_text(f"#button-advice-{index}").strip() for index in range(5)]
     assert names[0] == "idle 0" and names[1].startswith("shoulder") and "counter-clockwise" in names[1]
     assert page.is_hidden("#directional-note")  # (the Reacher's actions are not left and right)
+    # A digit names the right action; the page says what it does to the others (AdviceTeacher's rule)
+    assert "each other action: not right, at weight 0.5" in text(page, "advice-note")
     page.keyboard.press("o")
     assert "fingertip - target x" in text(page, "observation")
     page.wait_for_function("() => Number(document.getElementById('fps-measured').textContent) > 5")

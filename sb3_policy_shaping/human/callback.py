@@ -370,6 +370,7 @@ class HumanFeedbackCallback(LabelingCallback):
                 # How far back the page names the frames a press may be about (a fit may move the density later)
                 "credit_window": self.credit_window,
                 "credit": self.density.describe(),
+                "advice_others_weight": self.advice_others_weight,
                 "fps": self.fps,
                 "feedback_stop": self.feedback_stop,
                 "schedule_name": self._schedule()[0],

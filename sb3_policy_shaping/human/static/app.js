@@ -171,6 +171,12 @@
         ? "A key labels the frame shown " + reactionTime + " s before you press it."
         : "A key labels the frames shown about " + Number(credit.median).toFixed(2) + " s before you press it (" +
           credit.credit + " credit, spread over the frames around then).";
+      const othersWeight = Number(message.advice_others_weight);
+      if (message.advice_others_weight !== undefined && Number.isFinite(othersWeight)) {
+        $("advice-note").textContent = othersWeight > 0
+          ? "the right action was that one (each other action: not right, at weight " + othersWeight + ")"
+          : "the right action was that one (the other actions are not labelled)";
+      }
       $("trainer").textContent = "teaching as " + message.trainer + " (connection " + message.connection + ")";
       buildAdvice();
       updateStatus();
