@@ -206,7 +206,8 @@ def test_advice_buttons_for_any_action_and_the_end_of_an_episode(page):
     """A page from a bare server with 12 actions: the button of action 11 advises it (only 0..9 have keys), and a
     frame of a step that ended an episode says that the new episode is shown."""
     names = [f"move {index}" for index in range(12)]
-    server = FeedbackServer(n_actions=12, trainer="eve", hello={"action_names": names, "reaction_time": 0, "advice_others_weight": 0})
+    hello = {"action_names": names, "reaction_time": 0, "advice_others_weight": 0}
+    server = FeedbackServer(n_actions=12, trainer="eve", hello=hello)
     server.start()
     try:
         page.goto(server.url)
