@@ -11,8 +11,9 @@ the frames at random and presses after a log-normal reaction time (median 0.4 s,
 by each density (``human.credit``), the way ``HumanFeedbackCallback`` credits it (frames below the minimum weight
 dropped; with one frame credited, a press about a frame already labelled replaces that label: the last press wins).
 Printed, per trainer and density: the share of the credited weight whose label is right for the (observation,
-action) it lands on, and the share of presses lost to the last-press-wins rule. Chance is the oracle's positive
-rate on the trajectory.
+action) it lands on, and the share of presses lost to the last-press-wins rule; and a bound no credit from press
+times can pass (``order_bound``: told the frames judged, the k-th press credited to the k-th). Chance is the oracle's
+positive rate on the trajectory.
 """
 
 import argparse
@@ -90,6 +91,14 @@ def credit_accuracy(truth: np.ndarray, judged: np.ndarray, pressed: np.ndarray, 
     return right / total, lost / len(judged)
 
 
+def order_bound(truth: np.ndarray, judged: np.ndarray) -> float:
+    """
+    The most any credit from the press times can get right: it is told which frames were judged and credits the
+    k-th press to the k-th of them (press times say no more than the presses' order). The share of labels right.
+    """
+    return float(np.mean(truth[np.sort(judged)] == truth[judged]))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=2000, help="frames of the trajectory (default: 2000)")
@@ -110,6 +119,11 @@ def main() -> None:
         for name, density in DENSITIES.items():
             right, lost = credit_accuracy(truth, judged, pressed, args.fps, density)
             print(f"| {trainer} | {name} | {right:.1%} | {lost:.1%} |")
+        swapped = np.mean(np.diff(judged) < 0)
+        print(
+            f"| {trainer} | bound: k-th press, k-th frame judged ({swapped:.1%} of presses out of order) | "
+            f"{order_bound(truth, judged):.1%} | 0.0% |"
+        )
 
 
 if __name__ == "__main__":
