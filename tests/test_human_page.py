@@ -112,6 +112,7 @@ def test_a_person_teaches_through_the_page(page, tmp_path):
         press()
         wait_for_text(page, "message", f"step {step}: {said}")
         wait_for_text(page, "labels", str(labels))
+    wait_for_text(page, "presses", str(len(presses)))  # (the labels count those a press gives: 5 for a digit)
     # (make figures sets SB3PS_SCREENSHOT: the screenshot of the README and the docs)
     page.screenshot(path=str(tmp_path / "teach_page.png"))
     if os.environ.get("SB3PS_SCREENSHOT"):
@@ -266,6 +267,7 @@ def test_the_page_explains_the_task_and_ends_with_where_things_were_saved(page, 
     assert page.is_visible("#end-screen")
     end = text(page, "end-screen")
     assert "Training ended" in end and str(tmp_path / "model.zip") in end and str(log) in end
+    assert "0 labels given (0 key presses) over 120 steps" in end
     assert page.is_disabled("#button-right") and page.is_disabled("#button-advice-0")
     colour = page.eval_on_selector("#status", "element => getComputedStyle(element).backgroundColor")
     page.screenshot(path=str(tmp_path / "ended.png"))

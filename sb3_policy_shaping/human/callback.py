@@ -736,6 +736,8 @@ class HumanFeedbackCallback(LabelingCallback):
         schedule = self.query_schedule
         return {
             "num_timesteps": int(self.num_timesteps),
+            # (a press may give several labels: one per frame credited, advice one per action)
+            "presses": self.presses,
             "labels": self.labels_given,
             "buffer_labels": len(self.learner.feedback_buffer),
             "episode_return": _finite_or_none(self._episode_return),

@@ -54,6 +54,7 @@
   function applyState(message) {
     state = Object.assign(state, message);
     $("labels").textContent = String(message.labels);
+    if (message.presses !== undefined) $("presses").textContent = String(message.presses);
     $("return").textContent = format(message.episode_return, 2);
     $("episodes").textContent = String(message.episodes);
     $("temperature").textContent = format(message.temperature, 3);
@@ -238,7 +239,8 @@
       if (path) { const code = document.createElement("code"); code.textContent = path; row.append(" ", code); }
       detail.appendChild(row);
     };
-    line(String(message.labels) + " labels given over " + String(message.num_timesteps) + " steps.", null);
+    const pressed = message.presses === undefined ? "" : " (" + String(message.presses) + " key presses)";
+    line(String(message.labels) + " labels given" + pressed + " over " + String(message.num_timesteps) + " steps.", null);
     if (message.model_path) line("The model is saved to", message.model_path); else line("The model was not saved to a file (no --save).", null);
     if (message.feedback_log) line("Every label is recorded in", message.feedback_log);
     $("end-screen").hidden = false;
