@@ -109,11 +109,13 @@ def test_the_buffer_keeps_weights_and_the_losses_weigh_the_labels(tmp_path):
         buffer.add(observations[:1], np.array([0]), np.array([1]), 7, weights=np.array([0.5, 0.5]))
     samples = buffer._get_samples(np.array([0, 1, 2]))
     assert samples.weights.tolist() == [0.5, 0.25, 1.0]
-    # A label given again takes its new weight (or keeps its own when none is given)
+    # A label given again takes its new weight; the same label given again keeps the larger weight; no weight given,
+    # the label keeps its own
     buffer.relabel(0, 0, weight=1.0)
     buffer.relabel(2, 1, weight=0.75)
+    buffer.relabel(1, 0, weight=0.5)
     buffer.relabel(1, 1)
-    assert buffer.weights[:3].tolist() == [1.0, 0.25, 0.75] and buffer.labels[:3].tolist() == [0, 1, 1]
+    assert buffer.weights[:3].tolist() == [1.0, 0.5, 1.0] and buffer.labels[:3].tolist() == [0, 1, 1]
     for weight in (0.0, 1.5, float("nan")):
         with pytest.raises(ValueError, match=r"weight must be in \(0, 1\]"):
             buffer.relabel(0, 1, weight=weight)
@@ -209,10 +211,8 @@ def test_a_press_is_credited_to_the_frames_before_it_live_and_replayed(tmp_path)
         # The advice: the named action right, each other action wrong at half the frame's weight (AdviceTeacher's rule)
         expected.extend((step, action, float(action == advised), 0.5 if action == advised else 0.25) for action in range(5))
     # The advice's "the action taken was wrong" about a step the critique called right replaces its label (the last
-    # wins); the label keeps the weight it was stored with
-    last: dict = {}
-    for step, action, label, weight in expected:
-        last[(step, action)] = (step, action, label, last.get((step, action), (0, 0, 0, weight))[3])
+    # wins), with its weight
+    last = {(step, action): (step, action, label, weight) for step, action, label, weight in expected}
     assert live == sorted(last.values())
     for index in range(n):
         np.testing.assert_allclose(buffer.observations[index], shown[int(buffer.timesteps[index])]["observation"], rtol=1e-6)

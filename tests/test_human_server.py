@@ -439,7 +439,7 @@ def test_labels_over_the_websocket_reach_the_buffer_and_the_log(tmp_path):
     assert buffer.timesteps[:5].tolist() == [step] * 5
     assert buffer.actions[:5].tolist() == [action, advice, *[other for other in others if other != action]]
     assert buffer.labels[:5].ravel().tolist() == [0.0, 1.0, 0.0, 0.0, 0.0]
-    assert buffer.weights[:5].tolist() == [1.0, 1.0, 0.5, 0.5, 0.5]  # (the critique's label keeps its weight)
+    assert buffer.weights[:5].tolist() == [1.0, 1.0, 0.5, 0.5, 0.5]  # (the critique's 0, given again by the advice)
     assert {buffer.trainer_of(index) for index in range(5)} == {"bob"}
     records = list(FeedbackLog(tmp_path / "log.jsonl").records())
     assert [(r["timestep"], r["action"], r["label"], r["kind"], r["trainer"], r.get("repeat", False)) for r in records] == [
@@ -517,14 +517,14 @@ def test_the_same_step_and_action_labelled_again_counts_once_and_the_last_label_
     buffer = model.feedback_buffer
     assert len(buffer) == 5 and callback.labels_given == 5 and buffer.relabelled == 3
     assert buffer.actions[:2].tolist() == [action, (action + 1) % 5] and buffer.labels[:5].tolist() == [0.0, 1.0, 0, 0, 0]
-    # The last label counts with its weight: the advice's half-weight 0 replaced the taken action's full-weight one
-    assert buffer.weights[:5].tolist() == [0.5, 1.0, 0.5, 0.5, 0.5]
+    # The advice's half-weight 0 for the taken action, the label it had already: it keeps its full weight
+    assert buffer.weights[:5].tolist() == [1.0, 1.0, 0.5, 0.5, 0.5]
     assert len(model.consistency_estimator) == 5  # estimated afresh from the labels as they now are
     records = list(FeedbackLog(log).records())
     assert [r.get("repeat", False) for r in records] == [False, True, True, True]  # every press, and what it was
     rebuilt = FeedbackLog(log).to_buffer(model.observation_space, model.action_space)
     assert len(rebuilt) == 5 and rebuilt.labels[:5].tolist() == [0.0, 1.0, 0, 0, 0]
-    assert rebuilt.weights[:5].tolist() == [0.5, 1.0, 0.5, 0.5, 0.5]
+    assert rebuilt.weights[:5].tolist() == [1.0, 1.0, 0.5, 0.5, 0.5]
     summary = FeedbackLog(log).summary()
     assert summary["labels"] == 5 and summary["replaced"] == 3
 

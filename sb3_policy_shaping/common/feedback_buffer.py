@@ -219,8 +219,9 @@ class FeedbackBuffer:
 
     def relabel(self, index: int, label: float, weight: float | None = None) -> None:
         """
-        Replace label ``index``: the same step and action labelled again by the same trainer (the last label counts,
-        with its weight).
+        Replace label ``index``: the same step and action labelled again by the same trainer. The last label counts,
+        with its weight; the same label given again keeps the larger of the two weights (a "wrong" said outright,
+        then implied at half weight by advice for another action, stays a full "wrong").
 
         :param index: the label to replace
         :param label: its new value, 0 or 1
@@ -232,6 +233,8 @@ class FeedbackBuffer:
             raise ValueError(f"label must be 0 or 1, got {label!r}")
         if weight is not None and not (math.isfinite(weight) and 0 < weight <= 1):
             raise ValueError(f"weight must be in (0, 1], got {weight!r}")
+        if weight is not None and label == self.labels[index]:
+            weight = max(weight, float(self.weights[index]))
         self._n_positive += int(label) - int(self.labels[index])
         self.labels[index] = label
         if weight is not None:
