@@ -20,7 +20,7 @@ import pathlib
 import signal
 import sys
 from collections.abc import Callable
-from typing import Any, NoReturn
+from typing import Any, NoReturn, TypeVar
 
 from sb3_policy_shaping.common.queries import QUERY_STRATEGIES
 from sb3_policy_shaping.envs import SPARSE_REACHER_ID
@@ -28,6 +28,8 @@ from sb3_policy_shaping.experiments.protocol import EXPERIMENTS, SCALES, Protoco
 from sb3_policy_shaping.experiments.runs import RunSpec, algorithm_parameters, algorithm_registry, parse_hyperparameters
 from sb3_policy_shaping.paper import FEEDBACK_STOP, SEARCH_RANGES, STEPS
 from sb3_policy_shaping.teachers.oracles import ADVICE_OTHERS_WEIGHT
+
+T = TypeVar("T")
 
 
 class CommandLineParser(argparse.ArgumentParser):
@@ -37,28 +39,12 @@ class CommandLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def integer_in(low: int, high: int | None = None) -> Callable[[str], int]:
-    """An option's type: an integer in [low, high] (no upper bound without ``high``)."""
-    accepted = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
+def checked_option(convert: Callable[[str], T], accepted: str, accepts: Callable[[T], bool]) -> Callable[[str], T]:
+    """An option's type: ``convert`` of the text, which ``accepts`` takes, else an error saying it expected ``accepted``."""
 
-    def parse(text: str) -> int:
+    def parse(text: str) -> T:
         try:
-            value = int(text.replace("_", ""))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
-        if value < low or (high is not None and value > high):
-            raise argparse.ArgumentTypeError(f"expected {accepted}, got {value}")
-        return value
-
-    return parse
-
-
-def number_option(accepted: str, accepts: Callable[[float], bool]) -> Callable[[str], float]:
-    """An option's type: a number that ``accepts`` takes, else an error saying it expected ``accepted``."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
+            value = convert(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
         if not accepts(value):
@@ -66,6 +52,20 @@ def number_option(accepted: str, accepts: Callable[[float], bool]) -> Callable[[
         return value
 
     return parse
+
+
+def integer_in(low: int, high: int | None = None) -> Callable[[str], int]:
+    """An option's type: an integer in [low, high] (no upper bound without ``high``; ``1_000`` reads as 1000)."""
+    return checked_option(
+        lambda text: int(text.replace("_", "")),
+        f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]",
+        lambda value: value >= low and (high is None or value <= high),
+    )
+
+
+def number_option(accepted: str, accepts: Callable[[float], bool]) -> Callable[[str], float]:
+    """An option's type: a number that ``accepts`` takes, else an error saying it expected ``accepted``."""
+    return checked_option(float, accepted, accepts)
 
 
 def number_above(low: float, inclusive: bool = False) -> Callable[[str], float]:
