@@ -22,6 +22,7 @@ import statistics
 import time
 
 import torch as th
+from feedback_efficiency import LEVERS
 from stable_baselines3 import DQN
 
 from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN, paper
@@ -33,13 +34,10 @@ NAMES = ["DQN", "BoltzmannDQN", "PolicyShapingDQN", "PolicyShapingDQN (4 steps a
 HUMAN_NAMES = ["PolicyShapingDQN (no teacher)", "PolicyShapingDQN + HumanFeedbackCallback (no page)"]
 
 
-#: ``--feedback``: the settings timed over a feedback period, by name (the first is the reference)
+#: ``--feedback``: the settings timed over a feedback period, by name (the first is the reference): the generalisation
+#: levers of ``feedback_efficiency.py`` that change the feedback network's training, and a budget
 FEEDBACK_SETTINGS: dict[str, dict] = {
-    "the paper's (raw observation)": {},
-    'feedback_representation="dynamics"': {"feedback_representation": "dynamics"},
-    'feedback_representation="q_features"': {"feedback_representation": "q_features"},
-    "feedback_pseudo_labels=0.99": {"feedback_pseudo_labels": 0.99},
-    "feedback_gradient_steps=16": {"feedback_gradient_steps": 16},
+    **{LEVERS[lever][0]: LEVERS[lever][1] for lever in ("raw", "dynamics", "q_features", "pseudo", "steps16")},
     'feedback_budget=2500 (feedback_query="auto": uncertainty)': {"feedback_budget": 2500},
 }
 
