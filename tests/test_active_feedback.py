@@ -403,36 +403,6 @@ def test_the_mirror_image_is_ruled_out():
         assert estimate([consistency], 5000, seed=3, prior=0.5).estimates(1)[0] == pytest.approx(expected, abs=0.03)
 
 
-def test_a_pair_counts_the_product_of_its_labels_weights():
-    # A trainer right 90% of the time, and as many labels of theirs at weight 0.02 that are right half the time (a
-    # press credited to frames it was probably not about): weighted, the estimate is the 0.9 of the labels that count
-    observations, actions, trainers, labels = synthetic_labels([0.9], 5000, seed=6)
-    noisy = synthetic_labels([0.5], 5000, seed=7)
-    both = [np.concatenate([clean, extra]) for clean, extra in zip((observations, actions, trainers, labels), noisy)]
-    order = np.random.default_rng(8).permutation(10_000)
-    observations, actions, trainers, labels = (values[order] for values in both)
-    weights = np.concatenate([np.ones(5000), np.full(5000, 0.02)])[order]
-    estimates = {}
-    for weighted in (True, False):
-        estimator = ConsistencyEstimator()
-        for end in range(100, 10_001, 100):
-            estimator.add_labels(
-                observations[:end], actions[:end], labels[:end], trainers[:end], weights[:end] if weighted else None
-            )
-            estimator.update()
-        estimates[weighted] = estimator.estimates(1)[0]
-        assert estimator.n_pairs > 10_000  # (pairs are counted whatever their weight)
-    assert estimates[True] == pytest.approx(0.9, abs=0.03) and estimates[False] < 0.8
-    # An estimator saved before pairs had weights (integer counts) reads as one whose pairs weigh 1 each
-    state = estimator.__dict__.copy()
-    del state["_n_pairs"]
-    state["pair_counts"] = np.ones((1, 2, 1, 2), dtype=np.int64)
-    old = ConsistencyEstimator.__new__(ConsistencyEstimator)
-    old.__setstate__(state)
-    assert old.n_pairs == 4 and old.pair_counts.dtype == np.float64
-    old.update()
-
-
 def test_the_prior_holds_until_enough_labels_are_paired():
     estimator = ConsistencyEstimator(prior=0.8, min_labels=200, radius=0.01)
     n = 300

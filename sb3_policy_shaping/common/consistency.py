@@ -14,9 +14,7 @@ prior worth ``prior_strength`` of the trainer's labels at ``prior``; the rate of
 posterior. For one trainer this is the moment ``2 a - 1 = (2 C - 1) ** 2``, ``a`` the rate at which paired labels
 agree; the pairs between several trainers tell them apart. The posterior depends only on the two trainers and the
 two labels, so the pairs are kept as counts of those (a table of ``trainers x 2 x trainers x 2``): an EM step costs
-the same whatever the number of labels. A pair counts the product of its labels' weights (a press credited to a
-frame with probability w, advice's half-weight "not optimal": see ``FeedbackBuffer.add``), so a label that is
-probably not about its frame weighs as little in the estimate as in the loss.
+the same whatever the number of labels.
 
 Labels are not judged by the feedback ensemble's prediction: it is weak and over-confident early on, and would
 blame its own mistakes on the teacher. The pairs assume
@@ -188,10 +186,8 @@ class ConsistencyEstimator:
             self._centres = np.where(self._started, self._estimates, self._centres)
         #: The labels whose neighbours have been searched (the first ``n_searched`` of the buffer)
         self.n_searched = 0
-        #: ``pair_counts[a, h, b, g]``: the pairs of a label ``h`` of trainer ``a`` and an earlier label ``g`` of ``b``,
-        #: each counted at the product of the two labels' weights
-        self.pair_counts = np.zeros((0, 2, 0, 2), dtype=np.float64)
-        self._n_pairs = 0
+        #: ``pair_counts[a, h, b, g]``: the pairs of a label ``h`` of trainer ``a`` and an earlier label ``g`` of ``b``
+        self.pair_counts = np.zeros((0, 2, 0, 2), dtype=np.int64)
         #: Whether each searched label is in at least one pair, and how many of each trainer's are
         self.paired = np.zeros(0, dtype=bool)
         self._paired_counts = np.zeros(0, dtype=np.int64)
@@ -209,9 +205,6 @@ class ConsistencyEstimator:
             self.__dict__.update(state)
             self.reset()
             return
-        if "_n_pairs" not in state:  # (saved before pairs had weights: each counted 1)
-            state["_n_pairs"] = int(np.asarray(state["pair_counts"]).sum())
-            state["pair_counts"] = np.asarray(state["pair_counts"], dtype=np.float64)
         self.__dict__.update(state)
 
     def __len__(self) -> int:
@@ -219,8 +212,8 @@ class ConsistencyEstimator:
 
     @property
     def n_pairs(self) -> int:
-        """How many pairs of labels the estimates come from (each whatever its weight)."""
-        return self._n_pairs
+        """How many pairs of labels the estimates come from."""
+        return int(self.pair_counts.sum())
 
     def paired_labels(self) -> np.ndarray:
         """How many of each trainer's labels (of the current buffer) are in at least one pair."""
@@ -236,18 +229,11 @@ class ConsistencyEstimator:
         self._paired_counts = _padded(self._paired_counts, n_trainers, 0)
         size = self.pair_counts.shape[0]
         if n_trainers > size:
-            grown = np.zeros((n_trainers, 2, n_trainers, 2), dtype=np.float64)
+            grown = np.zeros((n_trainers, 2, n_trainers, 2), dtype=np.int64)
             grown[:size, :, :size, :] = self.pair_counts
             self.pair_counts = grown
 
-    def add_labels(
-        self,
-        observations: np.ndarray,
-        actions: np.ndarray,
-        labels: np.ndarray,
-        trainers: np.ndarray,
-        weights: np.ndarray | None = None,
-    ) -> None:
+    def add_labels(self, observations: np.ndarray, actions: np.ndarray, labels: np.ndarray, trainers: np.ndarray) -> None:
         """
         Pair the labels that came after those already searched (in the buffer's order) with their neighbours.
 
@@ -255,7 +241,6 @@ class ConsistencyEstimator:
         :param actions: every label's action so far
         :param labels: every label so far, 0 or 1
         :param trainers: every label's trainer so far (an index)
-        :param weights: every label's weight so far, in (0, 1] (``None``: 1 each): a pair counts their product
         """
         actions = np.asarray(actions).reshape(-1)
         start, n = self.n_searched, len(actions)
@@ -269,13 +254,7 @@ class ConsistencyEstimator:
         later, earlier = neighbour_pairs(
             observations, actions, start, self.radius, self.neighbours, moments=self._moments.moments()
         )
-        if weights is None:
-            pair_weights = np.ones(len(later))
-        else:
-            weights = np.asarray(weights, dtype=np.float64).reshape(-1)[:n]
-            pair_weights = weights[later] * weights[earlier]
-        np.add.at(self.pair_counts, (trainers[later], labels[later], trainers[earlier], labels[earlier]), pair_weights)
-        self._n_pairs += len(later)
+        np.add.at(self.pair_counts, (trainers[later], labels[later], trainers[earlier], labels[earlier]), 1)
         paired = np.concatenate([self.paired, np.zeros(n - start, dtype=bool)])
         newly = np.zeros(n, dtype=bool)
         newly[later] = True

@@ -280,13 +280,7 @@ class PolicyShapingMixin(FeedbackMixin):
         if len(estimator) == size:
             return
         # Pair the new labels with the earlier ones on nearly the same observation, then EM over every pair
-        estimator.add_labels(
-            buffer.flat_observations(),
-            buffer.actions[:size],
-            buffer.labels[:size],
-            buffer.trainers[:size],
-            weights=buffer.weights[:size],
-        )
+        estimator.add_labels(buffer.flat_observations(), buffer.actions[:size], buffer.labels[:size], buffer.trainers[:size])
         estimator.update()
         # (at the training that moved the estimates, whether or not logs are written)
         self._warn_of_unreliable_trainers(estimator)
