@@ -11,9 +11,9 @@ the frames at random and presses after a log-normal reaction time (median 0.4 s,
 by each density (``human.credit``), the way ``HumanFeedbackCallback`` credits it (frames below the minimum weight
 dropped; with one frame credited, a press about a frame already labelled replaces that label: the last press wins).
 Printed, per trainer and density: the share of the credited weight whose label is right for the (observation,
-action) it lands on, and the share of presses lost to the last-press-wins rule; and a bound no credit from press
-times can pass (``order_bound``: told the frames judged, the k-th press credited to the k-th). Chance is the oracle's
-positive rate on the trajectory.
+action) it lands on, and the share of presses lost to the last-press-wins rule; and a bound no credit that keeps
+every press and credits them from their times can pass (``order_bound``: told the frames judged, the k-th press
+credited to the k-th). Chance is the oracle's positive rate on the trajectory.
 """
 
 import argparse
@@ -93,8 +93,10 @@ def credit_accuracy(truth: np.ndarray, judged: np.ndarray, pressed: np.ndarray, 
 
 def order_bound(truth: np.ndarray, judged: np.ndarray) -> float:
     """
-    The most any credit from the press times can get right: it is told which frames were judged and credits the
-    k-th press to the k-th of them (press times say no more than the presses' order). The share of labels right.
+    The most a credit that keeps every press, one frame each, can get right from the press times: it is told which
+    frames were judged and credits the k-th press to the k-th of them (press times say no more than the presses'
+    order). The share of labels right. (A credit that drops the presses it cannot place may be right more often, on
+    fewer labels.)
     """
     return float(np.mean(truth[np.sort(judged)] == truth[judged]))
 

@@ -8,11 +8,13 @@ them, with the errors a press credited to the wrong frame brings, against the sa
 ``P=x``: the oracle's verdict on each step, flipped with probability 1 - x, independently (C = x). ``neighbour=q``:
 with probability q the label of a step is the oracle's verdict on the step before it (a press credited one frame
 off, as when two presses of a fast trainer come in the other order; C = 1, as the page-taught runs of
-``human_loop.py``). ``P=1`` is the in-process run of ``human_loop.py``'s every-frame trainer (every step labelled,
-always right). Beside them the Boltzmann DQN, same seeds. Printed: per noise, the share of labels that differ from
-the step's own verdict, the mean AUC over the DQN's and over the clean labels' (``P=1``), with a one-sided Welch p
-of "worse than the clean labels". ``--json`` writes one row per noise (``noise``, ``seeds``, ``wrong``, ``auc``,
-``dqn_auc``, ``over_dqn``, ``over_clean``, ``p_worse_than_clean``).
+``human_loop.py``). That model is close, not exact: a swapped pair gives one label about the step before and one
+about the step after, together; here each step draws its own, always the step before (across an episode's end too).
+``P=1`` labels every step right: the protocol of the in-process runs of ``human_loop.py``'s every-frame trainer,
+which label the steps it judged (nearly every one). Beside them the Boltzmann DQN, same seeds. Printed: per noise,
+the share of labels that differ from the step's own verdict, the mean AUC over the DQN's and over the clean labels'
+(``P=1``), with a one-sided Welch p of "worse than the clean labels". ``--json`` writes one row per noise
+(``noise``, ``seeds``, ``wrong``, ``auc``, ``dqn_auc``, ``over_dqn``, ``over_clean``, ``p_worse_than_clean``).
 """
 
 import argparse
@@ -21,8 +23,9 @@ import pathlib
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
+from human_loop import baseline_run
 
-from sb3_policy_shaping import SPARSE_REACHER_ID, BoltzmannDQN, PolicyShapingDQN
+from sb3_policy_shaping import SPARSE_REACHER_ID, PolicyShapingDQN
 from sb3_policy_shaping.experiments.monitoring import RewardCurveCallback, area_under_curve
 from sb3_policy_shaping.experiments.statistics import one_sided_welch
 from sb3_policy_shaping.teachers import NoisyTeacher, load_reacher_oracle
@@ -84,10 +87,9 @@ def noise_option(noise: str) -> str:
 
 def run(noise: str | None, seed: int, steps: int, feedback_steps: int) -> tuple[str | None, int, float, float]:
     """One run: its AUC and the share of its labels that differ from the step's own verdict (``None``: the DQN)."""
-    curve = RewardCurveCallback()
     if noise is None:
-        BoltzmannDQN("MlpPolicy", SPARSE_REACHER_ID, seed=seed).learn(steps, callback=curve)
-        return None, seed, area_under_curve(curve.cumulative_rewards), 0.0
+        return None, seed, baseline_run(seed, steps), 0.0
+    curve = RewardCurveCallback()
     kind, value = parse_noise(noise)
     teacher: NeighbourTeacher | CountingNoisyTeacher
     if kind == "P":

@@ -1,6 +1,5 @@
 """Storage for the binary feedback a teacher gave on (observation, action) pairs."""
 
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -10,6 +9,11 @@ from stable_baselines3.common.preprocessing import get_obs_shape
 from stable_baselines3.common.type_aliases import TensorDict
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecNormalize
+
+
+def _weights_in_range(weights: np.ndarray) -> bool:
+    """Whether every weight is a label's weight: finite, in (0, 1]."""
+    return bool(np.isfinite(weights).all() and (weights > 0).all() and (weights <= 1).all())
 
 
 class FeedbackSamples(NamedTuple):
@@ -192,7 +196,7 @@ class FeedbackBuffer:
             weights = np.asarray(weights, dtype=np.float32).reshape(-1)
             if len(weights) != n:
                 raise ValueError(f"weights: got {len(weights)} weights for {n} labels")
-            if not (np.isfinite(weights).all() and (weights > 0).all() and (weights <= 1).all()):
+            if not _weights_in_range(weights):
                 raise ValueError(f"weights must be in (0, 1], got {weights.min()} to {weights.max()}")
         if n == 0:
             return
@@ -231,7 +235,7 @@ class FeedbackBuffer:
             raise IndexError(f"index must be in [0, {self.size - 1}], got {index}")
         if label not in (0, 1):
             raise ValueError(f"label must be 0 or 1, got {label!r}")
-        if weight is not None and not (math.isfinite(weight) and 0 < weight <= 1):
+        if weight is not None and not _weights_in_range(np.asarray([weight], dtype=np.float64)):
             raise ValueError(f"weight must be in (0, 1], got {weight!r}")
         if weight is not None and label == self.labels[index]:
             weight = max(weight, float(self.weights[index]))

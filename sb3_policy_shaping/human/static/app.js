@@ -175,7 +175,7 @@
       const othersWeight = Number(message.advice_others_weight);
       if (message.advice_others_weight !== undefined && Number.isFinite(othersWeight)) {
         $("advice-note").textContent = othersWeight > 0
-          ? "the right action was that one (each other action: not right, at weight " + othersWeight + ")"
+          ? "the right action was that one (each other action: not right, at weight " + Number(othersWeight.toPrecision(3)) + ")"
           : "the right action was that one (the other actions are not labelled)";
       }
       $("trainer").textContent = "teaching as " + message.trainer + " (connection " + message.connection + ")";
