@@ -9,11 +9,12 @@ For each trainer, fps, credit and seed, ``PolicyShapingDQN`` trains on DiscreteS
 ``HumanFeedbackCallback``; a scripted "person" in Chromium (Playwright) opens the page, shows the observation panel,
 reads the observation and the action shown, decides with the bundled oracle and presses a key after a reaction time
 (see ``ScriptedPerson``: ``every_frame`` judges every frame, always right by default; ``person_like`` judges at most
-twice a second, is right with probability 0.9 by default, and names the right action, a digit, on ``--advice-rate``
-of its judgements). The page names the frames shown before each press and the callback credits the press to them by
-``--credit`` (``CREDITS``); advice labels the named action 1 and each other one 0 at half weight. The page-taught
-DPS has C = P unless ``--page-consistency`` says otherwise (a number, or "auto": estimated from the labels, credit
-errors included). After ``--feedback-steps`` training runs at full speed.
+twice a second, is right with probability 0.9 by default; either names the right action, a digit, on
+``--advice-rate`` of its judgements: by default a tenth for ``person_like``, none for ``every_frame``). The page
+names the frames shown before each press and the callback credits the press to them by ``--credit`` (``CREDITS``);
+advice labels the named action 1 and each other one 0 at half weight. The page-taught DPS has C = P unless
+``--page-consistency`` says otherwise (a number, or "auto": estimated from the labels, credit errors included).
+After ``--feedback-steps`` training runs at full speed.
 
 Beside each: the Boltzmann DQN (no feedback), and DPS taught in-process on the very steps the script judged, with its
 verdicts (its mistakes kept): the labels without the credit's errors. Printed: a table with each row's mean AUCs as
@@ -56,8 +57,8 @@ class ScriptedPerson:
     shown (flipped with probability 1 - correctness), pressed after a normal reaction time (``reaction_time`` +-
     ``reaction_sd``). ``"person_like"``: judges a frame at most every ``judge_interval`` seconds, the frames a person
     would pick (when the action shown changes, else at random), presses after a log-normal reaction time (median
-    ``reaction_time``, sd ``reaction_sd``), misses ``miss_rate`` of the frames it meant to judge, and gives advice
-    (the digit of an action the oracle calls optimal) instead of a critique on ``advice_rate`` of them.
+    ``reaction_time``, sd ``reaction_sd``), misses ``miss_rate`` of the frames it meant to judge. Either gives advice
+    (the digit of an action the oracle calls optimal) instead of a critique on ``advice_rate`` of its judgements.
 
     ``meant`` records, for each press, the step judged, the action shown there, the verdict on it, whether it was
     a mistake and the action advised (-1: a critique): what an in-process teacher with no credit error gives on the
@@ -113,7 +114,7 @@ class ScriptedPerson:
                     mistake = self.rng.random() >= self.correctness
                     right = right != mistake
                     key, advised = ("g" if right else "b"), -1
-                    if self.trainer == "person_like" and self.rng.random() < self.advice_rate:
+                    if self.advice_rate > 0 and self.rng.random() < self.advice_rate:  # (no draw without advice)
                         advised = advice_of(self.oracle.optimal_given(q_values)[0], mistake, self.rng)
                         key = str(advised)
                     self.meant.append((step, action, int(right), bool(mistake), advised))
@@ -275,7 +276,9 @@ def main() -> None:
     parser.add_argument("--person-reaction-sd", type=float, default=0.15, help="person_like: its sd (s)")
     parser.add_argument("--judge-interval", type=float, default=0.5, help="person_like: seconds between judgements")
     parser.add_argument("--miss-rate", type=float, default=0.1, help="person_like: frames meant to judge but missed")
-    parser.add_argument("--advice-rate", type=float, default=0.1, help="person_like: judgements given as advice")
+    parser.add_argument(
+        "--advice-rate", type=float, default=None, help="judgements given as advice (default: person_like 0.1, every_frame 0)"
+    )
     parser.add_argument(
         "--page-consistency",
         type=lambda value: value if value == "auto" else float(value),
@@ -296,6 +299,8 @@ def main() -> None:
                 run_args.correctness = 1.0 if trainer == "every_frame" else 0.9
             if run_args.page_consistency is None:
                 run_args.page_consistency = run_args.correctness
+            if run_args.advice_rate is None:
+                run_args.advice_rate = 0.1 if trainer == "person_like" else 0.0
             for fps in args.fps:
                 for credit in args.credit:
                     taught, in_process = [], []
@@ -319,7 +324,7 @@ def main() -> None:
                             "fps": fps,
                             "credit": credit,
                             "correctness": run_args.correctness,
-                            "advice_rate": args.advice_rate if trainer == "person_like" else 0.0,
+                            "advice_rate": run_args.advice_rate,
                             "page_consistency": run_args.page_consistency,
                         },
                     )
