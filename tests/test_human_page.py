@@ -269,6 +269,7 @@ def test_the_page_explains_the_task_and_ends_with_where_things_were_saved(page, 
     assert "Training ended" in end and str(tmp_path / "model.zip") in end and str(log) in end
     assert "0 labels given (0 key presses) over 120 steps" in end
     assert page.is_disabled("#button-right") and page.is_disabled("#button-advice-0")
+    assert page.is_disabled("#button-pause") and page.is_disabled("#button-faster")  # (nothing left to pause)
     colour = page.eval_on_selector("#status", "element => getComputedStyle(element).backgroundColor")
     page.screenshot(path=str(tmp_path / "ended.png"))
     if os.environ.get("SB3PS_END_SCREENSHOT"):

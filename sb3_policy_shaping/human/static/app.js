@@ -49,6 +49,9 @@
     for (const button of document.querySelectorAll(".critique button, .advice button")) {
       button.disabled = !open || !state.feedback || ended;
     }
+    for (const button of document.querySelectorAll(".controls button")) {
+      button.disabled = !open || ended; // (pause and pace work after the feedback period, not once training ended)
+    }
   }
 
   function applyState(message) {
