@@ -59,11 +59,11 @@ class CountingNoisyTeacher(NoisyTeacher):
 
     wrong = given = 0
 
-    def label(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        labels = super().label(observations, actions)
-        self.wrong += int((labels != self.teacher.label(observations, actions)).sum())
-        self.given += len(actions)
-        return labels
+    def flips(self, n: int) -> np.ndarray:
+        flipped = super().flips(n)
+        self.wrong += int(flipped.sum())
+        self.given += n
+        return flipped
 
 
 def parse_noise(noise: str) -> tuple[str, float]:

@@ -63,17 +63,18 @@ def integer_in(low: int, high: int | None = None) -> Callable[[str], int]:
     )
 
 
-def number_option(accepted: str, accepts: Callable[[float], bool]) -> Callable[[str], float]:
-    """An option's type: a number that ``accepts`` takes, else an error saying it expected ``accepted``."""
-    return checked_option(float, accepted, accepts)
-
-
 def number_above(low: float, inclusive: bool = False) -> Callable[[str], float]:
     """An option's type: a finite number > low (>= low with ``inclusive``)."""
-    return number_option(
+    return checked_option(
+        float,
         f"a number {'>=' if inclusive else '>'} {low:g}",
         lambda value: (value >= low if inclusive else value > low) and value != float("inf"),
     )
+
+
+def number_in(low: float, high: float) -> Callable[[str], float]:
+    """An option's type: a number in [low, high]."""
+    return checked_option(float, f"a number in [{low:g}, {high:g}]", lambda value: low <= value <= high)
 
 
 def check_hyperparameter_names(parser: argparse.ArgumentParser, names: list[str], algorithm: str) -> None:
@@ -87,11 +88,6 @@ def check_hyperparameter_names(parser: argparse.ArgumentParser, names: list[str]
             nearest = difflib.get_close_matches(name, known, n=1)
             hint = f"; did you mean {nearest[0]}?" if nearest else f"; known: {', '.join(known)}"
             parser.error(f"--hp: {algorithm_class.__name__} has no parameter {name!r}{hint}")
-
-
-def number_in(low: float, high: float) -> Callable[[str], float]:
-    """An option's type: a number in [low, high]."""
-    return number_option(f"a number in [{low:g}, {high:g}]", lambda value: low <= value <= high)
 
 
 def consistency_argument(text: str) -> float | str:

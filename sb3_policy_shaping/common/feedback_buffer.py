@@ -235,10 +235,11 @@ class FeedbackBuffer:
             raise IndexError(f"index must be in [0, {self.size - 1}], got {index}")
         if label not in (0, 1):
             raise ValueError(f"label must be 0 or 1, got {label!r}")
-        if weight is not None and not _weights_in_range(np.asarray([weight], dtype=np.float64)):
-            raise ValueError(f"weight must be in (0, 1], got {weight!r}")
-        if weight is not None and label == self.labels[index]:
-            weight = max(weight, float(self.weights[index]))
+        if weight is not None:
+            if not _weights_in_range(np.asarray([weight], dtype=np.float64)):
+                raise ValueError(f"weight must be in (0, 1], got {weight!r}")
+            if label == self.labels[index]:
+                weight = max(weight, float(self.weights[index]))
         self._n_positive += int(label) - int(self.labels[index])
         self.labels[index] = label
         if weight is not None:

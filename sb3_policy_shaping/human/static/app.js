@@ -177,9 +177,9 @@
           credit.credit + " credit, spread over the frames around then).";
       const othersWeight = Number(message.advice_others_weight);
       if (message.advice_others_weight !== undefined && Number.isFinite(othersWeight)) {
-        $("advice-note").textContent = othersWeight > 0
-          ? "the right action was that one (each other action: not right, at weight " + Number(othersWeight.toPrecision(3)) + ")"
-          : "the right action was that one (the other actions are not labelled)";
+        $("advice-others").textContent = othersWeight > 0
+          ? " (each other action: not right, at weight " + Number(othersWeight.toPrecision(3)) + ")"
+          : " (the other actions are not labelled)";
       }
       $("trainer").textContent = "teaching as " + message.trainer + " (connection " + message.connection + ")";
       buildAdvice();
